@@ -1,0 +1,1 @@
+"""annfw models: model files, plant simulators, training and identification."""
