@@ -23,20 +23,25 @@ INT32_MIN = -(2**31)
 INT32_MAX = 2**31 - 1
 
 # --- tanh -------------------------------------------------------------------
-# Input: int16 in Q12 (real = z / 4096, so [-8, 8)).  Output: int16 in Q15.
-# Odd symmetry; |z| is clamped to TANH_A_MAX; the domain [0, 6) is cut into
-# TANH_SEGMENTS segments of 2**TANH_SEG_BITS counts (h = 1/8), each with a
-# quadratic  y = A + (B + C*u)*u,  u = t / 2**TANH_SEG_BITS, evaluated as
-#   r = Bs + rshift_round(Cs * t, TANH_SEG_BITS + TANH_C_BITS - TANH_B_BITS)
-#   y = A  + rshift_round(r * t,  TANH_SEG_BITS + TANH_B_BITS)
-# with Bs = B * 2**TANH_B_BITS and Cs = C * 2**TANH_C_BITS (r = 2**TANH_B_BITS * (B + C*u)).
-TANH_IN_FRAC = 12
+# Input: int32 in Q16 (real = z / 65536).  Output: int16 in Q15.
+# Odd symmetry; |z| is clamped to TANH_A_MAX (6 - 2**-16), beyond which tanh
+# rounds to 32767 in Q15 anyway.  [0, 6) is cut into TANH_SEGMENTS segments of
+# 2**TANH_SEG_BITS counts (h = 1/4), each with a cubic
+#   y = A + (B + (C + D*u)*u)*u,   u = t / 2**S,  t = |z| mod 2**S,  S = TANH_SEG_BITS
+# evaluated by Horner's rule in integers, each coefficient stored as int16
+# scaled by 2**k (k = TANH_COEF_BITS = (0, kB, kC, kD)):
+#   v = Ds
+#   v = Cs + rshift_round(v * t, S + kD - kC)
+#   v = Bs + rshift_round(v * t, S + kC - kB)
+#   y = A  + rshift_round(v * t, S + kB)
+# Every product stays below 2**30, so int32 arithmetic is exact.
+TANH_IN_FRAC = 16
 TANH_OUT_FRAC = 15
-TANH_SEG_BITS = 9
-TANH_SEGMENTS = 48
-TANH_B_BITS = 2  # B is stored as B * 2**TANH_B_BITS
-TANH_C_BITS = 7  # C is stored as C * 2**TANH_C_BITS
-TANH_A_MAX = TANH_SEGMENTS * (1 << TANH_SEG_BITS) - 1  # 24575, i.e. 6 - 2**-12
+TANH_SEG_BITS = 14
+TANH_SEGMENTS = 24
+TANH_COEF_BITS = (0, 1, 5, 7)
+TANH_A_MAX = TANH_SEGMENTS * (1 << TANH_SEG_BITS) - 1  # 393215 = 6 - 2**-16 in Q16
+TANH_Z_LIM = 1 << 30  # pre-activations are clamped to +/- this before tanh
 
 
 def sat16(x):
@@ -57,34 +62,44 @@ def rshift_round(x, n: int):
     return (x + (1 << (n - 1))) >> n
 
 
-def shift(x, n: int):
-    """Scale by 2**-n: rounding right shift for n > 0, exact left shift for n <= 0."""
+def shift(x, n):
+    """Scale by 2**-n: rounding right shift where n > 0, exact left shift where n <= 0.
+
+    ``n`` may be an array broadcast against ``x`` (one shift per neuron).
+    """
     x = np.asarray(x, dtype=np.int64)
-    if n >= 0:
-        return rshift_round(x, n)
-    return x * (1 << (-n))
+    n = np.asarray(n, dtype=np.int64)
+    rn = np.maximum(n, 0)
+    rnd = np.where(n > 0, np.left_shift(np.int64(1), np.maximum(rn - 1, 0)), 0)
+    right = (x + rnd) >> rn
+    left = x * np.left_shift(np.int64(1), np.maximum(-n, 0))
+    return np.where(n >= 0, right, left)
+
+
+def _tanh_body(Bs, Cs, Ds, t):
+    """Horner part of the tanh polynomial (everything but A)."""
+    S = TANH_SEG_BITS
+    _, kB, kC, kD = TANH_COEF_BITS
+    v = Ds
+    v = Cs + rshift_round(v * t, S + kD - kC)
+    v = Bs + rshift_round(v * t, S + kC - kB)
+    return rshift_round(v * t, S + kB)
 
 
 def _fit_tanh_table() -> np.ndarray:
-    """Per-segment (A, B4, C64) int16 coefficients, fitted then centred on the exact integer formula."""
+    """Per-segment (A, Bs, Cs, Ds) int16 coefficients: least squares, then A centred on the integer formula."""
     h = 1 << TANH_SEG_BITS
-    t = np.arange(h, dtype=np.float64)
+    t = np.arange(h, dtype=np.int64)
     u = t / h
+    V = np.stack([np.ones_like(u), u, u * u, u * u * u], axis=1)
     rows = []
     for i in range(TANH_SEGMENTS):
-        z = (i * h + t) / (1 << TANH_IN_FRAC)
-        target = np.tanh(z) * (1 << TANH_OUT_FRAC)
-        # least-squares quadratic in u, then quantise B and C
-        V = np.stack([np.ones_like(u), u, u * u], axis=1)
-        a, b, c = np.linalg.lstsq(V, target, rcond=None)[0]
-        b4, c64 = int(round(b * (1 << TANH_B_BITS))), int(round(c * (1 << TANH_C_BITS)))
-        ti = np.arange(h, dtype=np.int64)
-        body = rshift_round((b4 + rshift_round(c64 * ti, TANH_SEG_BITS + TANH_C_BITS - TANH_B_BITS)) * ti,
-                            TANH_SEG_BITS + TANH_B_BITS)
-        # choose A to centre the integer error band (minimax in A)
-        resid = target - body
-        a_int = int(np.floor((resid.max() + resid.min()) / 2 + 0.5))
-        rows.append((min(a_int, INT16_MAX), b4, c64))
+        target = np.tanh((i * h + t) / (1 << TANH_IN_FRAC)) * (1 << TANH_OUT_FRAC)
+        c = np.linalg.lstsq(V, target, rcond=None)[0]
+        Bs, Cs, Ds = (int(round(c[j] * (1 << TANH_COEF_BITS[j]))) for j in (1, 2, 3))
+        resid = target - _tanh_body(Bs, Cs, Ds, t)
+        A = int(np.floor((resid.max() + resid.min()) / 2 + 0.5))
+        rows.append((min(A, INT16_MAX), Bs, Cs, Ds))
     tab = np.array(rows, dtype=np.int64)
     assert np.all(np.abs(tab) <= INT16_MAX)
     return tab
@@ -93,17 +108,13 @@ def _fit_tanh_table() -> np.ndarray:
 TANH_TABLE = _fit_tanh_table()
 
 
-def tanh_q12_q15(z):
-    """tanh of an int16 Q12 value, as int16 Q15 (table with quadratic interpolation)."""
+def tanh_q16_q15(z):
+    """tanh of an int32 Q16 value, as int16 Q15 (cubic segments, see above)."""
     z = np.asarray(z, dtype=np.int64)
     neg = z < 0
     a = np.minimum(np.abs(z), TANH_A_MAX)
     i = a >> TANH_SEG_BITS
     t = a & ((1 << TANH_SEG_BITS) - 1)
-    A = TANH_TABLE[i, 0]
-    B4 = TANH_TABLE[i, 1]
-    C64 = TANH_TABLE[i, 2]
-    r = B4 + rshift_round(C64 * t, TANH_SEG_BITS + TANH_C_BITS - TANH_B_BITS)
-    y = A + rshift_round(r * t, TANH_SEG_BITS + TANH_B_BITS)
+    y = TANH_TABLE[i, 0] + _tanh_body(TANH_TABLE[i, 1], TANH_TABLE[i, 2], TANH_TABLE[i, 3], t)
     y = np.minimum(y, INT16_MAX)
     return np.where(neg, -y, y)

@@ -1,0 +1,96 @@
+"""``annfw generate`` and ``annfw verify``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from models.model_file import load_model
+
+from .errors import InputError
+from .plan import plan_model
+from .render import render_mlp, write_sources
+from .verify import MlpCheck, run_checks
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def generate_model(model_path: str, out_dir: str) -> Path:
+    model = load_model(model_path)
+    plan = plan_model(model)
+    files = render_mlp(plan)
+    inputs = {"model": {"path": Path(model_path).name, "sha256": model.sha256}}
+    blocks = [{"name": model.name, "kind": "mlp", "files": [f"{model.name}.h", f"{model.name}.c"]}]
+    return write_sources(Path(out_dir), files, inputs, blocks)
+
+
+def cmd_generate(args) -> int:
+    manifest = generate_model(args.model, args.output)
+    doc = json.loads(manifest.read_text())
+    for f in doc["files"]:
+        print(f"wrote {Path(args.output) / f['path']}  ({f['role']})")
+    print(f"wrote {manifest}")
+    return 0
+
+
+def print_summary(summary: dict, out=sys.stdout) -> None:
+    print(f"target: {summary['target']}", file=out)
+    for name, b in summary["blocks"].items():
+        status = "OK" if b["mismatches"] == 0 else "MISMATCH"
+        print(f"  {name:<20} {b['vectors']:>9} vectors  {b['mismatches']:>7} mismatches  "
+              f"max error vs float64 {b['max_abs_error_vs_float']:.3g} ({b['max_lsb_error_vs_float']:.2f} LSB)  {status}",
+              file=out)
+        fm = b["first_mismatch"]
+        if fm:
+            print(f"    first mismatch: sequence {fm['sequence']} step {fm['step']} inputs {fm['inputs']} "
+                  f"expected {fm['expected']} got {fm['got']}", file=out)
+    verdict = "bit-exact" if summary["mismatches"] == 0 else f"{summary['mismatches']} mismatches"
+    print(f"total: {summary['vectors']} vectors, {verdict}", file=out)
+
+
+def cmd_verify(args) -> int:
+    if not args.model:
+        raise InputError(None, "MODEL", "expected a model file")
+    model = load_model(args.model)
+    plan = plan_model(model)
+    summary = run_checks([MlpCheck(plan)], Path(args.source), args.vectors, args.seed,
+                         expected_sha={"model": model.sha256})
+    if args.json:
+        print_summary(summary, out=sys.stderr)
+        print(json.dumps(summary, sort_keys=True))
+    else:
+        print_summary(summary)
+    return 0 if summary["mismatches"] == 0 else 1
+
+
+def register(sub) -> None:
+    g = sub.add_parser(
+        "generate", help="write fixed-point C sources for a model",
+        description="Write NAME.h, NAME.c, the shared fixed-point files and annfw-manifest.json for MODEL into DIR. "
+                    "The output is byte-identical for the same input.")
+    g.add_argument("model", metavar="MODEL", help="model file (annfw-mlp/1 JSON, see docs/model-format.md)")
+    g.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory (created if missing)")
+    g.set_defaults(func=cmd_generate)
+
+    v = sub.add_parser(
+        "verify", help="prove generated C bit-exact against the Python reference",
+        description="Build the C files listed in DIR's manifest into a test runner, drive it with random, edge-case "
+                    "and free-run vectors, and compare every output bit with the Python reference. Also measures the "
+                    "error against float64 on the same saturated inputs. Exit 0: bit-exact; 1: mismatches; "
+                    "2: bad input; 3: the C does not build or the runner fails.")
+    v.add_argument("model", metavar="MODEL", nargs="?", help="model file the sources must implement")
+    v.add_argument("--source", metavar="DIR", required=True, help="directory with annfw-manifest.json and the C files")
+    v.add_argument("--vectors", metavar="N", type=_positive_int, default=100000, help="steps per block (default 100000)")
+    v.add_argument("--seed", metavar="S", type=int, default=1, help="random seed of the vectors (default 1)")
+    v.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
+    v.set_defaults(func=cmd_verify)

@@ -1,0 +1,358 @@
+"""Cortex-M4 target: build an ELF with arm-none-eabi-gcc, run it in QEMU (mps2-an386).
+
+The port in ``firmware_templates/ports/cortex_m`` provides the startup code, the
+linker script and newlib system calls on semihosting.  A runner written as a
+plain ``int main(void)`` that reads records with ``fread(stdin)`` and writes
+results with ``fwrite(stdout)`` builds unchanged for the host and for this
+target: :func:`run_elf` hands the guest's stdin and stdout over as host files
+(semihosting ``SYS_OPEN``/``SYS_READ``/``SYS_WRITE`` in 16 KiB blocks, named on
+the semihosting command line), so reads end with a real end-of-file and a
+block of 10^5 vectors costs a few hundred semihosting calls.  The guest's
+stderr is the QEMU console (the host's stderr); the guest's exit status is
+QEMU's (``SYS_EXIT_EXTENDED``); an unhandled exception exits with 128 + vector.
+
+    elf = build_elf([runner_c, block_c], [include_dir], out_dir, float_abi="hard")
+    out = run_elf(elf, stdin_bytes, timeout=120)
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Sequence
+
+from ..errors import BuildError
+
+TARGET = "qemu-m4"
+CC = "arm-none-eabi-gcc"
+QEMU = "qemu-system-arm"
+MACHINE = "mps2-an386"
+
+PORTS_DIR = Path(__file__).resolve().parents[2] / "firmware_templates" / "ports"
+PORT_DIR = PORTS_DIR / "cortex_m"
+LINKER_SCRIPT = PORT_DIR / "mps2_an386.ld"
+# Port sources every ELF links: vector table + reset, semihosting stdio.
+PORT_SOURCES = (PORT_DIR / "startup.c", PORT_DIR / "semihost.c")
+
+STRICT_FLAGS = (
+    "-std=c99",
+    "-Wall",
+    "-Wextra",
+    "-Wpedantic",
+    "-Wconversion",
+    "-Wshadow",
+    "-Werror",
+)
+CPU_FLAGS = ("-mcpu=cortex-m4", "-mthumb")
+FLOAT_ABIS = ("soft", "softfp", "hard")
+# Keep every function and object in its own section: the linker drops what is
+# not used, and the map file gives the size of each object file's share.
+SECTION_FLAGS = ("-ffunction-sections", "-fdata-sections")
+
+
+def toolchain_available() -> bool:
+    return shutil.which(CC) is not None
+
+
+def qemu_available() -> bool:
+    return shutil.which(QEMU) is not None
+
+
+def missing_tools() -> list[str]:
+    """Names of the tools this target needs and this machine lacks."""
+    return [t for t in (CC, QEMU) if shutil.which(t) is None]
+
+
+def float_flags(float_abi: str) -> list[str]:
+    if float_abi not in FLOAT_ABIS:
+        raise BuildError(f"float_abi must be one of {', '.join(FLOAT_ABIS)}, not {float_abi!r}")
+    flags = [f"-mfloat-abi={float_abi}"]
+    if float_abi != "soft":
+        flags.append("-mfpu=fpv4-sp-d16")
+    return flags
+
+
+def compile_flags(float_abi: str = "soft", opt: str = "-O2", strict: bool = True) -> list[str]:
+    """The compiler flags of every object of an ELF (without -I/-D)."""
+    flags = list(STRICT_FLAGS) if strict else ["-std=c99"]
+    return flags + list(CPU_FLAGS) + float_flags(float_abi) + [opt, "-g"] + list(SECTION_FLAGS)
+
+
+def _run(cmd: Sequence[str], what: str, timeout: float = 120.0, cwd: Path | None = None):
+    try:
+        proc = subprocess.run(
+            list(map(str, cmd)), capture_output=True, timeout=timeout, cwd=cwd
+        )
+    except FileNotFoundError as exc:
+        raise BuildError(f"{what}: {cmd[0]} not found (install gcc-arm-none-eabi, "
+                         f"libnewlib-arm-none-eabi, qemu-system-arm)") from exc
+    except subprocess.TimeoutExpired as exc:
+        raise BuildError(f"{what}: timed out after {timeout:g} s") from exc
+    if proc.returncode != 0:
+        msg = (proc.stderr or b"").decode(errors="replace").strip()
+        raise BuildError(f"{what} failed (exit {proc.returncode}):\n{msg}\n$ {' '.join(map(str, cmd))}")
+    return proc
+
+
+def _object_names(sources: Sequence[Path]) -> list[str]:
+    """One distinct .o name per source, keeping the stem where it is unique."""
+    seen: dict[str, int] = {}
+    names = []
+    for src in sources:
+        stem = src.stem
+        k = seen.get(stem, 0)
+        seen[stem] = k + 1
+        names.append(f"{stem}.o" if k == 0 else f"{stem}_{k}.o")
+    return names
+
+
+def build_elf(
+    sources: Iterable[str | os.PathLike],
+    include_dirs: Iterable[str | os.PathLike] = (),
+    out_dir: str | os.PathLike = "build/qemu-m4",
+    float_abi: str = "soft",
+    opt: str = "-O2",
+    *,
+    name: str | None = None,
+    defines: Iterable[str] = (),
+    extra_cflags: Iterable[str] = (),
+    relaxed_sources: Iterable[str | os.PathLike] = (),
+    with_port: bool = True,
+    keep: Iterable[str] = (),
+) -> Path:
+    """Compile and link ``sources`` (C files) into ``out_dir/<name>.elf`` for the M4.
+
+    Every source, the port included, is compiled with :data:`STRICT_FLAGS`;
+    ``relaxed_sources`` (third-party code such as emlearn's) are compiled with
+    ``-std=c99`` and no warnings as errors.  Objects go to ``out_dir/obj``, the
+    linker map to ``out_dir/<name>.map`` (see :func:`object_sizes`).
+    ``defines`` are ``NAME`` or ``NAME=VALUE``.  ``keep`` names symbols that
+    ``--gc-sections`` must keep although nothing calls them (functions that
+    :mod:`codegen.targets.icount` calls directly).  Raises BuildError.
+    """
+    sources = [Path(s) for s in sources]
+    relaxed = [Path(s) for s in relaxed_sources]
+    if not sources and not relaxed:
+        raise BuildError("build_elf: no sources")
+    for src in sources + relaxed:
+        if not src.is_file():
+            raise BuildError(f"build_elf: no such source: {src}")
+    if not toolchain_available():
+        raise BuildError(f"build_elf: {CC} not found (install gcc-arm-none-eabi and libnewlib-arm-none-eabi)")
+    out = Path(out_dir)
+    obj_dir = out / "obj"
+    obj_dir.mkdir(parents=True, exist_ok=True)
+    if name is None:
+        name = sources[0].stem if sources else relaxed[0].stem
+    port = list(PORT_SOURCES) if with_port else []
+    all_sources = sources + port + relaxed
+    includes = [f"-I{Path(d)}" for d in include_dirs] + [f"-I{PORT_DIR}", f"-I{PORTS_DIR}"]
+    defs = [f"-D{d}" for d in defines]
+    extra = list(extra_cflags)
+    objects = []
+    for src, oname in zip(all_sources, _object_names(all_sources)):
+        obj = obj_dir / oname
+        flags = compile_flags(float_abi, opt, strict=src not in relaxed)
+        _run([CC, *flags, *includes, *defs, *extra, "-c", src, "-o", obj], f"compile {src.name}")
+        objects.append(obj)
+    elf = out / f"{name}.elf"
+    map_file = out / f"{name}.map"
+    link = [
+        CC, *CPU_FLAGS, *float_flags(float_abi), opt,
+        "-nostartfiles", "-T", LINKER_SCRIPT,
+        "-Wl,--gc-sections", f"-Wl,-Map={map_file}",
+        *[f"-Wl,--undefined={k}" for k in keep],
+        *objects, "-lm", "-o", elf,
+    ]
+    _run(link, f"link {elf.name}")
+    return elf
+
+
+def qemu_command(elf: Path, args: Sequence[str] = (), icount: bool = False) -> list[str]:
+    """The qemu-system-arm command line for ``elf`` with semihosting arguments ``args``."""
+    cmd = [
+        QEMU, "-M", MACHINE, "-nographic", "-monitor", "none", "-serial", "none",
+        "-semihosting-config", "enable=on,target=native",
+        "-kernel", str(elf),
+    ]
+    if icount:
+        cmd += ["-icount", "shift=0"]
+    if args:
+        cmd += ["-append", " ".join(args)]
+    return cmd
+
+
+@dataclass
+class RunResult:
+    stdout: bytes
+    stderr: bytes
+    returncode: int
+
+
+def run_elf_full(
+    elf: str | os.PathLike,
+    stdin_bytes: bytes = b"",
+    timeout: float = 120.0,
+    *,
+    args: Sequence[str] = (),
+    check: bool = True,
+) -> RunResult:
+    """Run ``elf`` in QEMU with ``stdin_bytes`` as its stdin; see :func:`run_elf`."""
+    elf = Path(elf)
+    if not elf.is_file():
+        raise BuildError(f"run_elf: no such ELF: {elf}")
+    if not qemu_available():
+        raise BuildError(f"run_elf: {QEMU} not found (install qemu-system-arm)")
+    with tempfile.TemporaryDirectory(prefix="annfw-qemu-") as tmp:
+        tmp_path = Path(tmp)
+        if re.search(r"\s", str(tmp_path)):
+            raise BuildError(f"run_elf: temporary directory has a space in its path: {tmp_path}")
+        fin, fout = tmp_path / "stdin.bin", tmp_path / "stdout.bin"
+        fin.write_bytes(stdin_bytes)
+        fout.write_bytes(b"")
+        sh_args = [elf.name, f"annfw-stdin={fin}", f"annfw-stdout={fout}", *args]
+        cmd = qemu_command(elf, sh_args)
+        try:
+            proc = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, timeout=timeout)
+        except subprocess.TimeoutExpired as exc:
+            raise BuildError(f"run_elf: {elf.name} did not finish within {timeout:g} s in QEMU") from exc
+        result = RunResult(fout.read_bytes(), proc.stderr, proc.returncode)
+    if check and result.returncode != 0:
+        err = result.stderr.decode(errors="replace").strip()
+        why = ""
+        if result.returncode >= 128:
+            why = f" (unhandled exception, vector {result.returncode - 128})"
+        raise BuildError(f"run_elf: {elf.name} exited with status {result.returncode}{why} in QEMU:\n{err}")
+    return result
+
+
+def run_elf(elf: str | os.PathLike, stdin_bytes: bytes = b"", timeout: float = 120.0) -> bytes:
+    """Run ``elf`` in ``qemu-system-arm -M mps2-an386``; return what it wrote to stdout.
+
+    ``stdin_bytes`` is the program's stdin.  Raises BuildError when QEMU is
+    missing, the program exits non-zero or faults, or it runs longer than
+    ``timeout`` seconds.
+    """
+    return run_elf_full(elf, stdin_bytes, timeout).stdout
+
+
+# --- sizes from the ELF ---------------------------------------------------------
+
+FLASH_ORIGIN, FLASH_END = 0x00000000, 0x00400000
+RAM_ORIGIN, RAM_END = 0x20000000, 0x20400000
+
+
+def _tool(name: str) -> str:
+    return CC.replace("gcc", name)
+
+
+def symbol_sizes(elf: str | os.PathLike) -> dict[str, dict]:
+    """{symbol: {"size", "type", "address", "region"}} from ``arm-none-eabi-nm -S``.
+
+    ``type`` is nm's letter (T text, R rodata, D data, B bss, lower case = local);
+    ``region`` is "flash" (text, rodata), "ram" (bss) or "flash+ram" (data).
+    A local name that occurs in several objects is keyed ``name@address``.
+    """
+    proc = _run([_tool("nm"), "-S", "--size-sort", str(elf)], "nm")
+    out: dict[str, dict] = {}
+    for line in proc.stdout.decode().splitlines():
+        parts = line.split()
+        if len(parts) != 4:
+            continue
+        addr, size, typ, sym = int(parts[0], 16), int(parts[1], 16), parts[2], parts[3]
+        if typ.upper() in "DG":
+            region = "flash+ram"
+        elif typ.upper() in "BSC":
+            region = "ram"
+        else:
+            region = "flash"
+        key = sym if sym not in out else f"{sym}@{addr:#x}"
+        out[key] = {"size": size, "type": typ, "address": addr, "region": region}
+    return out
+
+
+_MAP_SECTION = re.compile(r"^ (\.[^\s]+|COMMON)(?:\s+(0x[0-9a-fA-F]+)\s+(0x[0-9a-fA-F]+)\s+(.+))?$")
+_MAP_CONT = re.compile(r"^\s+(0x[0-9a-fA-F]+)\s+(0x[0-9a-fA-F]+)\s+(.+)$")
+
+
+_ALLOC_PREFIXES = (".text", ".rodata", ".data", ".bss", "COMMON", ".isr_vector",
+                   ".ARM.ex", ".init_array", ".fini_array", ".glue_7", ".vfp11", ".iplt",
+                   ".init", ".fini", ".eh_frame")
+
+
+def object_sizes(map_file: str | os.PathLike) -> dict[str, dict[str, int]]:
+    """Linked size of each object's share of the ELF, from the linker map.
+
+    Returns {object path (archive members as ``lib.a(member.o)``): {"flash", "ram"}}:
+    flash = text + rodata + data initialisers, ram = data + bss.  Only input
+    sections that the linker kept are counted (``--gc-sections`` drops the
+    rest), so this is what the object costs in this ELF.
+    """
+    text = Path(map_file).read_text(errors="replace").splitlines()
+    try:
+        start = next(i for i, l in enumerate(text) if l.startswith("Linker script and memory map"))
+    except StopIteration as exc:
+        raise BuildError(f"{map_file}: not a GNU ld map file") from exc
+    sizes: dict[str, dict[str, int]] = {}
+    pending: str | None = None
+    for line in text[start + 1:]:
+        sec = addr = size = obj = None
+        m = _MAP_SECTION.match(line)
+        if m:
+            if m.group(2) is None:
+                pending = m.group(1)
+                continue
+            sec, addr, size, obj = m.group(1), m.group(2), m.group(3), m.group(4)
+        elif pending is not None:
+            c = _MAP_CONT.match(line)
+            pending_sec, pending = pending, None
+            if not c:
+                continue
+            sec, addr, size, obj = pending_sec, c.group(1), c.group(2), c.group(3)
+        else:
+            continue
+        pending = None
+        a, n = int(addr, 16), int(size, 16)
+        if n == 0 or obj.startswith("load address") or obj.startswith("*"):
+            continue
+        if not sec.startswith(_ALLOC_PREFIXES):
+            continue  # debug info, attributes, comments: not on the chip
+        obj = obj.strip()
+        entry = sizes.setdefault(obj, {"flash": 0, "ram": 0})
+        if sec.startswith((".data",)):
+            entry["flash"] += n
+            entry["ram"] += n
+        elif sec.startswith((".bss", "COMMON")):
+            entry["ram"] += n
+        elif FLASH_ORIGIN <= a < FLASH_END:
+            entry["flash"] += n
+        elif RAM_ORIGIN <= a < RAM_END:
+            entry["ram"] += n
+    return sizes
+
+
+def elf_sizes(elf: str | os.PathLike) -> dict[str, int]:
+    """Whole-ELF {"text", "data", "bss", "flash", "ram"} from ``arm-none-eabi-size -A``.
+
+    text counts the vector table, code, constants and unwind tables; the heap
+    and stack reservations of the linker script are not counted in bss.
+    """
+    proc = _run([_tool("size"), "-A", str(elf)], "size")
+    text = data = bss = 0
+    for line in proc.stdout.decode().splitlines():
+        parts = line.split()
+        if len(parts) != 3 or not parts[0].startswith("."):
+            continue
+        sec, size = parts[0], int(parts[1])
+        if sec in (".isr_vector", ".text", ".rodata", ".ARM.extab", ".ARM.exidx", ".init_array"):
+            text += size
+        elif sec == ".data":
+            data += size
+        elif sec == ".bss":
+            bss += size
+    return {"text": text, "data": data, "bss": bss, "flash": text + data, "ram": data + bss}

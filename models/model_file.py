@@ -1,0 +1,279 @@
+"""The annfw model file (``annfw-mlp/1``): loading and validation.
+
+See docs/model-format.md.  Every error names the file, the JSON path of the
+field and what was expected, and is an :class:`codegen.errors.InputError`
+(exit code 2 on the command line).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from codegen.errors import InputError
+
+FORMAT = "annfw-mlp/1"
+ACTIVATIONS = ("tanh", "linear")
+C_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+C_KEYWORDS = frozenset(
+    "auto break case char const continue default do double else enum extern float for goto if "
+    "inline int long register restrict return short signed sizeof static struct switch typedef "
+    "union unsigned void volatile while _Bool _Complex _Imaginary".split()
+)
+TOP_REQUIRED = ("format", "name", "sample_time_s", "signals", "inputs", "output", "layers")
+TOP_OPTIONAL = ("description", "metadata")
+
+
+@dataclass(frozen=True)
+class Signal:
+    name: str
+    min: float
+    max: float
+    unit: str = ""
+
+    @property
+    def centre(self) -> float:
+        return (self.max + self.min) / 2.0
+
+    @property
+    def half_span(self) -> float:
+        return (self.max - self.min) / 2.0
+
+    def normalise(self, x):
+        """Eq. (20) of 001 with a = -1, b = 1."""
+        return (x - self.centre) / self.half_span
+
+    def denormalise(self, xn):
+        return xn * self.half_span + self.centre
+
+
+@dataclass(frozen=True)
+class Input:
+    signal: str
+    lag: int
+
+
+@dataclass(frozen=True)
+class Layer:
+    activation: str
+    weights: tuple[tuple[float, ...], ...]  # [neuron][input]
+    bias: tuple[float, ...] | None
+
+    @property
+    def n_out(self) -> int:
+        return len(self.weights)
+
+    @property
+    def n_in(self) -> int:
+        return len(self.weights[0])
+
+
+@dataclass(frozen=True)
+class Model:
+    name: str
+    sample_time_s: float
+    signals: dict[str, Signal]
+    inputs: tuple[Input, ...]
+    output: str
+    layers: tuple[Layer, ...]
+    description: str = ""
+    metadata: dict[str, Any] = field(default_factory=dict)
+    path: str | None = None
+    sha256: str = ""
+
+    @property
+    def step_signals(self) -> list[str]:
+        """Arguments of NAME_step, in declared order: every signal but the output."""
+        return [s for s in self.signals if s != self.output]
+
+    def max_lag(self, signal: str) -> int:
+        lags = [i.lag for i in self.inputs if i.signal == signal]
+        return max(lags) if lags else 0
+
+    @property
+    def history(self) -> dict[str, int]:
+        """Delay-line length per signal (0 = no delay line)."""
+        return {s: self.max_lag(s) for s in self.signals}
+
+
+def _fail(path, field_path, expected):
+    raise InputError(path, field_path, expected)
+
+
+def _number(path, fp, v) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        _fail(path, fp, f"expected a number, got {type(v).__name__}")
+    if not math.isfinite(v):
+        _fail(path, fp, f"expected a finite number, got {v!r}")
+    return float(v)
+
+
+def _check_keys(path, fp, obj, required, optional=()):
+    if not isinstance(obj, dict):
+        _fail(path, fp or "$", f"expected an object, got {type(obj).__name__}")
+    for k in required:
+        if k not in obj:
+            _fail(path, f"{fp}.{k}" if fp else k, "missing required field")
+    for k in obj:
+        if k not in required and k not in optional:
+            allowed = ", ".join(list(required) + list(optional))
+            _fail(path, f"{fp}.{k}" if fp else k, f"unknown field (allowed: {allowed})")
+
+
+def _c_name(path, fp, v) -> str:
+    if not isinstance(v, str) or not C_IDENT.match(v) or v in C_KEYWORDS:
+        _fail(path, fp, f"expected a C identifier (letters, digits, _; not a keyword), got {v!r}")
+    return v
+
+
+def parse_model(doc: Any, path: str | None = None, sha256: str = "") -> Model:
+    """Validate a decoded JSON document and build a :class:`Model`."""
+    _check_keys(path, "", doc, TOP_REQUIRED, TOP_OPTIONAL)
+    if doc["format"] != FORMAT:
+        _fail(path, "format", f"expected {FORMAT!r}, got {doc['format']!r}")
+    name = _c_name(path, "name", doc["name"])
+    ts = _number(path, "sample_time_s", doc["sample_time_s"])
+    if ts <= 0:
+        _fail(path, "sample_time_s", f"expected a positive number, got {ts}")
+    description = doc.get("description", "")
+    if not isinstance(description, str):
+        _fail(path, "description", "expected a string")
+    metadata = doc.get("metadata", {})
+    if not isinstance(metadata, dict):
+        _fail(path, "metadata", "expected an object")
+
+    sigs_doc = doc["signals"]
+    if not isinstance(sigs_doc, dict) or not sigs_doc:
+        _fail(path, "signals", "expected a non-empty object of signals")
+    signals: dict[str, Signal] = {}
+    for sname, sdoc in sigs_doc.items():
+        fp = f"signals.{sname}"
+        _c_name(path, fp, sname)
+        _check_keys(path, fp, sdoc, ("min", "max"), ("unit",))
+        lo = _number(path, f"{fp}.min", sdoc["min"])
+        hi = _number(path, f"{fp}.max", sdoc["max"])
+        if not lo < hi:
+            _fail(path, fp, f"expected min < max, got min={lo} max={hi}")
+        if max(abs(lo), abs(hi)) > 1e9 or hi - lo < 1e-9 * max(1.0, abs(lo), abs(hi)):
+            _fail(path, fp, "expected a range between 1e-9 relative width and 1e9 magnitude")
+        unit = sdoc.get("unit", "")
+        if not isinstance(unit, str):
+            _fail(path, f"{fp}.unit", "expected a string")
+        signals[sname] = Signal(sname, lo, hi, unit)
+
+    output = doc["output"]
+    if not isinstance(output, str) or output not in signals:
+        _fail(path, "output", f"expected the name of a declared signal ({', '.join(signals)}), got {output!r}")
+
+    in_doc = doc["inputs"]
+    if not isinstance(in_doc, list) or not in_doc:
+        _fail(path, "inputs", "expected a non-empty list of {signal, lag}")
+    inputs = []
+    seen = set()
+    for i, idoc in enumerate(in_doc):
+        fp = f"inputs[{i}]"
+        _check_keys(path, fp, idoc, ("signal", "lag"))
+        s = idoc["signal"]
+        if not isinstance(s, str) or s not in signals:
+            _fail(path, f"{fp}.signal", f"expected a declared signal ({', '.join(signals)}), got {s!r}")
+        lag = idoc["lag"]
+        if isinstance(lag, bool) or not isinstance(lag, int):
+            _fail(path, f"{fp}.lag", f"expected an integer, got {lag!r}")
+        if lag < 0:
+            _fail(path, f"{fp}.lag", f"expected lag >= 0, got {lag}")
+        if lag > 64:
+            _fail(path, f"{fp}.lag", f"expected lag <= 64, got {lag}")
+        if s == output and lag == 0:
+            _fail(path, f"{fp}.lag", f"the output signal {output!r} cannot be its own input at lag 0; expected lag >= 1")
+        if (s, lag) in seen:
+            _fail(path, fp, f"duplicate input {s} at lag {lag}")
+        seen.add((s, lag))
+        inputs.append(Input(s, lag))
+
+    layers_doc = doc["layers"]
+    if not isinstance(layers_doc, list) or not layers_doc:
+        _fail(path, "layers", "expected a non-empty list of layers")
+    layers = []
+    n_in = len(inputs)
+    for li, ldoc in enumerate(layers_doc):
+        fp = f"layers[{li}]"
+        _check_keys(path, fp, ldoc, ("activation", "weights", "bias"))
+        act = ldoc["activation"]
+        if act not in ACTIVATIONS:
+            _fail(path, f"{fp}.activation", f"expected one of {', '.join(ACTIVATIONS)}, got {act!r}")
+        w = ldoc["weights"]
+        if not isinstance(w, list) or not w:
+            _fail(path, f"{fp}.weights", "expected a non-empty list of rows (one per neuron)")
+        if len(w) > 256:
+            _fail(path, f"{fp}.weights", f"expected at most 256 neurons, got {len(w)}")
+        rows = []
+        for ri, row in enumerate(w):
+            rfp = f"{fp}.weights[{ri}]"
+            if not isinstance(row, list):
+                _fail(path, rfp, "expected a list of numbers (one per layer input)")
+            if len(row) != n_in:
+                what = "model inputs" if li == 0 else f"neurons of layers[{li - 1}]"
+                _fail(path, rfp, f"expected {n_in} numbers (one per {what}), got {len(row)}")
+            rows.append(tuple(_number(path, f"{rfp}[{ci}]", v) for ci, v in enumerate(row)))
+        b = ldoc["bias"]
+        bias = None
+        if b is not None:
+            if not isinstance(b, list) or len(b) != len(rows):
+                _fail(path, f"{fp}.bias", f"expected null or a list of {len(rows)} numbers (one per neuron)")
+            bias = tuple(_number(path, f"{fp}.bias[{bi}]", v) for bi, v in enumerate(b))
+        layers.append(Layer(act, tuple(rows), bias))
+        n_in = len(rows)
+    if layers[-1].n_out != 1:
+        _fail(path, f"layers[{len(layers) - 1}].weights", f"expected 1 row (the output {output!r}), got {layers[-1].n_out}")
+
+    return Model(name, ts, signals, tuple(inputs), output, tuple(layers), description, dict(metadata), path, sha256)
+
+
+def load_model(path: str | Path) -> Model:
+    """Read and validate a model file."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise InputError(str(p), None, f"cannot read model file: {exc.strerror or exc}") from None
+    try:
+        doc = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
+    except _NonFinite as exc:
+        raise InputError(str(p), None, f"expected finite numbers, got {exc.args[0]}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(str(p), None, f"expected valid JSON: {exc}") from None
+    return parse_model(doc, str(p), hashlib.sha256(raw).hexdigest())
+
+
+class _NonFinite(ValueError):
+    pass
+
+
+def _reject_constant(name: str):
+    raise _NonFinite(name)
+
+
+def model_to_json(model: Model) -> dict:
+    """The model as a JSON document (inverse of parse_model)."""
+    doc: dict[str, Any] = {"format": FORMAT, "name": model.name, "sample_time_s": model.sample_time_s}
+    if model.description:
+        doc["description"] = model.description
+    if model.metadata:
+        doc["metadata"] = model.metadata
+    doc["signals"] = {
+        s.name: ({"min": s.min, "max": s.max, "unit": s.unit} if s.unit else {"min": s.min, "max": s.max})
+        for s in model.signals.values()
+    }
+    doc["inputs"] = [{"signal": i.signal, "lag": i.lag} for i in model.inputs]
+    doc["output"] = model.output
+    doc["layers"] = [
+        {"activation": l.activation, "weights": [list(r) for r in l.weights],
+         "bias": list(l.bias) if l.bias is not None else None}
+        for l in model.layers
+    ]
+    return doc
