@@ -1,0 +1,115 @@
+/*
+ * uart_cmsdk.c - CMSDK APB UART driver, see uart_cmsdk.h.
+ *
+ * The receive interrupt of the CMSDK UART is a level that stays asserted until
+ * it is cleared in INTCLEAR, so the handler clears it FIRST and then drains the
+ * data register: a byte that arrives while draining raises it again instead of
+ * being stranded.  A full ring buffer drops the byte and counts it.
+ */
+#include "uart_cmsdk.h"
+
+#define NVIC_ISER0 (*(volatile uint32_t *)0xE000E100u)
+#define RX_MASK (CMSDK_UART_RX_BUFFER - 1u)
+
+#if (CMSDK_UART_RX_BUFFER & (CMSDK_UART_RX_BUFFER - 1u)) != 0u
+#error "CMSDK_UART_RX_BUFFER must be a power of two"
+#endif
+
+static volatile uint8_t rx_buf[CMSDK_UART_RX_BUFFER];
+static volatile uint32_t rx_head; /* written by the ISR */
+static volatile uint32_t rx_tail; /* written by the reader */
+static volatile uint32_t rx_overflows;
+static int rx_irq_mode;
+
+void cmsdk_uart_init(uint32_t pclk_hz, uint32_t baud, int rx_irq)
+{
+    uint32_t div = baud ? pclk_hz / baud : 16u;
+    cmsdk_uart_t *u = CMSDK_UART0;
+    if (div < 16u) {
+        div = 16u;
+    }
+    u->CTRL = 0u;
+    u->BAUDDIV = div;
+    u->STATE = CMSDK_UART_STATE_TXOVR | CMSDK_UART_STATE_RXOVR; /* write 1 to clear */
+    u->INTSTATUS = 0xFu;
+    rx_head = rx_tail = 0u;
+    rx_overflows = 0u;
+    rx_irq_mode = rx_irq != 0;
+    if (rx_irq_mode) {
+        u->CTRL = CMSDK_UART_CTRL_TXEN | CMSDK_UART_CTRL_RXEN | CMSDK_UART_CTRL_RXIRQ;
+        NVIC_ISER0 = 1u << CMSDK_UART0_RX_IRQ;
+    } else {
+        u->CTRL = CMSDK_UART_CTRL_TXEN | CMSDK_UART_CTRL_RXEN;
+    }
+}
+
+void cmsdk_uart_putc(uint8_t c)
+{
+    cmsdk_uart_t *u = CMSDK_UART0;
+    while (u->STATE & CMSDK_UART_STATE_TXFULL) {
+    }
+    u->DATA = c;
+}
+
+void cmsdk_uart_write(const void *buf, size_t len)
+{
+    const uint8_t *p = (const uint8_t *)buf;
+    size_t i;
+    for (i = 0; i < len; i++) {
+        cmsdk_uart_putc(p[i]);
+    }
+}
+
+void UART0RX_Handler(void)
+{
+    cmsdk_uart_t *u = CMSDK_UART0;
+    u->INTSTATUS = CMSDK_UART_INT_RX; /* clear before draining */
+    if (u->STATE & CMSDK_UART_STATE_RXOVR) {
+        u->STATE = CMSDK_UART_STATE_RXOVR;
+        rx_overflows++;
+    }
+    while (u->STATE & CMSDK_UART_STATE_RXFULL) {
+        uint8_t c = (uint8_t)u->DATA;
+        uint32_t head = rx_head;
+        uint32_t next = (head + 1u) & RX_MASK;
+        if (next == rx_tail) {
+            rx_overflows++; /* ring full: drop */
+        } else {
+            rx_buf[head] = c;
+            rx_head = next;
+        }
+    }
+}
+
+size_t cmsdk_uart_read(void *buf, size_t max)
+{
+    uint8_t *p = (uint8_t *)buf;
+    size_t n = 0;
+    if (!rx_irq_mode) {
+        cmsdk_uart_t *u = CMSDK_UART0;
+        while (n < max && (u->STATE & CMSDK_UART_STATE_RXFULL)) {
+            p[n++] = (uint8_t)u->DATA;
+        }
+        return n;
+    }
+    while (n < max) {
+        uint32_t tail = rx_tail;
+        if (tail == rx_head) {
+            break;
+        }
+        p[n++] = rx_buf[tail];
+        rx_tail = (tail + 1u) & RX_MASK;
+    }
+    return n;
+}
+
+int cmsdk_uart_getc(void)
+{
+    uint8_t c;
+    return cmsdk_uart_read(&c, 1u) == 1u ? (int)c : -1;
+}
+
+uint32_t cmsdk_uart_overflows(void)
+{
+    return rx_overflows;
+}
