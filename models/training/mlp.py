@@ -81,6 +81,7 @@ class Mlp:
         x = np.atleast_2d(np.asarray(x, dtype=float))
         h = self.hidden(x)                                  # (N, H)
         d = (1.0 - h * h) * self.w2                         # (N, H): dy/da
+        d[np.abs(d) < 1e-100] = 0.0                         # no denormals: they stall BLAS
         n = x.shape[0]
         parts = [(d[:, :, None] * x[:, None, :]).reshape(n, -1)]
         if self.b1 is not None:

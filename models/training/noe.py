@@ -56,6 +56,7 @@ def simulate(net: Mlp, signals: Mapping[str, np.ndarray], regressors: Regressors
         yhat[t] = w2 @ h + b2
         if sens is not None:
             d = (1.0 - h * h) * w2
+            d[np.abs(d) < 1e-100] = 0.0
             row = net_jac_row(net, xt, h, d)
             if fb_idx.size:
                 dx = d @ w1[:, fb_idx]                      # d yhat / d fed-back inputs

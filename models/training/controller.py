@@ -1,0 +1,184 @@
+"""The 6-10-1 tanh controller of 000 (eq. (13)-(18)) and a closed-loop alternative.
+
+Structure (both methods): inputs ``[r(z-1), r(z-2), u(z-1), u(z-2), y(z-1), y(z-2)]``,
+10 tanh hidden neurons, linear output ``u(z)`` in volts, no biases (eq. (13)-(14)).
+Scaling: r and y over the rack's +/-46 deg, u over the +/-12 V supply, so the
+network never sees an input outside [-1, 1] and its output range is the drive's.
+
+``imitation`` -- the paper's method: record the PID tracking the 0.5 Hz +/-10 deg
+sine at 400 Hz, take one full period (800 samples) in periodic steady state,
+split it 70/15/15 at random (MATLAB ``dividerand``), train by LM (:mod:`.lm`)
+on the PID's command, early stopping on the validation part (6 fails).
+
+``refmodel`` -- LM on a closed-loop objective through the plant simulator:
+starting from the imitation network, minimise over the weights
+
+    sum_scenarios sum_k (y(k) - y_ref(k))^2 + rho sum_k (u(k) - u(k-1))^2
+
+where y is the simulated rack's angle under the network and y_ref the reference
+passed through a critically damped 2nd-order model (``wn``) plus the
+controller's one-sample input delay.  Scenarios: steps of +10 and -10 deg and
+a 1 Hz +/-10 deg sine.  The Jacobian is by forward differences through the
+simulator (one closed-loop run per weight).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..metrics import sine_metrics, step_metrics
+from .lm import levenberg_marquardt, train_mlp_lm
+from .loop import TS, U_MAX, AnnController, LoopConfig, PidController, run_loop
+from .mlp import Mlp, init_nguyen_widrow
+from .model_io import NarxModel, Range
+from ..fit import regressor_matrix
+
+REGRESSORS = [("r", 1), ("r", 2), ("u", 1), ("u", 2), ("y", 1), ("y", 2)]
+RANGES = {"r": Range(-46.0, 46.0, "deg"), "y": Range(-46.0, 46.0, "deg"), "u": Range(-U_MAX, U_MAX, "V")}
+HIDDEN = 10
+N_SAMPLES = 800
+
+
+def sine(freq: float, amp: float, duration: float) -> np.ndarray:
+    t = np.arange(int(round(duration / TS))) * TS
+    return amp * np.sin(2 * np.pi * freq * t)
+
+
+def step(amp: float, duration: float = 2.0) -> np.ndarray:
+    return np.full(int(round(duration / TS)), float(amp))
+
+
+def pid_record(n: int = N_SAMPLES) -> dict[str, np.ndarray]:
+    """Two periods of the PID on the 0.5 Hz +/-10 deg sine; the signals of the second."""
+    rec = run_loop(PidController(), sine(0.5, 10.0, 2 * n * TS))
+    return {"r": rec["r"], "y": rec["y_meas"], "u": rec["u"]}
+
+
+def _model(net: Mlp, name: str, description: str, metadata: dict) -> NarxModel:
+    return NarxModel(name, net, dict(RANGES), list(REGRESSORS), "u", TS, description, metadata)
+
+
+@dataclass
+class ControllerResult:
+    model: NarxModel
+    info: dict = field(default_factory=dict)
+
+
+def train_imitation(*, seed: int = 3, max_iter: int = 300, record: dict | None = None) -> ControllerResult:
+    """The paper's LM imitation of the PID (800 samples, 70/15/15)."""
+    rec = record or pid_record()
+    sc = {s: RANGES[s].scale(v) for s, v in rec.items()}
+    x_all = regressor_matrix(sc, REGRESSORS)
+    y_all = sc["u"][len(sc["u"]) - x_all.shape[0]:]
+    x_all, y_all = x_all[-N_SAMPLES:], y_all[-N_SAMPLES:]
+    rng = np.random.default_rng(seed)
+    idx = rng.permutation(N_SAMPLES)
+    n_tr, n_va = int(0.7 * N_SAMPLES), int(0.15 * N_SAMPLES)
+    tr, va, te = idx[:n_tr], idx[n_tr:n_tr + n_va], idx[n_tr + n_va:]
+    net = init_nguyen_widrow(len(REGRESSORS), HIDDEN, bias=False, rng=rng)
+    net, res = train_mlp_lm(net, x_all[tr], y_all[tr], x_val=x_all[va], y_val=y_all[va],
+                            max_iter=max_iter)
+    mse = {k: float(np.mean((net(x_all[i]) - y_all[i]) ** 2) * RANGES["u"].max ** 2)
+           for k, i in (("train", tr), ("validation", va), ("test", te))}
+    info = {"lm_iterations": res.iterations, "lm_stop": res.stop, "mse_V2": mse, "seed": seed}
+    model = _model(net, "eps_controller",
+                   "6-10-1 tanh ANN controller of 000 eq. (13)-(14), no biases, trained by annfw "
+                   "with Levenberg-Marquardt (eq. (18)) to imitate the paper's PID tracking the "
+                   "0.5 Hz +/-10 deg sine at 400 Hz (800 samples, 70/15/15 random split).",
+                   {"training": f"annfw train controller --method imitation (seed {seed})", **info})
+    return ControllerResult(model, info)
+
+
+# -- closed-loop reference-model training -------------------------------------------
+def reference_model(r: np.ndarray, wn: float, delay: int = 1) -> np.ndarray:
+    """Critically damped 2nd-order response to r (ZOH-exact), delayed ``delay`` samples."""
+    a = np.exp(-wn * TS)
+    # two cascaded first-order lags (exact for piecewise-constant r): critically damped
+    y1 = np.zeros_like(r)
+    y2 = np.zeros_like(r)
+    s1 = s2 = 0.0
+    for k in range(len(r)):
+        y2[k] = s2
+        s1_new = a * s1 + (1 - a) * r[k]
+        s2 = a * s2 + (1 - a) * s1
+        s1 = s1_new
+    out = np.zeros_like(r)
+    out[delay:] = y2[:len(r) - delay]
+    return out
+
+
+def training_scenarios() -> list[np.ndarray]:
+    return [step(10.0, 0.6), step(-10.0, 0.6), sine(1.0, 10.0, 1.0)]
+
+
+def train_refmodel(init: NarxModel, *, wn: float = 90.0, rho: float = 0.02, max_iter: int = 30,
+                   fd_step: float = 1e-4, progress=None) -> ControllerResult:
+    """Closed-loop LM of the controller's weights through the simulated rack."""
+    scen = training_scenarios()
+    refs = [reference_model(r, wn) for r in scen]
+    net0 = init.net
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        ctrl = AnnController(_model(net0.with_params(p), "tmp", "", {}))
+        out = []
+        for r, yr in zip(scen, refs):
+            rec = run_loop(ctrl, r)
+            out.append(rec["y_meas"] - yr)
+            out.append(np.sqrt(rho) * np.diff(rec["u"]))
+        return np.concatenate(out)
+
+    def resjac(p: np.ndarray):
+        r0 = residual(p)
+        jac = np.empty((r0.size, p.size))
+        for i in range(p.size):
+            q = p.copy()
+            h = fd_step * max(1.0, abs(p[i]))
+            q[i] += h
+            jac[:, i] = (residual(q) - r0) / h
+        if progress is not None:
+            progress.update()
+        return r0, jac
+
+    res = levenberg_marquardt(resjac, net0.params(), residual=residual, max_iter=max_iter,
+                              lam0=1e-2)
+    net = net0.with_params(res.params)
+    info = {"wn_rad_s": wn, "rho": rho, "lm_iterations": res.iterations, "lm_stop": res.stop,
+            "cost_start": res.history[0], "cost_end": res.cost}
+    model = _model(net, "eps_controller_refmodel",
+                   "6-10-1 tanh ANN controller (structure of 000 eq. (13)-(14), no biases) trained by "
+                   "annfw with Levenberg-Marquardt on a closed-loop reference-model objective through "
+                   "the simulated rack (start: the PID-imitation network).",
+                   {"training": "annfw train controller --method refmodel", **info})
+    return ControllerResult(model, info)
+
+
+# -- evaluation --------------------------------------------------------------------------
+ROBUSTNESS = (
+    LoopConfig(),
+    LoopConfig(friction=0.8), LoopConfig(friction=1.2),
+    LoopConfig(inertia=0.8), LoopConfig(inertia=1.2),
+    LoopConfig(noise_deg=0.05, seed=11),
+    LoopConfig(extra_delay=1),
+)
+
+
+def evaluate(ctrl, cfg: LoopConfig = LoopConfig()) -> dict[str, dict[str, float]]:
+    """Table 4 figures (+/-10 deg steps, 2 s) and sine RMS errors (0.25/0.5/1 Hz, +/-10 deg)."""
+    out = {}
+    for amp in (10.0, -10.0):
+        rec = run_loop(ctrl, step(amp), cfg)
+        out[f"step{amp:+.0f}"] = step_metrics(rec["t"], rec["r"], rec["y"], t_step=0.0)
+    for f in (0.25, 0.5, 1.0):
+        rec = run_loop(ctrl, sine(f, 10.0, 2.0 / f), cfg)
+        out[f"sine{f:g}"] = sine_metrics(rec["t"], rec["r"], rec["y"], start_s=1.0 / f)
+    return out
+
+
+def meets_table4(fig: dict[str, dict[str, float]]) -> dict[str, bool]:
+    s = [fig["step+10"], fig["step-10"]]
+    avg = {k: float(np.mean([abs(x[k]) for x in s])) for k in
+           ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_pct")}
+    return {"rise<=0.07": avg["rise_time_s"] <= 0.07, "settling<=0.18": avg["settling_time_s"] <= 0.18,
+            "overshoot<=6.3": avg["overshoot_pct"] <= 6.3, "sse<=1.5": avg["steady_state_error_pct"] <= 1.5}
