@@ -173,10 +173,14 @@ def build_elf(
     return elf
 
 
-def qemu_command(elf: Path, args: Sequence[str] = (), icount: bool = False) -> list[str]:
-    """The qemu-system-arm command line for ``elf`` with semihosting arguments ``args``."""
+def qemu_command(elf: Path, args: Sequence[str] = (), icount: bool = False,
+                 serial: str = "none") -> list[str]:
+    """The qemu-system-arm command line for ``elf`` with semihosting arguments ``args``.
+
+    ``serial`` is QEMU's ``-serial`` for UART0, e.g. ``"tcp:127.0.0.1:5555,nodelay=on"``.
+    """
     cmd = [
-        QEMU, "-M", MACHINE, "-nographic", "-monitor", "none", "-serial", "none",
+        QEMU, "-M", MACHINE, "-nographic", "-monitor", "none", "-serial", serial,
         "-semihosting-config", "enable=on,target=native",
         "-kernel", str(elf),
     ]
@@ -201,6 +205,7 @@ def run_elf_full(
     *,
     args: Sequence[str] = (),
     check: bool = True,
+    serial: str = "none",
 ) -> RunResult:
     """Run ``elf`` in QEMU with ``stdin_bytes`` as its stdin; see :func:`run_elf`."""
     elf = Path(elf)
@@ -216,7 +221,7 @@ def run_elf_full(
         fin.write_bytes(stdin_bytes)
         fout.write_bytes(b"")
         sh_args = [elf.name, f"annfw-stdin={fin}", f"annfw-stdout={fout}", *args]
-        cmd = qemu_command(elf, sh_args)
+        cmd = qemu_command(elf, sh_args, serial=serial)
         try:
             proc = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, timeout=timeout)
         except subprocess.TimeoutExpired as exc:

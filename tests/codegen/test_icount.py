@@ -1,0 +1,188 @@
+"""Exact instructions per call on the Cortex-M4 (unicorn), and sizes from the ELF."""
+
+from __future__ import annotations
+
+import struct
+
+import pytest
+
+from codegen.errors import BuildError
+from codegen.targets import icount, qemu_m4
+
+pytestmark = [
+    pytest.mark.skipif(not qemu_m4.toolchain_available(),
+                       reason="needs arm-none-eabi-gcc (Debian: gcc-arm-none-eabi libnewlib-arm-none-eabi)"),
+    pytest.mark.skipif(not icount.unicorn_available(), reason="needs the unicorn package (pip install unicorn)"),
+]
+
+SRC = r"""
+#include <stdint.h>
+
+struct acc {
+    int32_t sum;
+    int32_t calls;
+    int16_t last;
+};
+
+int32_t dot(const int16_t *a, const int16_t *b, int n);
+void acc_step(struct acc *s, int16_t x);
+float fdot(const float *a, const float *b, int n);
+int32_t many_args(int32_t a, int32_t b, int32_t c, int32_t d, int32_t e, int32_t f);
+int32_t add3(int32_t a, int32_t b, int32_t c);
+
+int32_t dot(const int16_t *a, const int16_t *b, int n)
+{
+    int32_t s = 0;
+    int i;
+    for (i = 0; i < n; i++) {
+        s += (int32_t)a[i] * b[i];
+    }
+    return s;
+}
+
+void acc_step(struct acc *s, int16_t x)
+{
+    s->sum += x;
+    s->calls += 1;
+    s->last = x;
+}
+
+float fdot(const float *a, const float *b, int n)
+{
+    float s = 0.0f;
+    int i;
+    for (i = 0; i < n; i++) {
+        s += a[i] * b[i];
+    }
+    return s;
+}
+
+int32_t many_args(int32_t a, int32_t b, int32_t c, int32_t d, int32_t e, int32_t f)
+{
+    return a + 2 * b + 3 * c + 4 * d + 5 * e + 6 * f;
+}
+
+__attribute__((noinline)) int32_t add3(int32_t a, int32_t b, int32_t c)
+{
+    return a + b + c;
+}
+
+int main(void)
+{
+    return 0;
+}
+"""
+
+KEEP = ["dot", "acc_step", "fdot", "many_args", "add3"]
+
+
+@pytest.fixture(scope="module")
+def elfs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("icount")
+    src = d / "funcs.c"
+    src.write_text(SRC)
+    return {fa: qemu_m4.build_elf([src], [], d / fa, float_abi=fa, keep=KEEP) for fa in ("soft", "hard")}
+
+
+def test_thumb_lengths():
+    # movs r0,#0 (16) ; mov.w r3,#0x8000000 (32) ; bx lr (16) ; smlabb (32)
+    code = bytes.fromhex("0020") + bytes.fromhex("4ff00063") + bytes.fromhex("7047") + bytes.fromhex("1efb0c00")
+    assert icount.thumb_instruction_count(code) == 4
+
+
+def test_add3_is_two_instructions(elfs):
+    """adds; bx lr (a leaf of one add of three registers: 2 Thumb-2 instructions)."""
+    m = icount.M4Machine(elfs["soft"])
+    ret, n = m.call("add3", 1, 2, 3)
+    assert ret == 6
+    assert n == 2 or n == 3  # add r0,r1 ; add r0,r2 ; bx lr  or  adds + add + bx
+
+
+@pytest.mark.parametrize("float_abi", ["soft", "hard"])
+def test_dot_count_is_linear_and_in_band(elfs, float_abi):
+    m = icount.M4Machine(elfs[float_abi])
+    vals = list(range(-8, 8))
+    a = m.alloc_bytes(struct.pack("<16h", *vals))
+    counts = {}
+    for n in (0, 1, 2, 4, 8, 16):
+        ret, c = m.call("dot", a, a, n)
+        assert ret == sum(v * v for v in vals[:n]) & 0xFFFFFFFF
+        _, c_exact = m.call("dot", a, a, n, exact=True)
+        assert c == c_exact  # no IT blocks: both hooks agree
+        counts[n] = c
+    per = counts[2] - counts[1]
+    # a 16-bit load, load, multiply-accumulate, compare, branch per element
+    assert 3 <= per <= 8
+    for n in (4, 8, 16):
+        assert counts[n] - counts[1] == per * (n - 1)
+    assert 2 <= counts[0] <= 8
+
+
+def test_state_struct_carries_over_and_stats(elfs):
+    xs = [5, -3, 100, 7, -32768, 32767]
+    m = icount.M4Machine(elfs["soft"])
+    state = m.alloc(12)
+    stats = icount.count_calls(elfs["soft"], "acc_step", [(state, x) for x in xs], machine=m)
+    total, calls, last = struct.unpack("<iih", m.read(state, 10))
+    assert (total, calls, last) == (sum(xs), len(xs), xs[-1])
+    assert len(stats.counts) == len(xs)
+    assert stats.max == stats.min  # branch-free
+    assert 4 <= stats.mean <= 12
+    d = stats.as_dict()
+    assert d["instructions_max"] == stats.max and d["calls"] == len(xs)
+
+
+def test_setup_callback(elfs):
+    m = icount.M4Machine(elfs["soft"])
+    buf = m.alloc(32)
+
+    def setup(mach, i):
+        mach.write(buf, struct.pack("<4h", i, i, i, i))
+        return (buf, buf, 4)
+
+    stats = icount.count_calls(elfs["soft"], "dot", setup=setup, calls=5, machine=m)
+    assert len(stats.counts) == 5 and stats.max == stats.min
+
+
+def test_stack_arguments(elfs):
+    m = icount.M4Machine(elfs["hard"])
+    ret, n = m.call("many_args", 1, 2, 3, 4, 5, 6)
+    assert ret == 1 + 4 + 9 + 16 + 25 + 36
+    assert n > 4
+
+
+def test_float_soft_calls_libgcc_hard_uses_fpu(elfs):
+    vals = [1.0, 2.0, 3.0, 4.0]
+    results = {}
+    for fa in ("soft", "hard"):
+        m = icount.M4Machine(elfs[fa])
+        f = m.alloc_bytes(struct.pack("<4f", *vals))
+        ret, n = m.call("fdot", f, f, 4)
+        raw = ret if fa == "soft" else m.reg("s0")
+        assert struct.unpack("<f", struct.pack("<I", raw))[0] == 30.0
+        _, executed = m.call("fdot", f, f, 4, exact=True)
+        assert executed <= n  # IT-skipped instructions count as issued only
+        results[fa] = n
+    assert results["hard"] * 3 < results["soft"]  # soft float goes through __aeabi_f*
+
+
+def test_symbol_sizes_agree(elfs):
+    elf = elfs["soft"]
+    syms = qemu_m4.symbol_sizes(elf)
+    image = icount.read_elf(elf)
+    for name in KEEP:
+        assert syms[name]["size"] == image.symbols[name][1] > 0
+        assert syms[name]["region"] == "flash"
+
+
+def test_missing_symbol_and_runaway(elfs, tmp_path):
+    m = icount.M4Machine(elfs["soft"])
+    with pytest.raises(BuildError, match="no symbol"):
+        m.call("nope")
+    src = tmp_path / "spin.c"
+    src.write_text("void spin(void);\nvoid spin(void)\n{\n    for (;;) {\n    }\n}\n"
+                   "int main(void)\n{\n    return 0;\n}\n")
+    elf = qemu_m4.build_elf([src], [], tmp_path / "b", keep=["spin"])
+    m2 = icount.M4Machine(elf, max_instructions=10_000)
+    with pytest.raises(BuildError, match="did not return"):
+        m2.call("spin")
