@@ -247,22 +247,31 @@ class Deframer:
 
 # --------------------------------------------------------------------------- payloads
 
+_WIDTH_CODE = {8: 0, 16: 1, 32: 2}
+_CODE_WIDTH = {0: 8, 1: 16, 2: 32, 3: 64}
+
+
 @dataclass(frozen=True)
 class IoFormat:
-    """Fixed-point format of one PIL/telemetry signal: Q(int_bits).(frac_bits)."""
+    """Fixed-point format of one PIL/telemetry signal, packed in one byte.
 
-    name: str = ""
+    Byte layout: bit 7 signed, bits 6..5 storage width (0 = 8, 1 = 16, 2 = 32
+    bits), bits 4..0 fractional bits (0..31).  On the wire every signal travels
+    as an int32 regardless of its storage width.
+    """
+
     total_bits: int = 32
     frac_bits: int = 0
     signed: bool = True
 
     def pack(self) -> bytes:
-        b0 = (self.total_bits & 0x7F) | (0x80 if self.signed else 0)
-        return bytes([b0, self.frac_bits & 0xFF])
+        if self.total_bits not in _WIDTH_CODE or not 0 <= self.frac_bits <= 31:
+            raise ProtocolError(f"unsupported format {self}")
+        return bytes([(0x80 if self.signed else 0) | _WIDTH_CODE[self.total_bits] << 5 | self.frac_bits])
 
     @classmethod
-    def unpack(cls, b: bytes) -> "IoFormat":
-        return cls("", b[0] & 0x7F, b[1], bool(b[0] & 0x80))
+    def unpack(cls, b: int) -> "IoFormat":
+        return cls(_CODE_WIDTH[(b >> 5) & 3], b & 0x1F, bool(b & 0x80))
 
 
 @dataclass(frozen=True)
@@ -300,9 +309,9 @@ class Identity:
         o = 2 + FW_VERSION_LEN
         model, board = p[o : o + 32], p[o + 32 : o + 64]
         n_in, n_out = p[o + 64], p[o + 65]
-        if n_in > MAX_IO or n_out > MAX_IO or len(p) != base + 2 * (n_in + n_out):
+        if n_in > MAX_IO or n_out > MAX_IO or len(p) != base + n_in + n_out:
             raise ProtocolError("IDENTITY I/O list inconsistent")
-        fmts = [IoFormat.unpack(p[base + 2 * i : base + 2 * i + 2]) for i in range(n_in + n_out)]
+        fmts = [IoFormat.unpack(p[base + i]) for i in range(n_in + n_out)]
         return cls(ver, fw, bytes(model), bytes(board), tuple(fmts[:n_in]), tuple(fmts[n_in:]), bool(flags & 1))
 
 
