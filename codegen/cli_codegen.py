@@ -12,6 +12,7 @@ from models.model_file import load_model
 from .errors import InputError
 from .plan import plan_model
 from .render import render_mlp, write_sources
+from .targets import TARGET_NAMES, get_target
 from .verify import MlpCheck, run_checks
 
 
@@ -64,7 +65,7 @@ def cmd_verify(args) -> int:
     model = load_model(args.model)
     plan = plan_model(model)
     summary = run_checks([MlpCheck(plan)], Path(args.source), args.vectors, args.seed,
-                         expected_sha={"model": model.sha256})
+                         target=get_target(args.target), expected_sha={"model": model.sha256})
     if args.json:
         print_summary(summary, out=sys.stderr)
         print(json.dumps(summary, sort_keys=True))
@@ -93,4 +94,6 @@ def register(sub) -> None:
     v.add_argument("--vectors", metavar="N", type=_positive_int, default=100000, help="steps per block (default 100000)")
     v.add_argument("--seed", metavar="S", type=int, default=1, help="random seed of the vectors (default 1)")
     v.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
+    v.add_argument("--target", choices=TARGET_NAMES, default="host",
+                   help="where the runner runs: host compiler, or qemu-m4 (Cortex-M4 in QEMU, docs/cortex-m.md)")
     v.set_defaults(func=cmd_verify)

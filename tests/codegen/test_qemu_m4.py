@@ -273,3 +273,22 @@ def test_host_port_builds(tmp_path):
                    check=True)
     out = subprocess.run([str(exe)], stdin=subprocess.DEVNULL, capture_output=True, timeout=10).stdout
     assert out.startswith(b"steps ")
+
+
+def test_verify_mlp_on_m4(tmp_path):
+    """annfw verify --target qemu-m4: the generated MLP, bit-exact inside QEMU (small count)."""
+    from pathlib import Path
+
+    from codegen.cli_codegen import generate_model
+    from codegen.plan import plan_model
+    from codegen.targets import get_target
+    from codegen.verify import MlpCheck, run_checks
+    from models.model_file import load_model
+
+    model_path = Path(__file__).resolve().parents[2] / "models" / "eps_identifier_5-5-1.json"
+    generate_model(str(model_path), str(tmp_path / "gen"))
+    plan = plan_model(load_model(str(model_path)))
+    for fa in ("soft", "hard"):
+        s = run_checks([MlpCheck(plan)], tmp_path / "gen", 2000, 3, target=get_target("qemu-m4", float_abi=fa))
+        assert s["target"] == "qemu-m4"
+        assert s["vectors"] >= 2000 and s["mismatches"] == 0
