@@ -63,8 +63,8 @@ def _acc_expr(n: Neuron, inputs: list[str]) -> str:
     if n.bias:
         terms.append(f"INT64_C({n.bias})" if n.acc64 else f"(int32_t){n.bias}")
     for w, x in zip(n.weights, inputs):
-        if w:
-            terms.append(f"({t}){w} * {x}")
+        if w:  # int16 x int16 always fits int32: widen the product, not the operands
+            terms.append(f"(int64_t)((int32_t){w} * {x})" if n.acc64 else f"(int32_t){w} * {x}")
     return "(" + " + ".join(terms) + ")" if terms else f"({t})0"
 
 
