@@ -17,6 +17,7 @@ from .errors import AnnfwError
 # ``func`` on its parser; func(args) returns the exit code.
 SUBCOMMAND_MODULES = [
     "codegen.cli_codegen",
+    "codegen.cli_target",
 ]
 
 

@@ -186,3 +186,28 @@ def test_missing_symbol_and_runaway(elfs, tmp_path):
     m2 = icount.M4Machine(elf, max_instructions=10_000)
     with pytest.raises(BuildError, match="did not return"):
         m2.call("spin")
+
+
+def test_bench_cli_json_on_generated_mlp(tmp_path, capsys):
+    """annfw bench --target qemu-m4 --json: sizes from the ELF and instructions per step, bit-exact in unicorn."""
+    import json
+    from pathlib import Path
+
+    from codegen.cli import main
+
+    model = Path(__file__).resolve().parents[2] / "models" / "eps_identifier_5-5-1.json"
+    assert main(["generate", str(model), "-o", str(tmp_path / "gen")]) == 0
+    capsys.readouterr()
+    assert main(["bench", str(model), "--source", str(tmp_path / "gen"), "--target", "qemu-m4",
+                 "--calls", "300", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert doc["target"] == "qemu-m4"
+    (name, b), = doc["blocks"].items()
+    assert name == "eps_identifier"
+    for key in ("flash_bytes", "ram_bytes", "instructions_mean", "instructions_max"):
+        assert key in b
+    assert b["calls"] == 300 and b["mismatches_vs_reference"] == 0
+    assert 50 < b["instructions_mean"] <= b["instructions_max"] < 5000
+    assert b["flash_bytes"] >= b["own_flash_bytes"] > 0 and b["ram_bytes"] >= b["state_bytes"] > 0
+    assert main(["build", str(model), "--source", str(tmp_path / "gen"), "-o", str(tmp_path / "elf")]) == 0
+    assert (tmp_path / "elf" / "eps_identifier" / "eps_identifier_runner.elf").is_file()

@@ -1,0 +1,110 @@
+"""``annfw build --target qemu-m4`` and ``annfw bench --target qemu-m4`` (docs/cortex-m.md)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from .errors import BuildError, InputError
+
+TARGETS = ("qemu-m4",)
+
+
+def _plans(model_paths: list[str]) -> dict:
+    from models.model_file import load_model
+
+    from .plan import plan_model
+
+    plans = {}
+    for p in model_paths or []:
+        plan = plan_model(load_model(p))
+        plans[plan.name] = plan
+    return plans
+
+
+def cmd_build(args) -> int:
+    from .targets import qemu_m4
+    from .verify import MlpCheck, read_manifest
+
+    manifest = read_manifest(Path(args.source))
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    extra = [Path(m) for m in args.main or []]
+    elfs = []
+    if extra:
+        elfs.append(qemu_m4.build_elf([*manifest.sources(), *extra], [manifest.dir, *map(Path, args.include or [])],
+                                      out, args.float_abi, args.opt, name=args.name or extra[0].stem))
+    else:
+        plans = _plans(args.model)
+        if not plans:
+            raise InputError(None, "MODEL", "expected a model file (to build its verify runner), or --main FILE.c")
+        for plan in plans.values():
+            check = MlpCheck(plan)
+            runner = check.runner_source(out)
+            elfs.append(qemu_m4.build_elf([runner, *manifest.sources()], [manifest.dir, out], out / plan.name,
+                                          args.float_abi, args.opt, name=f"{plan.name}_runner"))
+    for elf in elfs:
+        sz = qemu_m4.elf_sizes(elf)
+        print(f"wrote {elf}  (flash {sz['flash']} B, static RAM {sz['ram']} B)")
+    if args.run is not None:
+        data = sys.stdin.buffer.read() if args.run == "-" else Path(args.run).read_bytes()
+        sys.stdout.buffer.write(qemu_m4.run_elf(elfs[0], data, timeout=args.timeout))
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .targets import bench
+
+    plans = _plans(args.model)
+    summary = bench.bench_sources(args.source, plans, calls=args.calls, seed=args.seed,
+                                  float_abi=args.float_abi, opt=args.opt)
+    if args.json:
+        bench.print_bench(summary, sys.stderr)
+        print(bench.dumps_last_line(summary))
+    else:
+        bench.print_bench(summary, sys.stdout)
+    bad = sum(b.get("mismatches_vs_reference") or 0 for b in summary["blocks"].values())
+    if bad:
+        raise BuildError(f"{bad} outputs differ from the Python reference on the M4 (unicorn)")
+    return 0
+
+
+def _common(p) -> None:
+    p.add_argument("--target", choices=TARGETS, default="qemu-m4", help="target (default qemu-m4)")
+    p.add_argument("--source", metavar="DIR", required=True, help="directory with annfw-manifest.json and the C files")
+    p.add_argument("--float-abi", choices=("soft", "hard"), default="soft",
+                   help="-mfloat-abi (default soft; the control path needs no FPU either way)")
+    p.add_argument("--opt", default="-O2", help="optimisation flag (default -O2)")
+
+
+def register(sub) -> None:
+    b = sub.add_parser(
+        "build", help="build generated C into a Cortex-M4 ELF with arm-none-eabi-gcc",
+        description="Build the sources of DIR's manifest for the Cortex-M4 (mps2-an386 under QEMU) with "
+                    "arm-none-eabi-gcc and strict flags: with MODEL, the verify runner of that model; with "
+                    "--main, your own main (a runner or firmware). --run FILE|- runs the first ELF in QEMU with "
+                    "FILE as its stdin and copies its stdout. Exit 3 if the build or run fails.")
+    b.add_argument("model", metavar="MODEL", nargs="*", help="model file(s) whose verify runner to build")
+    _common(b)
+    b.add_argument("-o", "--output", metavar="OUT", default="build/qemu-m4", help="output directory")
+    b.add_argument("--main", metavar="FILE.c", action="append", help="extra C source(s) with main() to link")
+    b.add_argument("-I", "--include", metavar="DIR", action="append", help="extra include directory")
+    b.add_argument("--name", help="ELF name (default: the first --main's stem)")
+    b.add_argument("--run", metavar="FILE", help="run the ELF in QEMU with FILE ('-' = stdin) as its stdin")
+    b.add_argument("--timeout", type=float, default=600.0, help="QEMU run timeout in seconds (default 600)")
+    b.set_defaults(func=cmd_build)
+
+    p = sub.add_parser(
+        "bench", help="flash, RAM and instructions per call of every block on the Cortex-M4",
+        description="Build DIR's blocks for the Cortex-M4, size each block from the ELF's linker map and count "
+                    "the guest instructions of every call of its step function in unicorn over recorded inputs "
+                    "(the verify vector sets). Instructions, not cycles: see docs/cortex-m.md. With --json the last "
+                    'line is {"target": ..., "blocks": {NAME: {"flash_bytes", "ram_bytes", "instructions_mean", '
+                    '"instructions_max", ...}}, ...}.')
+    p.add_argument("model", metavar="MODEL", nargs="*", help="model file(s) of the MLP blocks in DIR")
+    _common(p)
+    p.add_argument("--calls", metavar="N", type=int, default=2000, help="calls per block (default 2000)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the recorded inputs (default 1)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
+    p.set_defaults(func=cmd_bench)
