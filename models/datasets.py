@@ -125,10 +125,15 @@ def resample(x_loop: np.ndarray, n_samples: int) -> np.ndarray:
 
 
 def default_loop() -> LoopSim:
-    """The simulated rack under the paper's PID (models.closed_loop), reference -> angle."""
-    from . import closed_loop  # the plant engineer's module
+    """The simulated rack (fast path, nominal) under the paper's float PID: r -> measured angle."""
+    from .closed_loop import run_closed_loop
+    from .eps_rack import EpsRack
+    from .pid_float import PidFloat
 
-    return closed_loop.pid_reference_to_angle  # type: ignore[attr-defined]
+    def loop(r: np.ndarray) -> np.ndarray:
+        return run_closed_loop(EpsRack(), PidFloat(), r, fs=1.0 / LOOP_TIME_S).y_meas
+
+    return loop
 
 
 def generate(loop: LoopSim | None = None, seed: int = SEED,

@@ -24,13 +24,14 @@ simulator (one closed-loop run per weight).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..metrics import sine_metrics, step_metrics
 from .lm import levenberg_marquardt, train_mlp_lm
-from .loop import TS, U_MAX, AnnController, LoopConfig, PidController, run_loop
+from ..closed_loop import ROBUSTNESS_CASES, Perturbation, run_scenario
+from .loop import TS, U_MAX, AnnController, PidController, run_loop
 from .mlp import Mlp, init_nguyen_widrow
 from .model_io import NarxModel, Range
 from ..fit import regressor_matrix
@@ -155,30 +156,27 @@ def train_refmodel(init: NarxModel, *, wn: float = 90.0, rho: float = 0.02, max_
 
 
 # -- evaluation --------------------------------------------------------------------------
-ROBUSTNESS = (
-    LoopConfig(),
-    LoopConfig(friction=0.8), LoopConfig(friction=1.2),
-    LoopConfig(inertia=0.8), LoopConfig(inertia=1.2),
-    LoopConfig(noise_deg=0.05, seed=11),
-    LoopConfig(extra_delay=1),
-)
+ROBUSTNESS = ROBUSTNESS_CASES
 
 
-def evaluate(ctrl, cfg: LoopConfig = LoopConfig()) -> dict[str, dict[str, float]]:
-    """Table 4 figures (+/-10 deg steps, 2 s) and sine RMS errors (0.25/0.5/1 Hz, +/-10 deg)."""
-    out = {}
-    for amp in (10.0, -10.0):
-        rec = run_loop(ctrl, step(amp), cfg)
-        out[f"step{amp:+.0f}"] = step_metrics(rec["t"], rec["r"], rec["y"], t_step=0.0)
-    for f in (0.25, 0.5, 1.0):
-        rec = run_loop(ctrl, sine(f, 10.0, 2.0 / f), cfg)
-        out[f"sine{f:g}"] = sine_metrics(rec["t"], rec["r"], rec["y"], start_s=1.0 / f)
-    return out
+SCENARIOS = ("step:+10", "step:-10", "sine:0.25:10", "sine:0.5:10", "sine:1:10")
+
+
+def evaluate(ctrl, cfg: Perturbation | None = None) -> dict[str, dict[str, float]]:
+    """Table 4 figures (+/-10 deg steps, 2 s) and sine figures (0.25/0.5/1 Hz, +/-10 deg).
+
+    Through :func:`models.closed_loop.run_scenario`, so the figures are those
+    ``annfw sim`` reports (measured angle, default durations).
+    """
+    return {sc: run_scenario(sc, ctrl, perturbation=cfg)[1] for sc in SCENARIOS}
 
 
 def meets_table4(fig: dict[str, dict[str, float]]) -> dict[str, bool]:
-    s = [fig["step+10"], fig["step-10"]]
-    avg = {k: float(np.mean([abs(x[k]) for x in s])) for k in
-           ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_pct")}
-    return {"rise<=0.07": avg["rise_time_s"] <= 0.07, "settling<=0.18": avg["settling_time_s"] <= 0.18,
-            "overshoot<=6.3": avg["overshoot_pct"] <= 6.3, "sse<=1.5": avg["steady_state_error_pct"] <= 1.5}
+    """Table 4 bounds, checked on each of the +10 and -10 deg steps (|SSE|)."""
+    s = [fig["step:+10"], fig["step:-10"]]
+
+    def ok(key: str, bound: float) -> bool:
+        return all(math.isfinite(x[key]) and abs(x[key]) <= bound for x in s)
+
+    return {"rise<=0.07": ok("rise_time_s", 0.07), "settling<=0.18": ok("settling_time_s", 0.18),
+            "overshoot<=6.3": ok("overshoot_pct", 6.3), "sse<=1.5": ok("steady_state_error_pct", 1.5)}

@@ -1,9 +1,9 @@
 """A minimal 400 Hz closed loop on the simulated rack for controller training and evaluation.
 
-Per control period k: read the angle (encoder, plus optional noise), the
-controller computes u(k) from r(k) and the reading, the drive applies the
-command (optionally one or more periods later) as an average line voltage
-over the period (:meth:`models.eps_rack.EpsRack.step_voltage`, the fast path).
+The timing is :func:`models.closed_loop.run_closed_loop`'s (the plant
+engineer's runner): per period k the encoder is latched, the controller turns
+(r(k), y(k)) into u(k), and u(k) drives the rack (fast averaged-voltage path)
+until k+1, optionally ``extra_delay`` periods later.
 
 Controllers implement ``reset()`` and ``step(r_deg, y_meas_deg) -> u_volt``.
 :class:`AnnController` feeds back the *applied* (limited) command as u(z-1),
@@ -13,10 +13,10 @@ as the firmware does.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
+from ..closed_loop import Perturbation, run_closed_loop
 from ..eps_rack import EpsRack, EpsRackParams
 from ..pid_float import PidFloat
 from .model_io import NarxModel
@@ -25,27 +25,7 @@ TS = 0.0025
 U_MAX = 12.0
 
 
-@dataclass(frozen=True)
-class LoopConfig:
-    """Plant variation for robustness runs (all neutral by default)."""
-
-    friction: float = 1.0        # factor on every friction torque
-    inertia: float = 1.0         # factor on motor and rack inertia
-    noise_deg: float = 0.0       # std of Gaussian noise added to the angle reading
-    extra_delay: int = 0         # extra control periods between command and drive
-    seed: int = 0
-
-    def label(self) -> str:
-        parts = []
-        if self.friction != 1.0:
-            parts.append(f"friction x{self.friction:g}")
-        if self.inertia != 1.0:
-            parts.append(f"inertia x{self.inertia:g}")
-        if self.noise_deg:
-            parts.append(f"noise {self.noise_deg:g} deg")
-        if self.extra_delay:
-            parts.append(f"+{self.extra_delay} sample delay")
-        return ", ".join(parts) or "nominal"
+LoopConfig = Perturbation  # robustness cases: models.closed_loop.ROBUSTNESS_CASES
 
 
 class PidController:
@@ -103,24 +83,15 @@ class AnnController:
         return u
 
 
-def run_loop(ctrl, r: np.ndarray, cfg: LoopConfig = LoopConfig(),
-             params: EpsRackParams | None = None) -> dict[str, np.ndarray]:
-    """Run ``ctrl`` on the rack for the reference ``r`` (deg, one value per period)."""
-    p = (params or EpsRackParams()).scaled(cfg.friction, cfg.inertia)
-    rack = EpsRack(p)
-    rack.reset(0.0)
-    ctrl.reset()
-    rng = np.random.default_rng(cfg.seed)
-    noise = rng.normal(0.0, cfg.noise_deg, len(r)) if cfg.noise_deg else np.zeros(len(r))
-    n = len(r)
-    y = np.empty(n)
-    ym = np.empty(n)
-    u = np.empty(n)
-    pipe = deque([0.0] * cfg.extra_delay)
-    for k in range(n):
-        y[k] = rack.steering_angle_deg
-        ym[k] = rack.measured_angle_deg + noise[k]
-        u[k] = ctrl.step(float(r[k]), float(ym[k]))
-        pipe.append(u[k])
-        rack.step_voltage(pipe.popleft(), TS)
-    return {"t": np.arange(n) * TS, "r": np.asarray(r, dtype=float), "y": y, "y_meas": ym, "u": u}
+def run_loop(ctrl, r: np.ndarray, cfg: Perturbation | None = None,
+             params: EpsRackParams | None = None, seed: int = 0) -> dict[str, np.ndarray]:
+    """Run ``ctrl`` on a fresh rack for the reference ``r`` (deg, one value per period).
+
+    A thin wrapper of :func:`models.closed_loop.run_closed_loop` (fast path).
+    """
+    cfg = cfg or Perturbation("nominal")
+    p = (params or EpsRackParams()).scaled(friction=cfg.friction, inertia=cfg.inertia)
+    res = run_closed_loop(EpsRack(p), ctrl, np.asarray(r, dtype=float), fs=1.0 / TS,
+                          extra_delay=cfg.extra_delay,
+                          encoder_noise_counts=cfg.encoder_noise_counts, seed=seed)
+    return {"t": res.t, "r": res.r, "y": res.y_true, "y_meas": res.y_meas, "u": res.u}

@@ -1,0 +1,181 @@
+"""``annfw train``: data sets, the Table 2 identification grid, the shipped identifier,
+the ANN controllers and the gantry identification.  See docs/training.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from .errors import InputError
+
+REPO = Path(__file__).resolve().parent.parent
+MODELS = REPO / "models"
+REPORT_DIR = REPO / "docs" / "training"
+
+
+def register(sub) -> None:
+    p = sub.add_parser("train", help="train identifiers and controllers (docs/training.md)",
+                       description="Generate data sets, train and evaluate annfw's networks.")
+    tsub = p.add_subparsers(dest="train_command", metavar="WHAT")
+
+    d = tsub.add_parser("data", help="generate the Table 1 records of 001 on the simulated rack")
+    d.add_argument("--out", type=Path, default=MODELS / "data", help="directory for eps_*.csv")
+    d.add_argument("--seed", type=int, default=None, help="random seed (default: models.datasets.SEED)")
+    d.set_defaults(func=cmd_data)
+
+    i = tsub.add_parser("identifier", help="Table 2 grid (paper's BP) + baselines + best identifier")
+    i.add_argument("--data", type=Path, default=MODELS / "data",
+                   help="directory with eps_{train,validation,sine,square,triangle}.csv "
+                        "(generated if absent and the directory is the default)")
+    i.add_argument("--out-dir", type=Path, default=REPORT_DIR, help="where the CSV and PNG go")
+    i.add_argument("--bp-mode", choices=("online", "batch"), default="online",
+                   help="online: update per sample as Algorithm 1 (default); batch: per iteration")
+    i.add_argument("--seed", type=int, default=1, help="seed of the grid's initial weights")
+    i.add_argument("--model", type=Path, default=MODELS / "eps_identifier_sim.json",
+                   help="where the best identifier is written")
+    i.add_argument("--starts", type=int, default=4, help="random starts of the best identifier")
+    i.add_argument("--no-grid", action="store_true", help="skip the grid")
+    i.add_argument("--no-best", action="store_true", help="skip the best identifier")
+    i.add_argument("--quiet", action="store_true", help="no progress bars")
+    i.set_defaults(func=cmd_identifier)
+
+    c = tsub.add_parser("controller", help="6-10-1 controller: PID imitation (000) and closed-loop refmodel")
+    c.add_argument("--method", choices=("imitation", "refmodel", "both"), default="both")
+    c.add_argument("--out-dir", type=Path, default=MODELS, help="where the model files go")
+    c.add_argument("--report-dir", type=Path, default=REPORT_DIR, help="where figures go")
+    c.add_argument("--refmodel-iter", type=int, default=40, help="LM iterations of the refmodel training")
+    c.add_argument("--wn", type=float, default=90.0, help="reference model natural frequency (rad/s)")
+    c.add_argument("--no-eval", action="store_true", help="skip the closed-loop evaluation")
+    c.add_argument("--quiet", action="store_true", help="no progress bars")
+    c.set_defaults(func=cmd_controller)
+
+    g = tsub.add_parser("gantry", help="NARX/NOE (LM) and least-squares identification of the gantry (002)")
+    g.add_argument("--report-dir", type=Path, default=REPORT_DIR)
+    g.add_argument("--alpha", type=float, default=1e-4, help="LM regularisation (weight decay)")
+    g.add_argument("--quiet", action="store_true")
+    g.set_defaults(func=cmd_gantry)
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+
+def _load_records(data: Path, generate_if_missing: bool, quiet: bool):
+    from models import datasets as ds
+
+    files = [data / f"eps_{n}.csv" for n in ds.TABLE1]
+    if not all(f.exists() for f in files):
+        if not generate_if_missing:
+            missing = [str(f) for f in files if not f.exists()]
+            raise InputError(missing[0], None, "record not found (expected eps_<name>.csv for "
+                             f"{', '.join(ds.TABLE1)}; 'annfw train data --out DIR' writes them)")
+        if not quiet:
+            print(f"generating the Table 1 records into {data}", file=sys.stderr)
+        ds.write_all(ds.generate(), data)
+    return ds.read_all(data)
+
+
+def cmd_data(args) -> int:
+    from models import datasets as ds
+
+    recs = ds.generate(seed=ds.SEED if args.seed is None else args.seed)
+    for p in ds.write_all(recs, args.out):
+        print(p)
+    return 0
+
+
+def _fmt(x: float) -> str:
+    return "nan" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.2f}"
+
+
+def cmd_identifier(args) -> int:
+    from models import datasets as ds
+    from models.training import grid as gr
+    from models.training import reports
+    from models.training.identifier import train_identifier
+    from models.training.progress import Progress
+
+    recs = _load_records(args.data, args.data == MODELS / "data", args.quiet)
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    summary: dict = {}
+    base = reports.baselines(recs)
+    summary["baselines"] = {k: {t: v[t] for t in ds.TEST_RECORDS} for k, v in base.items()}
+    best_fits = None
+    if not args.no_best:
+        t0 = time.monotonic()
+        with Progress(args.starts, "identifier LM+NOE", enabled=not args.quiet) as p:
+            res = train_identifier(recs, starts=args.starts, progress=p)
+        res.model.save(args.model)
+        best_fits = res.fits
+        summary["best"] = {"model": str(args.model), "fits": res.fits, "seconds": time.monotonic() - t0}
+    if not args.no_grid:
+        rng = ds.scaling_ranges(recs["train"])
+        train = ds.scaled(recs["train"], rng)
+        tests = {n: ds.scaled(recs[n], rng) for n in ds.TEST_RECORDS}
+        t0 = time.monotonic()
+        with Progress(max(gr.ITERATIONS), f"Table 2 grid ({args.bp_mode} BP)", enabled=not args.quiet) as p:
+            rows, _ = gr.run_grid(train, tests, mode=args.bp_mode, seed=args.seed, progress=p)
+        el = time.monotonic() - t0
+        csv_path = args.out_dir / f"identifier_grid_{args.bp_mode}.csv"
+        png_path = args.out_dir / f"identifier_grid_{args.bp_mode}.png"
+        reports.write_grid_csv(csv_path, rows, base, best_fits)
+        reports.plot_grid(png_path, rows, base, best_fits)
+        bg = reports.best_of_grid(rows)
+        summary["grid"] = {"csv": str(csv_path), "png": str(png_path), "seconds": el, "mode": args.bp_mode,
+                           "best": {t: {k: {"fit": v[0], "row": v[1].no, "lr": v[1].lr}
+                                        for k, v in bg[t].items()} for t in bg}}
+        print(f"grid ({args.bp_mode} BP, {el:.1f} s): {csv_path}, {png_path}")
+        for t in ds.TEST_RECORDS:
+            fr, osa = bg[t]["free_run"], bg[t]["one_step"]
+            print(f"  best {t:8s} free run {fr[0]:7.2f} % (row {fr[1].no}, lr {fr[1].lr:g})   "
+                  f"one step {osa[0]:7.2f} % (row {osa[1].no}, lr {osa[1].lr:g})")
+    for k in ("TFE", "ARX"):
+        print(f"  {k} free run: " + ", ".join(f"{t} {_fmt(base[k][t]['free_run'])} %" for t in ds.TEST_RECORDS))
+    if best_fits:
+        print(f"best identifier -> {args.model}")
+        for t, f in best_fits.items():
+            print(f"  {t:10s} free run {f['free_run']:7.3f} %   one step {f['one_step']:7.3f} %")
+    (args.out_dir / "identifier_summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    return 0
+
+
+def cmd_controller(args) -> int:
+    from models.training import controller as ct
+    from models.training.controller_report import evaluate_all
+    from models.training.loop import AnnController
+    from models.training.progress import Progress
+
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    imi = ct.train_imitation()
+    print(f"imitation: LM {imi.info['lm_iterations']} it ({imi.info['lm_stop']}), "
+          f"{time.monotonic() - t0:.2f} s, test MSE {imi.info['mse_V2']['test']:.3g} V^2")
+    models = {}
+    if args.method in ("imitation", "both"):
+        path = args.out_dir / "eps_controller_6-10-1.json"
+        imi.model.save(path)
+        models["ANN imitation"] = (imi.model, path)
+    if args.method in ("refmodel", "both"):
+        t0 = time.monotonic()
+        with Progress(args.refmodel_iter, "refmodel LM", enabled=not args.quiet) as p:
+            ref = ct.train_refmodel(imi.model, wn=args.wn, max_iter=args.refmodel_iter, progress=p)
+        path = args.out_dir / "eps_controller_6-10-1_refmodel.json"
+        ref.model.save(path)
+        models["ANN refmodel"] = (ref.model, path)
+        print(f"refmodel: LM {ref.info['lm_iterations']} it ({ref.info['lm_stop']}), "
+              f"{time.monotonic() - t0:.1f} s, cost {ref.info['cost_start']:.4g} -> {ref.info['cost_end']:.4g}")
+    for name, (_, path) in models.items():
+        print(f"{name} -> {path}")
+    if not args.no_eval:
+        evaluate_all({k: AnnController(m) for k, (m, _) in models.items()}, args.report_dir,
+                     progress=not args.quiet)
+    return 0
+
+
+def cmd_gantry(args) -> int:
+    from models.training.gantry_id import run as run_gantry
+
+    run_gantry(args.report_dir, alpha=args.alpha, progress=not args.quiet)
+    return 0
