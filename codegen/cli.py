@@ -18,6 +18,7 @@ from .errors import AnnfwError
 SUBCOMMAND_MODULES = [
     "codegen.cli_codegen",
     "codegen.cli_target",
+    "codegen.cli_plant",
     "codegen.cli_train",
 ]
 

@@ -1,0 +1,171 @@
+"""``annfw plant`` and ``annfw sim``: the plant simulators on the command line.
+
+* ``annfw plant linearize gantry [--json]``: A, B, C, D of the gantry crane
+  about rest (002 eq. (3)-(4)).
+* ``annfw sim eps --scenario ...``: the simulated EPS rack in closed loop at
+  400 Hz with a controller; prints the issue-4 metrics.
+
+The controller is built by :func:`make_controller`; the bit-exact firmware
+composition plugs in there (any object with ``reset()`` and
+``step(r_deg, y_meas_deg) -> u_volts``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from .errors import InputError
+
+PLANTS = ("gantry",)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return v
+
+
+def _json_safe(d: dict) -> dict:
+    """NaN is not JSON: metrics that do not apply are written as null."""
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+# ------------------------------------------------------------------ plant
+def cmd_linearize(args) -> int:
+    from models import gantry
+
+    if args.plant not in PLANTS:
+        raise InputError(None, "PLANT", f"expected one of {', '.join(PLANTS)}, got {args.plant!r}")
+    a, b, c, d = gantry.linearize()
+    doc = {"A": a.tolist(), "B": b.tolist(), "C": c.tolist(), "D": d.tolist(), "states": list(gantry.STATES)}
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"gantry crane (002 eq. (3)-(4)), states {', '.join(gantry.STATES)}, input U_m [V]")
+    for name in ("A", "B", "C", "D"):
+        print(f"{name} =")
+        for row in doc[name]:
+            print("  [" + "  ".join(f"{x:11.5g}" for x in row) + "]")
+    return 0
+
+
+# -------------------------------------------------------------------- sim
+def make_controller(spec: str, use_float: bool):
+    """The controller named on the command line (only the float PID for now)."""
+    from models.pid_float import PidFloat
+
+    if spec == "pid":
+        if not use_float:
+            print("annfw: note: the bit-exact firmware step is not composed yet; running the float64 PID",
+                  file=sys.stderr)
+        return PidFloat()
+    raise InputError(spec, "--controller", "expected 'pid' (ANN controller models are not wired into sim yet)")
+
+
+def cmd_sim(args) -> int:
+    from models.closed_loop import Perturbation, parse_scenario, run_scenario
+    from models.eps_rack import EpsRackParams
+
+    if not (args.encoder_noise >= 0 and math.isfinite(args.encoder_noise)):
+        raise InputError(None, "--encoder-noise", f"expected a non-negative number of counts, got {args.encoder_noise}")
+    scenario = parse_scenario(args.scenario)
+    controller = make_controller(args.controller, args.float)
+    params = EpsRackParams()
+    if args.no_stribeck or args.no_end_stops:
+        from dataclasses import replace
+
+        params = replace(params, stribeck=not args.no_stribeck, end_stops=not args.no_end_stops)
+    pert = Perturbation("cli", extra_delay=args.extra_delay, encoder_noise_counts=args.encoder_noise)
+    res, m = run_scenario(scenario, controller, params=params, duration=args.duration,
+                          perturbation=pert, seed=args.seed, six_step=args.six_step)
+    if args.plot:
+        _plot(res, scenario.text, args.plot)
+    if not args.json:
+        print(f"scenario {scenario.text}: {len(res.t)} samples at {res.fs:g} Hz "
+              f"({'six-step phase drive' if args.six_step else 'averaged voltage drive'})")
+        for k, v in m.items():
+            print(f"  {k:<24} {'-' if not math.isfinite(v) else f'{v:.4g}'}")
+        if args.plot:
+            print(f"wrote {args.plot}")
+    else:
+        print(json.dumps(_json_safe(m)))
+    return 0
+
+
+def _plot(res, title: str, path: str) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise InputError(path, "--plot", "matplotlib is needed for plots (pip install matplotlib)") from None
+    fig, (ax1, ax2) = plt.subplots(2, 1, sharex=True, figsize=(8, 5.5))
+    ax1.plot(res.t, res.r, "k--", lw=1, label="reference")
+    ax1.plot(res.t, res.y_meas, lw=1.2, label="measured angle")
+    ax1.set_ylabel("steering angle [deg]")
+    ax1.legend(loc="best")
+    ax1.set_title(f"EPS rack, {title}")
+    ax1.grid(alpha=0.3)
+    ax2.plot(res.t, res.u, lw=1)
+    ax2.set_ylabel("command u [V]")
+    ax2.set_xlabel("time [s]")
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as exc:
+        raise InputError(path, "--plot", f"cannot write the plot ({exc.strerror})") from None
+    finally:
+        plt.close(fig)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("plant", help="plant models: linearisation (docs/plants.md)",
+                       description="Plant models of the source papers.")
+    psub = p.add_subparsers(dest="plant_command", metavar="ACTION")
+    lin = psub.add_parser("linearize", help="A, B, C, D about rest",
+                          description="Linearise a plant about its rest position.  gantry: the crane of "
+                                      "002 eq. (3)-(4), states x_c, alpha, x_c_dot, alpha_dot, input U_m [V].")
+    lin.add_argument("plant", metavar="PLANT", help=f"one of: {', '.join(PLANTS)}")
+    lin.add_argument("--json", action="store_true",
+                     help='print {"A":..,"B":..,"C":..,"D":..,"states":[..]} as one JSON line')
+    lin.set_defaults(func=cmd_linearize)
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+    s = sub.add_parser("sim", help="closed-loop simulation of a plant (docs/plants.md)",
+                       description="Closed-loop simulations on the simulated plants.")
+    ssub = s.add_subparsers(dest="sim_plant", metavar="PLANT")
+    e = ssub.add_parser(
+        "eps", help="the EPS rack at 400 Hz with a controller",
+        description="Run the simulated EPS rack (models/eps_rack.py) in closed loop at 400 Hz and print "
+                    "rise_time_s, settling_time_s, overshoot_pct, steady_state_error_pct, rms_error_deg "
+                    "and lag_s (metrics that do not apply to the scenario are null).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="scenarios:\n"
+               "  step:+10, step:-10     a step of that many degrees at t = 0 (2 s by default)\n"
+               "  sine:FREQ:AMP          AMP is the peak: sine:0.5:10 swings +-10 deg (two periods)\n"
+               "  csv:FILE               columns time_s, r_deg; held between rows (the file's span)\n")
+    e.add_argument("--scenario", required=True, help="step:ANGLE, sine:FREQ:AMP or csv:FILE")
+    e.add_argument("--controller", default="pid", help="controller: pid (default; 000 eq. (1) gains)")
+    e.add_argument("--duration", type=_positive_float, default=None, help="seconds to simulate")
+    e.add_argument("--float", action="store_true", help="run the controller in float64 (the only mode for now)")
+    e.add_argument("--json", action="store_true", help="print the metrics as one JSON object on the last line")
+    e.add_argument("--plot", metavar="FILE.png", help="plot reference, angle and command to FILE.png")
+    e.add_argument("--six-step", action="store_true",
+                   help="drive the plant through six-step phase outputs (slower) instead of the averaged voltage")
+    e.add_argument("--extra-delay", type=int, default=0, choices=(0, 1, 2), help="extra samples of delay on u")
+    e.add_argument("--encoder-noise", type=float, default=0.0, metavar="COUNTS",
+                   help="Gaussian encoder noise, std in counts (seeded)")
+    e.add_argument("--seed", type=int, default=0, help="seed for the encoder noise")
+    e.add_argument("--no-stribeck", action="store_true", help="switch off the Stribeck friction term")
+    e.add_argument("--no-end-stops", action="store_true", help="switch off the end stops at +-46 deg")
+    e.set_defaults(func=cmd_sim)
+    s.set_defaults(func=lambda a: (s.print_help(), 2)[1])
