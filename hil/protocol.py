@@ -47,6 +47,7 @@ class MsgType(enum.IntEnum):
     PARAM_VALUE = 0x85
     STATUS = 0x87
     HEARTBEAT_ACK = 0x88
+    STATUS_EVENT = 0x89
     NACK = 0xFF
 
 

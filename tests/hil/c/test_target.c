@@ -10,7 +10,8 @@
  * In serve mode the link clock runs in real time; in stream mode the target
  * sends TELEMETRY at 400 Hz.  The test application:
  *   PIL step: acc += in[0]; out = {acc, 2*in[1], in[2]-step, n_in}  (mod 2^32)
- *   params 0..7 (param 0 clamped to +-1000), others BAD_PARAM
+ *   params 0..7 (param 0 clamped to +-1000), others BAD_PARAM;
+ *   PARAM_SET 7 = 0x5EB007 resets the target (test hook for reset detection)
  */
 #define _POSIX_C_SOURCE 200809L
 #include "annfw_link.h"
@@ -31,6 +32,7 @@ typedef struct {
     uint8_t mode;
     uint32_t coasts;
     uint16_t faults;
+    uint8_t reset_requested;
     annfw_link_identity_t id;
     uint8_t model[32];
     uint8_t board[32];
@@ -103,6 +105,9 @@ static uint8_t app_param_set(void *ctx, uint8_t id, int32_t value, int32_t *appl
     }
     if (id == 0u) {
         value = value > 1000 ? 1000 : (value < -1000 ? -1000 : value);
+    }
+    if (id == 7u && value == 0x5EB007) {
+        a->reset_requested = 1; /* test hook: simulate a target reset */
     }
     a->params[id] = value;
     *applied = value;
@@ -302,6 +307,11 @@ static int mode_serve(int can)
             }
             if (!can) {
                 annfw_link_rx_bytes(&link, buf, (size_t)n);
+                if (app.reset_requested) {
+                    app_init(&app);
+                    annfw_link_init(&link, &hal, &cb, 0, ANNFW_PORT_UART);
+                    annfw_link_announce(&link);
+                }
             } else {
                 ssize_t i;
                 for (i = 0; i < n; i++) {
@@ -317,6 +327,11 @@ static int mode_serve(int can)
                             size_t got = parse_hex(hex, d, sizeof d);
                             if (got == dlc) {
                                 annfw_link_rx_can(&link, id, 0, d, (uint8_t)dlc);
+                                if (app.reset_requested) {
+                                    app_init(&app);
+                                    annfw_link_init(&link, &hal, &cb, 0, ANNFW_PORT_CAN);
+                                    annfw_link_announce(&link);
+                                }
                             }
                         }
                     } else {

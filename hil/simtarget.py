@@ -1,0 +1,159 @@
+"""Simulated target: a host build of the firmware exposed like a board.
+
+The target program speaks the link on its stdin/stdout: raw UART bytes, or CAN
+frames as ``"ID DLC HEX"`` lines (``--can``).  This module exposes it:
+
+* ``pty``: the program gets the pty master as stdin/stdout; the harness opens
+  the slave path with pyserial, as it would ``/dev/ttyUSB0``.
+* ``tcp``: a loopback TCP server (TCP_NODELAY on the server side, each chunk
+  from the target written with one send); the harness uses ``socket://``.
+* ``slcan``: an slcan adapter emulator on loopback TCP in front of the CAN
+  side; the harness uses python-can ``interface="slcan"``.
+
+Run as ``python -m hil.simtarget --transport pty -- ./target serve``; the first
+stdout line is the endpoint (pty path or ``socket://127.0.0.1:PORT``).  The
+process runs until stdin closes or it is terminated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import select
+import socket
+import subprocess
+import sys
+import threading
+import tty
+
+from .slcan_emu import SlcanServer, SubprocessBackend
+
+
+class SimTarget:
+    """Run ``cmd`` and expose its link; ``endpoint`` is what the harness opens."""
+
+    def __init__(self, cmd: list[str], transport: str = "pty", port: int = 0) -> None:
+        if transport not in ("pty", "tcp", "slcan"):
+            raise ValueError(f"unknown transport {transport!r}")
+        self.cmd = cmd
+        self.transport = transport
+        self.port = port
+        self.endpoint = ""
+        self.proc: subprocess.Popen | None = None
+        self._slcan: SlcanServer | None = None
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._fds: list[int] = []
+
+    def start(self) -> str:
+        if self.transport == "pty":
+            master, slave = os.openpty()
+            tty.setraw(slave)
+            self.proc = subprocess.Popen(self.cmd, stdin=master, stdout=master, close_fds=True)
+            os.close(master)
+            self._fds.append(slave)  # keep the slave open so the pty never hangs up
+            self.endpoint = os.ttyname(slave)
+        elif self.transport == "tcp":
+            self.proc = subprocess.Popen(self.cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         bufsize=0)
+            srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            srv.bind(("127.0.0.1", self.port))
+            srv.listen(1)
+            self.port = srv.getsockname()[1]
+            self.endpoint = f"socket://127.0.0.1:{self.port}"
+            t = threading.Thread(target=self._tcp_bridge, args=(srv,), daemon=True)
+            t.start()
+            self._threads.append(t)
+        else:
+            self._slcan = SlcanServer(SubprocessBackend(self.cmd), port=self.port).start()
+            self.port = self._slcan.port
+            self.endpoint = self._slcan.url
+            self.proc = self._slcan.backend.proc  # type: ignore[attr-defined]
+        return self.endpoint
+
+    def _tcp_bridge(self, srv: socket.socket) -> None:
+        assert self.proc is not None and self.proc.stdin and self.proc.stdout
+        srv.settimeout(0.2)
+        out_fd = self.proc.stdout.fileno()
+        in_fd = self.proc.stdin.fileno()
+        while not self._stop.is_set():
+            try:
+                conn, _ = srv.accept()
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            while not self._stop.is_set():
+                r, _, _ = select.select([conn, out_fd], [], [], 0.2)
+                try:
+                    if conn in r:
+                        data = conn.recv(65536)
+                        if not data:
+                            break
+                        os.write(in_fd, data)
+                    if out_fd in r:
+                        data = os.read(out_fd, 65536)
+                        if not data:
+                            self._stop.set()
+                            break
+                        conn.sendall(data)  # one send per chunk the target wrote
+                except OSError:
+                    break
+            conn.close()
+        srv.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._slcan is not None:
+            self._slcan.stop()
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=2)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=2)
+        for t in self._threads:
+            t.join(timeout=2)
+        for fd in self._fds:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self._fds.clear()
+
+    def __enter__(self) -> "SimTarget":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m hil.simtarget", description=__doc__.split("\n")[0])
+    p.add_argument("--transport", choices=["pty", "tcp", "slcan"], default="pty")
+    p.add_argument("--port", type=int, default=0, help="TCP port (0 = any free one)")
+    p.add_argument("cmd", nargs=argparse.REMAINDER, help="target command (after --)")
+    a = p.parse_args(argv)
+    cmd = a.cmd[1:] if a.cmd[:1] == ["--"] else a.cmd
+    if not cmd:
+        p.error("give the target command after --")
+    st = SimTarget(cmd, a.transport, a.port)
+    print(st.start(), flush=True)
+    try:
+        while st.proc is not None and st.proc.poll() is None:
+            r, _, _ = select.select([sys.stdin], [], [], 0.5)
+            if r and not sys.stdin.buffer.read1(1024):
+                break  # parent closed our stdin: stop
+    except KeyboardInterrupt:
+        pass
+    finally:
+        st.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
