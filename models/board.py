@@ -1,0 +1,418 @@
+"""The annfw board file (``annfw-board/1``, TOML): loading and validation.
+
+A board file describes one drive: motor, encoder, power stage, timing, the
+controller and its signal roles, safety.  See docs/board-config.md.  Every
+error names the file, the dotted TOML path of the field and what was
+expected, and is a :class:`codegen.errors.InputError` (exit code 2).
+
+Non-fatal findings (the tighter of the controller model's output range and
+the board's output limits wins) are collected in :attr:`Board.warnings`; the
+command line prints them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from codegen.errors import InputError
+
+from .model_file import C_IDENT, C_KEYWORDS, Model, load_model
+
+FORMAT = "annfw-board/1"
+ANGLE_UNITS = ("deg", "degree", "degrees", "rad", "radian", "radians")
+VOLT_UNITS = ("V", "v", "volt", "volts")
+PWM_MODES = ("high_side_chopping", "complementary")
+POLARITIES = ("active_high", "active_low")
+COMMUTATION_TRIGGERS = ("pwm", "encoder_edge")
+HOMING_MODES = ("absolute", "end_stop")
+ANTI_WINDUP = ("clamping", "back_calculation")
+CONTROLLER_KINDS = ("pid", "ann")
+
+
+@dataclass(frozen=True)
+class Roles:
+    reference: str = "r"
+    measured: str = "y"
+    command: str = "u"
+
+
+@dataclass(frozen=True)
+class PidGains:
+    k1: float                   # V/deg, proportional
+    k2: float                   # V/(deg s), integral
+    k3: float                   # V s/deg, derivative (on the measurement)
+    tau_d_s: float = 0.005      # derivative first-order filter time constant
+    anti_windup: str = "clamping"
+    kb: float = 0.0             # back-calculation gain (1/s), only for "back_calculation"
+
+
+@dataclass(frozen=True)
+class Controller:
+    kind: str                   # "pid" or "ann"
+    output_min: float           # effective limits (V): the tighter of model and board
+    output_max: float
+    roles: Roles
+    pid: PidGains | None = None
+    model: Model | None = None
+    model_path: str | None = None
+    board_output_min: float = 0.0   # the board's own limits, before any tightening
+    board_output_max: float = 0.0
+
+
+@dataclass(frozen=True)
+class Board:
+    name: str
+    path: str | None
+    sha256: str
+    # motor
+    pole_pairs: int
+    # encoder
+    counts_per_rev: int
+    counter_modulus: int
+    index_present: bool
+    index_count: int
+    index_window: int
+    index_bad_limit: int
+    align_offset_counts: int
+    direction: int
+    # steering
+    gear_ratio: float
+    steer_min_deg: float
+    steer_max_deg: float
+    soft_stop_band_deg: float
+    homing: str
+    home_search_v: float
+    home_stop_offset_deg: float
+    # power stage
+    supply_v: float
+    pwm_period_ticks: int
+    dead_time_ticks: int
+    pwm_mode: str
+    high_side_polarity: str
+    low_side_polarity: str
+    duty_min_ticks: int
+    duty_max_ticks: int
+    current_limit_a: float | None
+    # timing
+    loop_hz: float
+    commutation_trigger: str
+    commutation_hz: float
+    # safety / start-up
+    watchdog_steps: int
+    align_v: float
+    align_steps: int
+    controller: Controller
+    description: str = ""
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def sample_time_s(self) -> float:
+        return 1.0 / self.loop_hz
+
+    @property
+    def steer_deg_per_count(self) -> float:
+        return 360.0 / (self.counts_per_rev * self.gear_ratio)
+
+    def with_controller(self, controller: Controller, warnings: list[str]) -> "Board":
+        from dataclasses import replace
+        return replace(self, controller=controller, warnings=list(self.warnings) + warnings)
+
+
+# --------------------------------------------------------------------- helpers
+class _Reader:
+    """Typed access to one TOML table, with the dotted path for error messages."""
+
+    def __init__(self, path: str | None, fp: str, doc: Any, known: tuple[str, ...]):
+        self.path, self.fp = path, fp
+        if not isinstance(doc, dict):
+            raise InputError(path, fp, f"expected a table, got {type(doc).__name__}")
+        for k in doc:
+            if k not in known:
+                raise InputError(path, self.f(k), f"unknown field (allowed: {', '.join(known)})")
+        self.doc = doc
+
+    def f(self, key: str) -> str:
+        return f"{self.fp}.{key}" if self.fp else key
+
+    def has(self, key: str) -> bool:
+        return key in self.doc
+
+    def raw(self, key: str, default: Any = ...):
+        if key not in self.doc:
+            if default is ...:
+                raise InputError(self.path, self.f(key), "missing required field")
+            return default
+        return self.doc[key]
+
+    def int(self, key: str, lo: int, hi: int, default: Any = ...) -> int:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise InputError(self.path, self.f(key), f"expected an integer in [{lo}, {hi}], got {v!r}")
+        if not lo <= v <= hi:
+            raise InputError(self.path, self.f(key), f"expected an integer in [{lo}, {hi}], got {v}")
+        return v
+
+    def num(self, key: str, lo: float = -math.inf, hi: float = math.inf, default: Any = ...,
+            lo_open: bool = False) -> float:
+        v = self.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise InputError(self.path, self.f(key), f"expected a number, got {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise InputError(self.path, self.f(key), f"expected a finite number, got {v!r}")
+        if v < lo or v > hi or (lo_open and v == lo):
+            lo_s = f"({lo:g}" if lo_open else f"[{lo:g}"
+            raise InputError(self.path, self.f(key), f"expected a number in {lo_s}, {hi:g}], got {v:g}")
+        return v
+
+    def bool(self, key: str, default: Any = ...) -> bool:
+        v = self.raw(key, default)
+        if not isinstance(v, bool):
+            raise InputError(self.path, self.f(key), f"expected true or false, got {v!r}")
+        return v
+
+    def choice(self, key: str, options: tuple[str, ...], default: Any = ...) -> str:
+        v = self.raw(key, default)
+        if v not in options:
+            raise InputError(self.path, self.f(key), f"expected one of {', '.join(map(repr, options))}, got {v!r}")
+        return v
+
+    def str(self, key: str, default: Any = ...) -> str:
+        v = self.raw(key, default)
+        if not isinstance(v, str):
+            raise InputError(self.path, self.f(key), f"expected a string, got {v!r}")
+        return v
+
+    def table(self, key: str, known: tuple[str, ...], required: bool = True) -> "_Reader":
+        if key not in self.doc and not required:
+            return _Reader(self.path, self.f(key), {}, known)
+        return _Reader(self.path, self.f(key), self.raw(key), known)
+
+
+def _is_angle(unit: str) -> bool:
+    return unit in ANGLE_UNITS
+
+
+# ----------------------------------------------------------------- controller
+def check_controller_model(model: Model, roles: Roles, board_min: float, board_max: float,
+                           loop_hz: float, steer_min: float, steer_max: float,
+                           where: tuple[str | None, str] = (None, "controller.model")) -> tuple[float, float, list[str]]:
+    """Check that ``model`` is a controller that fits the board.
+
+    Returns the effective output limits (the tighter of model range and board
+    limits) and the warnings.  Raises InputError naming the model file for
+    everything that does not fit.
+    """
+    mp = model.path
+    out = model.signals[model.output]
+    # An identifier predicts the plant angle; it is not a controller.
+    if model.output == roles.measured or _is_angle(out.unit):
+        raise InputError(mp, "output",
+                         f"this is an identifier, not a controller: its output {model.output!r} "
+                         f"[{out.unit or '-'}] is the plant angle; expected a model whose output is the actuator "
+                         f"command {roles.command!r} [V] (board roles: reference={roles.reference!r}, "
+                         f"measured={roles.measured!r}, command={roles.command!r})")
+    if model.output != roles.command:
+        raise InputError(mp, "output", f"expected the board's command signal {roles.command!r}, got {model.output!r}")
+    ts = 1.0 / loop_hz
+    if abs(model.sample_time_s - ts) > 1e-9 * ts:
+        raise InputError(mp, "sample_time_s",
+                         f"expected {ts:g} s (1 / the board's loop rate {loop_hz:g} Hz), got {model.sample_time_s:g}")
+    for role, sname in (("reference", roles.reference), ("measured", roles.measured)):
+        if sname not in model.signals:
+            raise InputError(mp, "signals", f"expected a signal {sname!r} (the board's {role} role)")
+        s = model.signals[sname]
+        if s.unit and s.unit not in ("deg", "degree", "degrees"):
+            raise InputError(mp, f"signals.{sname}.unit",
+                             f"expected 'deg' (the board's steering angle, the {role} role), got {s.unit!r}")
+        if s.min > steer_min or s.max < steer_max:
+            raise InputError(mp, f"signals.{sname}",
+                             f"expected a range covering the board's steering limits [{steer_min:g}, {steer_max:g}] deg "
+                             f"(the {role} role), got [{s.min:g}, {s.max:g}]")
+    for sname in model.step_signals:
+        if sname not in (roles.reference, roles.measured):
+            raise InputError(mp, f"signals.{sname}",
+                             f"has no role on this board; expected only {roles.reference!r} (reference), "
+                             f"{roles.measured!r} (measured) and {roles.command!r} (command)")
+    if out.unit and out.unit not in VOLT_UNITS:
+        raise InputError(mp, f"signals.{model.output}.unit",
+                         f"expected 'V' (the board's command is the average phase voltage), got {out.unit!r}")
+    warnings = []
+    lo, hi = board_min, board_max
+    if out.min > board_min:
+        warnings.append(f"{mp}: signals.{model.output}.min = {out.min:g} V is tighter than the board's "
+                        f"controller.output_min = {board_min:g} V; using {out.min:g} V")
+        lo = out.min
+    elif out.min < board_min:
+        warnings.append(f"{mp}: signals.{model.output}.min = {out.min:g} V is wider than the board's "
+                        f"controller.output_min = {board_min:g} V; using {board_min:g} V")
+    if out.max < board_max:
+        warnings.append(f"{mp}: signals.{model.output}.max = {out.max:g} V is tighter than the board's "
+                        f"controller.output_max = {board_max:g} V; using {out.max:g} V")
+        hi = out.max
+    elif out.max > board_max:
+        warnings.append(f"{mp}: signals.{model.output}.max = {out.max:g} V is wider than the board's "
+                        f"controller.output_max = {board_max:g} V; using {board_max:g} V")
+    if not lo < hi:
+        raise InputError(mp, f"signals.{model.output}",
+                         f"expected a range overlapping the board's output limits [{board_min:g}, {board_max:g}] V")
+    if lo > 0 or hi < 0:
+        raise InputError(mp, f"signals.{model.output}", "expected an output range that contains 0 V (outputs off)")
+    return lo, hi, warnings
+
+
+def attach_model(board: Board, model: Model) -> Board:
+    """The board with ``model`` as its ANN controller (``annfw generate MODEL --board BOARD``)."""
+    c = board.controller
+    lo, hi, warns = check_controller_model(model, c.roles, c.board_output_min, c.board_output_max,
+                                           board.loop_hz, board.steer_min_deg, board.steer_max_deg)
+    new = Controller("ann", lo, hi, c.roles, None, model, model.path, c.board_output_min, c.board_output_max)
+    return board.with_controller(new, warns)
+
+
+# ---------------------------------------------------------------------- parse
+TOP = ("format", "name", "description", "motor", "encoder", "alignment", "steering", "power", "timing",
+       "controller", "safety")
+
+
+def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
+    top = _Reader(path, "", doc, TOP)
+    fmt = top.raw("format")
+    if fmt != FORMAT:
+        raise InputError(path, "format", f"expected {FORMAT!r}, got {fmt!r}")
+    name = top.str("name")
+    if not C_IDENT.match(name) or name in C_KEYWORDS:
+        raise InputError(path, "name", f"expected a C identifier (letters, digits, _; not a keyword), got {name!r}")
+    description = top.str("description", "")
+
+    motor = top.table("motor", ("pole_pairs",))
+    pole_pairs = motor.int("pole_pairs", 1, 64)
+
+    enc = top.table("encoder", ("counts_per_rev", "counter_modulus", "index", "index_count", "index_window",
+                                "index_bad_limit"))
+    cpr = enc.int("counts_per_rev", 4, 65536)
+    modulus = enc.int("counter_modulus", 4, 65536, 65536)
+    if modulus not in (65536, cpr):
+        raise InputError(path, "encoder.counter_modulus",
+                         f"expected 65536 (a free-running 16-bit timer) or counts_per_rev = {cpr} "
+                         f"(the timer wraps at ARR = counts - 1), got {modulus}")
+    index_present = enc.bool("index", True)
+    index_count = enc.int("index_count", 0, cpr - 1, 0)
+    index_window = enc.int("index_window", 1, max(1, cpr // 2), max(1, cpr // 20))
+    index_bad_limit = enc.int("index_bad_limit", 1, 1000, 5)
+
+    al = top.table("alignment", ("offset_counts", "direction"))
+    align = al.int("offset_counts", 0, cpr - 1)
+    direction = al.int("direction", -1, 1)
+    if direction == 0:
+        raise InputError(path, "alignment.direction", "expected 1 or -1, got 0")
+
+    st = top.table("steering", ("gear_ratio", "limit_min_deg", "limit_max_deg", "soft_stop_band_deg", "homing",
+                                "home_search_v", "home_stop_offset_deg"))
+    gear = st.num("gear_ratio", 0.0, 10000.0, lo_open=True)
+    smin = st.num("limit_min_deg", -3600.0, 3600.0)
+    smax = st.num("limit_max_deg", -3600.0, 3600.0)
+    if not smin < 0 < smax:
+        raise InputError(path, "steering", f"expected limit_min_deg < 0 < limit_max_deg, got {smin:g}, {smax:g}")
+    # the steering range in counts must fit the int32 position and the angle format
+    if max(-smin, smax) * gear / 360.0 * cpr > 2**30:
+        raise InputError(path, "steering", "expected a travel of fewer than 2^30 counts (gear_ratio x limits x counts)")
+    band = st.num("soft_stop_band_deg", 0.0, (smax - smin) / 4, 3.0)
+    homing = st.choice("homing", HOMING_MODES, "absolute")
+    home_v = st.num("home_search_v", 0.0, 1e3, 1.5, lo_open=True)
+    home_off = st.num("home_stop_offset_deg", 0.0, 3600.0, 0.5)
+
+    pw = top.table("power", ("supply_v", "pwm_period_ticks", "dead_time_ticks", "pwm_mode", "high_side_polarity",
+                             "low_side_polarity", "duty_min_ticks", "duty_max_ticks", "current_limit_a"))
+    supply = pw.num("supply_v", 0.0, 1000.0, lo_open=True)
+    period = pw.int("pwm_period_ticks", 16, 65535)
+    dead = pw.int("dead_time_ticks", 0, period // 4)
+    mode = pw.choice("pwm_mode", PWM_MODES, "complementary")
+    hpol = pw.choice("high_side_polarity", POLARITIES, "active_high")
+    lpol = pw.choice("low_side_polarity", POLARITIES, "active_high")
+    dmin = pw.int("duty_min_ticks", 0, period, 0)
+    dmax = pw.int("duty_max_ticks", 0, period, period - 2 * dead if mode == "complementary" else period)
+    if dmin >= dmax:
+        raise InputError(path, "power.duty_max_ticks", f"expected duty_min_ticks < duty_max_ticks, got {dmin}, {dmax}")
+    if mode == "complementary" and dmax > period - 2 * dead:
+        raise InputError(path, "power.duty_max_ticks",
+                         f"expected at most pwm_period_ticks - 2 dead_time_ticks = {period - 2 * dead} in complementary "
+                         f"mode (both edges need the dead time), got {dmax}")
+    ilim = pw.raw("current_limit_a", None)
+    if ilim is not None:
+        ilim = pw.num("current_limit_a", 0.0, 1e4, lo_open=True)
+
+    tm = top.table("timing", ("loop_hz", "commutation", "commutation_hz"))
+    loop_hz = tm.num("loop_hz", 1.0, 100000.0)
+    trig = tm.choice("commutation", COMMUTATION_TRIGGERS, "pwm")
+    comm_hz = tm.num("commutation_hz", loop_hz, 1e6, 20000.0)
+    if comm_hz < 6 * loop_hz:
+        raise InputError(path, "timing.commutation_hz",
+                         f"expected at least 6 x loop_hz = {6 * loop_hz:g} Hz (commutation must be much faster than "
+                         f"the angle loop), got {comm_hz:g}")
+
+    sf = top.table("safety", ("watchdog_ms", "align_v", "align_ms"), required=False)
+    wd_ms = sf.num("watchdog_ms", 1.0, 60000.0, 100.0)
+    watchdog_steps = max(1, int(round(wd_ms * loop_hz / 1000.0)))
+    align_v = sf.num("align_v", 0.0, supply, min(1.0, supply), lo_open=True)
+    align_steps = max(1, int(round(sf.num("align_ms", 1.0, 10000.0, 200.0) * loop_hz / 1000.0)))
+
+    ct = top.table("controller", ("kind", "output_min", "output_max", "model", "roles", "k1", "k2", "k3", "tau_d_s",
+                                  "anti_windup", "kb"))
+    kind = ct.choice("kind", CONTROLLER_KINDS)
+    omin = ct.num("output_min", -supply, 0.0)
+    omax = ct.num("output_max", 0.0, supply)
+    if not omin < omax:
+        raise InputError(path, "controller", f"expected output_min < output_max, got {omin:g}, {omax:g}")
+    ro = ct.table("roles", ("reference", "measured", "command"), required=False)
+    roles = Roles(*(ro.str(k, d) for k, d in (("reference", "r"), ("measured", "y"), ("command", "u"))))
+    if len({roles.reference, roles.measured, roles.command}) != 3:
+        raise InputError(path, "controller.roles", f"expected three different signal names, got {roles}")
+    warnings: list[str] = []
+    if kind == "pid":
+        for k in ("model",):
+            if ct.has(k):
+                raise InputError(path, f"controller.{k}", "not used by kind = 'pid' (remove it, or set kind = 'ann')")
+        aw = ct.choice("anti_windup", ANTI_WINDUP, "clamping")
+        gains = PidGains(ct.num("k1", 0.0, 1e6), ct.num("k2", 0.0, 1e6), ct.num("k3", 0.0, 1e6),
+                         ct.num("tau_d_s", 0.0, 10.0, 0.005), aw,
+                         ct.num("kb", 0.0, loop_hz, 0.0 if aw == "clamping" else 100.0))
+        if aw == "back_calculation" and gains.kb == 0.0:
+            raise InputError(path, "controller.kb", "expected a back-calculation gain > 0 (1/s)")
+        controller = Controller("pid", omin, omax, roles, gains, None, None, omin, omax)
+    else:
+        for k in ("k1", "k2", "k3", "tau_d_s", "anti_windup", "kb"):
+            if ct.has(k):
+                raise InputError(path, f"controller.{k}", "not used by kind = 'ann' (remove it, or set kind = 'pid')")
+        rel = ct.str("model")
+        mpath = (Path(path).parent if path else Path(".")) / rel
+        model = load_model(mpath)
+        lo, hi, w = check_controller_model(model, roles, omin, omax, loop_hz, smin, smax)
+        warnings += w
+        controller = Controller("ann", lo, hi, roles, None, model, str(mpath), omin, omax)
+
+    return Board(name, path, sha256, pole_pairs, cpr, modulus, index_present, index_count, index_window,
+                 index_bad_limit, align, direction, gear, smin, smax, band, homing, home_v, home_off,
+                 supply, period, dead, mode, hpol, lpol, dmin, dmax, ilim, loop_hz, trig, comm_hz,
+                 watchdog_steps, align_v, align_steps, controller, description, warnings)
+
+
+def load_board(path: str | Path) -> Board:
+    """Read and validate a board file."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise InputError(str(p), None, f"cannot read board file: {exc.strerror or exc}") from None
+    try:
+        doc = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise InputError(str(p), None, f"expected UTF-8 text: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(str(p), None, f"expected valid TOML: {exc}") from None
+    return parse_board(doc, str(p), hashlib.sha256(raw).hexdigest())
