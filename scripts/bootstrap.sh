@@ -41,3 +41,5 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/python -m pip install -q -e ".[test,plot]"
   touch "$stamp"
 fi
+# benchmark-only dependency of benchmarks/emlearn_compare.py
+.venv/bin/python -c 'import emlearn' >/dev/null 2>&1 || .venv/bin/python -m pip install -q emlearn
