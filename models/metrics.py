@@ -22,9 +22,11 @@ the commanded step):
 * ``steady_state_error_pct``: ``100 * (r_final - y_final) / R``: positive when the
   response stops short of the reference, for either step direction.
 * ``rms_error_deg``: ``sqrt(mean((r - y)**2))`` over the record (or from ``start_s``).
-* ``lag_s``: the delay of ``y`` behind ``r`` that maximises their
-  cross-correlation (means removed), refined by a parabola through the
-  peak and its neighbours; positive when ``y`` lags.
+* ``lag_s``: the delay of ``y`` behind ``r`` that maximises their normalised
+  cross-correlation (Pearson coefficient of the overlapping parts, lags up
+  to a quarter of the record), refined by a parabola through the peak and
+  its neighbours; positive when ``y`` lags.  A pure delay is recovered
+  exactly, whatever the record length.
 """
 
 from __future__ import annotations
@@ -132,14 +134,18 @@ def lag_xcorr(t, r, y, start_s: float | None = None, max_lag_s: float | None = N
         sel = t >= start_s
         t, r, y = t[sel], r[sel], y[sel]
     dt = float(np.median(np.diff(t)))
-    r = r - r.mean()
-    y = y - y.mean()
     n = len(r)
-    c = np.correlate(y, r, mode="full")  # c[k + n - 1] = sum_j y[j + k] r[j]
-    lags = np.arange(-(n - 1), n)
-    if max_lag_s is not None:
-        keep = np.abs(lags) * dt <= max_lag_s
-        c, lags = c[keep], lags[keep]
+    if max_lag_s is None:
+        max_lag_s = 0.25 * n * dt  # at least three quarters of the record overlap
+    kmax = max(1, min(n - 3, int(max_lag_s / dt)))
+    lags = np.arange(-kmax, kmax + 1)
+    c = np.empty(len(lags))
+    for j, k in enumerate(lags):
+        a, b = (y[k:], r[: n - k]) if k >= 0 else (y[: n + k], r[-k:])
+        a = a - a.mean()
+        b = b - b.mean()
+        den = math.sqrt(float(a @ a) * float(b @ b))
+        c[j] = float(a @ b) / den if den > 0 else 0.0
     i = int(np.argmax(c))
     frac = 0.0
     if 0 < i < len(c) - 1:
