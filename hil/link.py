@@ -32,6 +32,7 @@ from .protocol import (
 )
 from .transport import MessageTransport
 
+WATCHDOG_PARAM = 0xF0  # ANNFW_PARAM_WATCHDOG_MS, owned by the link layer
 UNSOLICITED = (MsgType.TELEMETRY, MsgType.STATUS_EVENT, MsgType.IDENTITY)
 
 
@@ -292,6 +293,16 @@ class LinkSession:
     def param_set(self, pid: int, value: int) -> ParamValue:
         r = self.request(MsgType.PARAM_SET, struct.pack("<Bi", pid, value))
         return ParamValue.unpack(r.payload)
+
+    def set_watchdog(self, ms: int) -> int:
+        """Set the target's link watchdog (ms); returns the value in force.
+
+        Keep it well above ``(retries + 1) * timeout`` so that a request being
+        retried does not trip it."""
+        r = self.param_set(WATCHDOG_PARAM, ms)
+        if r.result != Result.OK:
+            raise LinkNack(MsgType.PARAM_SET, r.result)
+        return r.value
 
     def status(self) -> Status:
         return Status.unpack(self.request(MsgType.STATUS_GET).payload)
