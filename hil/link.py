@@ -191,7 +191,7 @@ class LinkSession:
         timeout = self.timeout if timeout is None else timeout
         retries = self.retries if retries is None else retries
         seq = self._next_seq()
-        want = RESPONSE_OF[MsgType(msg_type)]
+        want = int(RESPONSE_OF.get(msg_type, MsgType.NACK))  # type: ignore[call-overload]
         msg = Message(msg_type, seq, payload)
         self._pending = (int(want), seq)
         try:
