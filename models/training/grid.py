@@ -21,6 +21,7 @@ import numpy as np
 
 from ..fit import fit_percent
 from .bp import train_bp_stacked
+from .threads import single_blas_thread
 
 ITERATIONS = (10, 100)
 ORDERS = (2, 3, 5)
@@ -106,8 +107,9 @@ def run_grid(train: dict[str, np.ndarray], tests: dict[str, dict[str, np.ndarray
         lr[i] = a
     x = layout_matrix(train["r"], train["y"])
     yt = np.asarray(train["y"], dtype=float)[MAX_ORDER:]
-    snaps = train_bp_stacked(x, yt, w1, w2, m1, m2, lr, max(iterations), mode=mode,
-                             snapshots=iterations, progress=progress)
+    with single_blas_thread():
+        snaps = train_bp_stacked(x, yt, w1, w2, m1, m2, lr, max(iterations), mode=mode,
+                                 snapshots=iterations, progress=progress)
     rows: list[GridRow] = []
     weights = {}
     no = 0

@@ -20,6 +20,7 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve, LinAlgError
 
 from .mlp import Mlp
+from .threads import single_blas_thread
 
 ResidualJac = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 Residual = Callable[[np.ndarray], np.ndarray]
@@ -37,7 +38,13 @@ class LmResult:
     val_history: list[float] = field(default_factory=list)
 
 
-def levenberg_marquardt(resjac: ResidualJac, p0: np.ndarray, *, residual: Residual | None = None,
+def levenberg_marquardt(resjac: ResidualJac, p0: np.ndarray, **kw) -> LmResult:
+    """Minimise ``0.5 |r(p)|^2 + 0.5 alpha |p|^2`` (see :func:`_lm`), with one BLAS thread."""
+    with single_blas_thread():
+        return _lm(resjac, p0, **kw)
+
+
+def _lm(resjac: ResidualJac, p0: np.ndarray, *, residual: Residual | None = None,
                         max_iter: int = 200, lam0: float = 1e-3, lam_up: float = 10.0,
                         lam_down: float = 0.1, lam_max: float = 1e10, alpha: float = 0.0,
                         tol_grad: float = 1e-10, tol_cost: float = 0.0,
