@@ -157,3 +157,52 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+class VirtualCanTarget:
+    """In-process bridge: a target process's CAN side on a python-can ``virtual``
+    bus channel (one process only; use ``SimTarget(..., "slcan")`` across processes)."""
+
+    def __init__(self, cmd: list[str], channel: str = "annfw") -> None:
+        self.cmd = cmd
+        self.channel = channel
+        self.backend = SubprocessBackend(cmd)
+        self._bus = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> str:
+        import can
+
+        self._bus = can.Bus(interface="virtual", channel=self.channel, receive_own_messages=False)
+        bus = self._bus
+
+        def to_bus(arb: int, data: bytes, ext: bool) -> None:
+            bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=ext))
+
+        self.backend.start(to_bus)
+
+        def pump() -> None:
+            while not self._stop.is_set():
+                m = bus.recv(timeout=0.1)
+                if m is not None and not m.is_error_frame:
+                    self.backend.send(m.arbitration_id, bytes(m.data), m.is_extended_id)
+
+        self._thread = threading.Thread(target=pump, daemon=True)
+        self._thread.start()
+        return self.channel
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+        self.backend.close()
+        if self._bus is not None:
+            self._bus.shutdown()
+
+    def __enter__(self) -> "VirtualCanTarget":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
