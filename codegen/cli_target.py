@@ -64,9 +64,8 @@ def cmd_bench(args) -> int:
         print(bench.dumps_last_line(summary))
     else:
         bench.print_bench(summary, sys.stdout)
-    bad = sum(b.get("mismatches_vs_reference") or 0 for b in summary["blocks"].values())
-    if bad:
-        raise BuildError(f"{bad} outputs differ from the Python reference on the M4 (unicorn)")
+    if summary["mismatches"]:
+        raise BuildError(f"{summary['mismatches']} outputs differ from the Python reference on the M4 (unicorn)")
     return 0
 
 

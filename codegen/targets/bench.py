@@ -1,219 +1,195 @@
 """Cost of generated blocks on the Cortex-M4: flash and RAM from the ELF, instructions per call.
 
-``bench_sources(src_dir, plans, ...)`` builds one ELF of every source that
-``annfw generate`` listed in ``src_dir``'s manifest plus a stub ``main``, then
+``bench_checks(checks, src_dir, n, seed)`` runs the very checks of ``annfw
+verify`` (MlpCheck, PidCheck, ... - anything with ``check(target, manifest,
+work, n, seed)``) against :class:`UnicornM4Target`: each block's verify runner
+is built for the M4 exactly as for ``--target qemu-m4``, then run from reset
+in unicorn with semihosting stdio (:func:`codegen.targets.icount.run_program`)
+on the block's recorded vector sets (random, edge, free run, closed loop).
+While it runs, every call of every function of the block's own object files
+is counted, so no block needs bench code of its own, and the check still
+compares every output with the Python reference (``mismatches``).
 
-* sizes each block from the linker map (:func:`codegen.targets.qemu_m4.object_sizes`):
-  ``flash_bytes`` = the block's own object + the shared objects it links
-  (the tanh table, ...), ``ram_bytes`` = its static data + one instance of its
-  state struct (``sizeof`` taken from a global the stub defines); the shared
-  part is also reported on its own so that several models count it once;
-* counts the instructions of every call of the block's step function on
-  recorded inputs in unicorn (:mod:`codegen.targets.icount`): mean and max,
-  and checks each output against the Python reference on the way.
+Per block:
 
-Block kinds plug in through :data:`ADAPTERS` (manifest ``kind`` -> adapter);
-the MLP adapter is here.  An adapter gets the machine and returns CallStats.
+* ``flash_bytes`` = the block's objects + the shared objects of the manifest
+  (``annfw_tanh.c``, ...) as linked in the runner ELF (linker map);
+  ``ram_bytes`` = their static data + ``sizeof(<name>_state_t)``; the shared
+  part is reported on its own as well, so that several models count it once;
+* ``instructions_mean`` / ``instructions_max`` of ``<name>_step`` (else the
+  block's most-called function), and every function's figures under
+  ``functions``.
+
+Naming conventions used: the runner ELF is ``<block>_runner`` (as the checks
+name it), its header ``<block>.h``, its state ``<block>_state_t``.
 """
 
 from __future__ import annotations
 
 import json
-import tempfile
-from dataclasses import dataclass
+import subprocess
 from pathlib import Path
-from typing import Callable
-
-import numpy as np
 
 from ..errors import BuildError, InputError
 from . import icount, qemu_m4
 
 
-@dataclass
-class BlockBench:
-    name: str
-    kind: str
-    flash_bytes: int
-    ram_bytes: int
-    stats: icount.CallStats | None
-    own_flash: int
-    own_ram: int
-    state_bytes: int
-    stack_bytes: int | None = None
-    mismatches: int | None = None
+class UnicornM4Target:
+    """A verify target that runs runners on the M4 in unicorn and counts instructions per call."""
 
-    def as_json(self) -> dict:
-        d = {"flash_bytes": self.flash_bytes, "ram_bytes": self.ram_bytes,
-             "instructions_mean": round(self.stats.mean, 2) if self.stats else None,
-             "instructions_max": self.stats.max if self.stats else None,
-             "instructions_min": self.stats.min if self.stats else None,
-             "calls": len(self.stats.counts) if self.stats else 0,
-             "kind": self.kind, "own_flash_bytes": self.own_flash, "state_bytes": self.state_bytes}
-        if self.stack_bytes is not None:
-            d["stack_bytes"] = self.stack_bytes
-        if self.mismatches is not None:
-            d["mismatches_vs_reference"] = self.mismatches
-        return d
+    name = "qemu-m4"
 
+    def __init__(self, float_abi: str = "soft", opt: str = "-O2"):
+        self.float_abi = float_abi
+        self.opt = opt
+        self.builds: dict[str, dict] = {}  # exe name -> sizes, functions
+        self.runs: dict[str, icount.ProgramRun] = {}
 
-# --- the MLP adapter ---------------------------------------------------------------
+    def build_runner(self, sources, include_dirs, work, exe_name):
+        from ..verify import read_manifest
 
-def _s16(v: int) -> int:
-    v &= 0xFFFF
-    return v - 0x10000 if v & 0x8000 else v
-
-
-def bench_mlp(machine: icount.M4Machine, plan, state: int, calls: int, seed: int) -> tuple[icount.CallStats, int]:
-    """Instructions per ``<name>_step`` over the verify vector sets (random, edge, free run)."""
-    from ..reference.mlp import MlpReference
-    from ..vectors import mlp_vectors
-
-    name = plan.name
-    sigs = list(plan.signals)
-    step_sigs = [s.name for s in plan.step_signals]
-    has_out_hist = plan.output.history > 0
-    ref = MlpReference(plan)
-    stats = icount.CallStats(f"{name}_step")
-    mismatches = 0
-    step_addr = machine.symbol(f"{name}_step")
-    reset_addr = machine.symbol(f"{name}_reset_to")
-    set_addr = machine.symbol(f"{name}_set_last_output") if has_out_hist else None
-    for v in mlp_vectors(plan, calls, seed):
-        ys = ref.run(v.inputs, v.init, v.set_value, v.set_mask)
-        n_seq, steps = v.shape
-        for q in range(n_seq):
-            machine.call(reset_addr, state, *[int(v.init[s][q]) for s in sigs])
-            for k in range(steps):
-                if set_addr is not None and v.set_mask[q, k]:
-                    machine.call(set_addr, state, int(v.set_value[q, k]))
-                r0, n = machine.call(step_addr, state, *[int(v.inputs[s][q, k]) for s in step_sigs])
-                stats.counts.append(n)
-                mismatches += _s16(r0) != int(ys[q, k])
-    return stats, mismatches
-
-
-ADAPTERS: dict[str, Callable] = {"mlp": bench_mlp}
-
-
-def _stub_main(blocks: list[dict], headers: dict[str, str]) -> str:
-    lines = ["/* annfw bench stub: links every block; unicorn calls their functions directly. */"]
-    for b in blocks:
-        h = headers.get(b["name"])
-        if h:
-            lines.append(f'#include "{h}"')
-    for b in blocks:
-        if b["name"] in headers:
-            lines.append(f"{b['name']}_state_t annfw_bench_state_{b['name']};")
-    lines += ["int main(void);", "int main(void)", "{", "    return 0;", "}", ""]
-    return "\n".join(lines)
-
-
-def bench_sources(src_dir: str | Path, plans: dict, *, calls: int = 2000, seed: int = 1,
-                  float_abi: str = "soft", opt: str = "-O2", work: str | Path | None = None) -> dict:
-    """Bench every block of a generated source directory; returns the JSON summary."""
-    from ..verify import read_manifest
-
-    manifest = read_manifest(Path(src_dir))
-    blocks = manifest.doc.get("blocks") or []
-    if not blocks:
-        raise InputError(str(manifest.dir), "blocks", "expected at least one block in the manifest")
-    headers = {b["name"]: next((f for f in b.get("files", []) if f.endswith(".h")), None) for b in blocks
-               if b.get("kind") in ADAPTERS}
-    headers = {k: v for k, v in headers.items() if v}
-    tmp = None
-    if work is None:
-        tmp = tempfile.TemporaryDirectory(prefix="annfw-bench-")
-        work = tmp.name
-    work = Path(work)
-    try:
-        work.mkdir(parents=True, exist_ok=True)
-        stub = work / "annfw_bench_main.c"
-        stub.write_text(_stub_main(blocks, headers))
-        keep = []
-        for b in blocks:
-            n = b["name"]
-            keep += [f"{n}_step", f"{n}_reset_to", f"{n}_init"]
-            if n in headers:
-                keep.append(f"annfw_bench_state_{n}")
-            plan = plans.get(n)
-            if plan is not None and plan.output.history > 0:
-                keep.append(f"{n}_set_last_output")
-        elf = qemu_m4.build_elf([*manifest.sources(), stub], [manifest.dir], work / "elf", float_abi, opt,
-                                name="annfw_bench", keep=keep)
+        elf = qemu_m4.build_elf(sources, include_dirs, Path(work) / f"{exe_name}-m4", self.float_abi, self.opt,
+                                name=exe_name)
+        manifest = read_manifest(Path(include_dirs[0]))
+        block = exe_name[: -len("_runner")] if exe_name.endswith("_runner") else exe_name
+        entry = next((b for b in manifest.doc.get("blocks", []) if b.get("name") == block), None)
+        block_files = {f for b in manifest.doc.get("blocks", []) for f in b.get("files", [])}
+        own = [f for f in (entry or {}).get("files", []) if f.endswith(".c")]
+        shared = [f["path"] for f in manifest.files if f["role"] == "source" and f["path"] not in block_files]
         objs = qemu_m4.object_sizes(elf.with_suffix(".map"))
-        syms = qemu_m4.symbol_sizes(elf)
+        funcs = qemu_m4.object_functions(elf.with_suffix(".map"))
 
-        def obj_size(src_name: str) -> dict[str, int]:
-            stem = Path(src_name).stem
-            for path, s in objs.items():
-                if path.endswith(f"/obj/{stem}.o"):
-                    return s
-            return {"flash": 0, "ram": 0}
+        def find(table, src):
+            stem = Path(src).stem
+            return next((v for k, v in table.items() if k.endswith(f"/obj/{stem}.o")), None)
 
-        block_sources = {f for b in blocks for f in b.get("files", []) if f.endswith(".c")}
-        shared_sources = [f["path"] for f in manifest.files if f["role"] == "source"
-                          and f["path"] not in block_sources]
-        shared = {"flash": 0, "ram": 0}
-        for s in shared_sources:
-            sz = obj_size(s)
-            shared["flash"] += sz["flash"]
-            shared["ram"] += sz["ram"]
+        def total(files):
+            acc = {"flash": 0, "ram": 0}
+            for f in files:
+                s = find(objs, f) or {}
+                acc["flash"] += s.get("flash", 0)
+                acc["ram"] += s.get("ram", 0)
+            return acc
 
-        results = []
-        machine = icount.M4Machine(elf)
-        for b in blocks:
-            name, kind = b["name"], b.get("kind", "?")
-            own = {"flash": 0, "ram": 0}
-            for f in b.get("files", []):
-                if f.endswith(".c"):
-                    sz = obj_size(f)
-                    own["flash"] += sz["flash"]
-                    own["ram"] += sz["ram"]
-            state_sym = syms.get(f"annfw_bench_state_{name}")
-            state_bytes = state_sym["size"] if state_sym else 0
-            stats = mism = None
-            adapter = ADAPTERS.get(kind)
-            plan = plans.get(name)
-            if adapter is not None and plan is not None:
-                state = machine.symbol(f"annfw_bench_state_{name}")
-                stats, mism = adapter(machine, plan, state, calls, seed)
-            results.append(BlockBench(name, kind, own["flash"] + shared["flash"],
-                                      own["ram"] + shared["ram"] + state_bytes, stats,
-                                      own["flash"], own["ram"], state_bytes, mismatches=mism))
-        whole = qemu_m4.elf_sizes(elf)
-    finally:
-        if tmp is not None:
-            tmp.cleanup()
+        own_funcs = sorted({fn for f in own for fn in (find(funcs, f) or []) if "." not in fn})
+        self.builds[exe_name] = {
+            "elf": elf, "block": block, "kind": (entry or {}).get("kind", "?"),
+            "own": total(own), "shared": total(shared), "shared_files": shared,
+            "functions": own_funcs,
+            "state_bytes": _sizeof_state(block, manifest.dir, Path(work), self.float_abi),
+        }
+        return elf
+
+    def run(self, exe, stdin):
+        info = self.builds.get(Path(exe).stem, {"functions": []})
+        res = icount.run_program(exe, stdin, info["functions"])
+        if res.exit_code != 0:
+            raise BuildError(f"{Path(exe).name} exited with status {res.exit_code} in unicorn: "
+                             f"{res.stderr.decode(errors='replace').strip()}")
+        self.runs[Path(exe).stem] = res
+        return res.stdout
+
+
+def _sizeof_state(block: str, src_dir: Path, work: Path, float_abi: str) -> int:
+    """sizeof(<block>_state_t) for the M4: compile a probe object, read its symbol size."""
+    header = src_dir / f"{block}.h"
+    if not header.is_file():
+        return 0
+    probe = work / f"{block}_sizeof_probe.c"
+    probe.write_text(f'#include "{block}.h"\nconst unsigned char annfw_sizeof_probe[sizeof({block}_state_t)];\n')
+    obj = probe.with_suffix(".o")
+    cmd = [qemu_m4.CC, *qemu_m4.compile_flags(float_abi, "-O0", strict=False), f"-I{src_dir}", "-c", str(probe),
+           "-o", str(obj)]
+    if subprocess.run(cmd, capture_output=True).returncode != 0:
+        return 0
+    nm = subprocess.run([qemu_m4._tool("nm"), "-S", str(obj)], capture_output=True, text=True)
+    for line in nm.stdout.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[3] == "annfw_sizeof_probe":
+            return int(parts[1], 16)
+    return 0
+
+
+def bench_checks(checks: list, src_dir: str | Path, n: int = 2000, seed: int = 1, *,
+                 float_abi: str = "soft", opt: str = "-O2") -> dict:
+    """Bench every check's block on the M4 (see the module docstring); returns the JSON summary."""
+    from ..verify import run_checks
+
+    if not checks:
+        raise InputError(None, "MODEL", "expected at least one block to bench")
+    target = UnicornM4Target(float_abi, opt)
+    verify = run_checks(checks, Path(src_dir), n, seed, target=target)
+    blocks = {}
+    shared = {"flash": 0, "ram": 0}
+    shared_files: list[str] = []
+    own_total = 0
+    for exe, info in target.builds.items():
+        run = target.runs.get(exe)
+        name = info["block"]
+        calls = run.calls if run else {}
+        main_fn = f"{name}_step" if f"{name}_step" in calls else max(
+            calls, key=lambda k: len(calls[k].counts), default=None)
+        st = calls.get(main_fn) if main_fn else None
+        vb = verify["blocks"].get(name, {})
+        blocks[name] = {
+            "flash_bytes": info["own"]["flash"] + info["shared"]["flash"],
+            "ram_bytes": info["own"]["ram"] + info["shared"]["ram"] + info["state_bytes"],
+            "instructions_mean": round(st.mean, 2) if st and st.counts else None,
+            "instructions_max": st.max if st and st.counts else None,
+            "instructions_min": st.min if st and st.counts else None,
+            "calls": len(st.counts) if st else 0,
+            "function": main_fn,
+            "kind": info["kind"],
+            "own_flash_bytes": info["own"]["flash"],
+            "state_bytes": info["state_bytes"],
+            "mismatches": vb.get("mismatches"),
+            "vectors": vb.get("vectors"),
+            "functions": {k: {"instructions_mean": round(v.mean, 2), "instructions_max": v.max, "calls": len(v.counts)}
+                          for k, v in sorted(calls.items()) if v.counts},
+        }
+        own_total += info["own"]["flash"]
+        shared, shared_files = info["shared"], info["shared_files"]
     return {
         "target": qemu_m4.TARGET,
         "float_abi": float_abi,
         "opt": opt,
-        "blocks": {r.name: r.as_json() for r in results},
-        "shared": {"files": shared_sources, "flash_bytes": shared["flash"], "ram_bytes": shared["ram"]},
-        "total_blocks_flash_bytes": sum(r.own_flash for r in results) + shared["flash"],
-        "elf": {"flash_bytes": whole["flash"], "ram_bytes": whole["ram"],
-                "note": "whole bench ELF including startup and newlib"},
+        "blocks": blocks,
+        "shared": {"files": shared_files, "flash_bytes": shared["flash"], "ram_bytes": shared["ram"]},
+        "total_blocks_flash_bytes": own_total + shared["flash"],
+        "mismatches": verify["mismatches"],
         "units": "instructions are guest instructions per call (unicorn), not cycles; see docs/cortex-m.md",
     }
 
 
 def print_bench(summary: dict, out) -> None:
-    print(f"target: {summary['target']} (float ABI {summary['float_abi']}, {summary['opt']})", file=out)
+    print(f"target: {summary['target']} (float ABI {summary['float_abi']}, {summary['opt']}; "
+          f"instructions counted in unicorn)", file=out)
     for name, b in summary["blocks"].items():
-        ins = ("instructions/call mean {:.1f} max {} (over {} calls)".format(
-            b["instructions_mean"], b["instructions_max"], b["calls"]) if b["instructions_mean"] is not None
-            else "instructions/call: no bench adapter for this kind")
-        extra = ""
-        if b.get("mismatches_vs_reference"):
-            extra = f"  {b['mismatches_vs_reference']} MISMATCHES vs reference"
-        print(f"  {name:<20} flash {b['flash_bytes']:>6} B  ram {b['ram_bytes']:>5} B  {ins}{extra}", file=out)
+        if b["instructions_mean"] is not None:
+            ins = (f"{b['function']}: mean {b['instructions_mean']:.1f} max {b['instructions_max']} "
+                   f"instructions over {b['calls']} calls")
+        else:
+            ins = "no calls counted"
+        bad = f"  {b['mismatches']} MISMATCHES" if b.get("mismatches") else ""
+        print(f"  {name:<20} flash {b['flash_bytes']:>6} B  ram {b['ram_bytes']:>5} B  {ins}{bad}", file=out)
     sh = summary["shared"]
     if sh["files"]:
-        print(f"  shared ({', '.join(sh['files'])}): flash {sh['flash_bytes']} B, counted in every block above, "
-              f"once in the total {summary['total_blocks_flash_bytes']} B", file=out)
+        print(f"  shared ({', '.join(sh['files'])}): flash {sh['flash_bytes']} B, included in every block above, "
+              f"counted once in the total {summary['total_blocks_flash_bytes']} B", file=out)
     print("  (instructions, not cycles: see docs/cortex-m.md)", file=out)
 
 
 def dumps_last_line(summary: dict) -> str:
     return json.dumps(summary, sort_keys=True)
+
+
+def bench_sources(src_dir: str | Path, plans: dict, *, calls: int = 2000, seed: int = 1,
+                  float_abi: str = "soft", opt: str = "-O2") -> dict:
+    """Bench the MLP blocks of ``src_dir`` given their plans ({name: MlpPlan})."""
+    from ..verify import MlpCheck
+
+    return bench_checks([MlpCheck(p) for p in plans.values()], src_dir, calls, seed,
+                        float_abi=float_abi, opt=opt)
+
+
+__all__ = ["UnicornM4Target", "bench_checks", "bench_sources", "print_bench", "dumps_last_line"]

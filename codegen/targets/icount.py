@@ -51,6 +51,7 @@ class ElfImage:
     entry: int
     segments: list[tuple[int, bytes, int]]  # (vaddr, file bytes, memsz)
     symbols: dict[str, tuple[int, int, int]]  # name -> (value, size, st_info)
+    load_copies: list[tuple[int, bytes]] = field(default_factory=list)  # (paddr, bytes) where paddr != vaddr
 
 
 def read_elf(path: str | os.PathLike) -> ElfImage:
@@ -62,11 +63,14 @@ def read_elf(path: str | os.PathLike) -> ElfImage:
     if e_machine != 40:
         raise BuildError(f"{path}: not an ARM ELF (e_machine {e_machine})")
     segments = []
+    copies = []
     for i in range(e_phnum):
-        p_type, p_offset, p_vaddr, _paddr, p_filesz, p_memsz, _fl, _al = struct.unpack_from(
+        p_type, p_offset, p_vaddr, p_paddr, p_filesz, p_memsz, _fl, _al = struct.unpack_from(
             "<IIIIIIII", data, e_phoff + i * e_phentsize)
         if p_type == 1 and p_memsz:  # PT_LOAD
             segments.append((p_vaddr, data[p_offset:p_offset + p_filesz], p_memsz))
+            if p_paddr != p_vaddr and p_filesz:  # .data's load image in flash
+                copies.append((p_paddr, data[p_offset:p_offset + p_filesz]))
     sections = [struct.unpack_from("<IIIIIIIIII", data, e_shoff + i * e_shentsize) for i in range(e_shnum)]
     symbols: dict[str, tuple[int, int, int]] = {}
     for sh in sections:
@@ -83,7 +87,7 @@ def read_elf(path: str | os.PathLike) -> ElfImage:
             # prefer global definitions over locals of the same name
             if name not in symbols or (st_info >> 4) == 1:
                 symbols[name] = (st_value, st_size, st_info)
-    return ElfImage(e_entry, segments, symbols)
+    return ElfImage(e_entry, segments, symbols, copies)
 
 
 def thumb_instruction_count(code: bytes) -> int:
@@ -170,13 +174,22 @@ class M4Machine:
         except Exception:  # pragma: no cover - older unicorn
             pass
         self.uc = uc
+        # the mps2-an386 memories (code at 0, data/heap/stack at 0x20000000), then any
+        # segment outside them; .data both at its run address and its load image
+        regions = [(0x00000000, 0x00400000), (0x20000000, 0x20400000)]
+        for lo, hi in regions:
+            uc.mem_map(lo, hi - lo)
         pages: set[int] = set()
         for vaddr, _payload, memsz in self.image.segments:
-            pages.update(range(vaddr // PAGE, (vaddr + memsz + PAGE - 1) // PAGE))
+            for p in range(vaddr // PAGE, (vaddr + memsz + PAGE - 1) // PAGE):
+                if not any(lo <= p * PAGE < hi for lo, hi in regions):
+                    pages.add(p)
         for lo, hi in _runs(sorted(pages)):
             uc.mem_map(lo * PAGE, (hi - lo) * PAGE)
         for vaddr, payload, _memsz in self.image.segments:
             uc.mem_write(vaddr, payload)
+        for paddr, payload in self.image.load_copies:
+            uc.mem_write(paddr, payload)
         uc.mem_map(SCRATCH_BASE, SCRATCH_SIZE)
         uc.mem_map(STACK_TOP - STACK_SIZE, STACK_SIZE)
         # the return stub: "b ." (never executed: emulation stops at its address)
@@ -323,3 +336,189 @@ def count_calls(
         for args in inputs or [()]:
             stats.counts.append(m.call(symbol, *args, exact=exact)[1])
     return stats
+
+
+# --- whole programs: a runner from reset, semihosting stdio, per-call counts ---------
+
+SYS_OPEN, SYS_CLOSE, SYS_WRITEC, SYS_WRITE0, SYS_WRITE, SYS_READ = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+SYS_ISTTY, SYS_FLEN, SYS_ERRNO, SYS_GET_CMDLINE, SYS_HEAPINFO = 0x09, 0x0C, 0x13, 0x15, 0x16
+SYS_EXIT, SYS_EXIT_EXTENDED = 0x18, 0x20
+ADP_STOPPED_APPLICATION_EXIT = 0x20026
+_H_STDIN, _H_STDOUT, _H_STDERR = 1, 2, 3
+
+
+@dataclass
+class ProgramRun:
+    stdout: bytes
+    stderr: bytes
+    exit_code: int
+    instructions: int
+    calls: dict[str, CallStats]
+
+
+class _CallCounter:
+    """Counts instructions per call of a set of functions while a whole program runs."""
+
+    def __init__(self, machine: "M4Machine", functions: dict[int, str]):
+        self.m = machine
+        self.entries = functions  # address (no Thumb bit) -> name
+        self.stats = {name: CallStats(name) for name in functions.values()}
+        self.total = 0
+        self.active: str | None = None
+        self.ret = 0
+        self.sp = 0
+        self.count = 0
+
+    def on_block(self, uc, address, size, _user):
+        m = self.m
+        key = (address, size)
+        n = m._block_cache.get(key)
+        if n is None:
+            n = thumb_instruction_count(bytes(uc.mem_read(address, size)))
+            m._block_cache[key] = n
+        self.total += n
+        if self.total > m.max_instructions:
+            uc.emu_stop()
+        if self.active is not None:
+            if address == self.ret and uc.reg_read(m._A.UC_ARM_REG_SP) == self.sp:
+                self.stats[self.active].counts.append(self.count)
+                self.active = None
+            else:
+                self.count += n
+                return
+        name = self.entries.get(address)
+        if name is not None:
+            A = m._A
+            self.active = name
+            self.ret = uc.reg_read(A.UC_ARM_REG_LR) & ~1
+            self.sp = uc.reg_read(A.UC_ARM_REG_SP)
+            self.count = n
+
+
+def run_program(
+    elf: str | os.PathLike,
+    stdin_bytes: bytes = b"",
+    count_functions: Iterable[str] = (),
+    *,
+    max_instructions: int = 2_000_000_000,
+) -> ProgramRun:
+    """Run an ELF built with the Cortex-M port from reset in unicorn, with semihosting stdio.
+
+    The program's stdin is ``stdin_bytes``; what it writes to stdout and stderr
+    is returned.  Every call of each function in ``count_functions`` is counted
+    (instructions from entry to the return to its caller, callees included),
+    so a verify runner or a closed-loop run gives the exact per-call cost of a
+    block on all its recorded inputs.  Raises BuildError on a fault or a
+    non-zero exit is reported in ``exit_code``.
+    """
+    import unicorn as uc_mod
+
+    m = M4Machine(elf, max_instructions=max_instructions)
+    A = m._A
+    uc = m.uc
+    funcs = {}
+    for name in count_functions:
+        funcs[m.symbol(name) & ~1] = name
+    counter = _CallCounter(m, funcs)
+    uc.hook_add(uc_mod.UC_HOOK_BLOCK, counter.on_block)
+    stdin = memoryview(stdin_bytes)
+    pos = [0]
+    out = bytearray()
+    err = bytearray()
+    handles: dict[int, str] = {}
+    exit_code = [None]
+    cmdline = b"annfw annfw-stdin=@stdin annfw-stdout=@stdout"
+
+    def word(addr, k):
+        return struct.unpack_from("<I", uc.mem_read(addr + 4 * k, 4))[0]
+
+    def cstring(addr, limit=4096):
+        data = bytes(uc.mem_read(addr, limit))
+        return data[:data.index(b"\0")] if b"\0" in data else data
+
+    def semihost(op: int, arg: int) -> int:
+        if op == SYS_OPEN:
+            name = bytes(uc.mem_read(word(arg, 0), word(arg, 2))).decode(errors="replace")
+            mode = word(arg, 1)
+            if name == "@stdin" or (name == ":tt" and mode < 4):
+                h = _H_STDIN
+            elif name == "@stdout" or (name == ":tt" and mode < 8):
+                h = _H_STDOUT
+            elif name == ":tt":
+                h = _H_STDERR
+            else:
+                return 0xFFFFFFFF
+            handles[h] = name
+            return h
+        if op == SYS_WRITE:
+            h, buf, n = word(arg, 0), word(arg, 1), word(arg, 2)
+            data = bytes(uc.mem_read(buf, n))
+            (out if h == _H_STDOUT else err).extend(data)
+            return 0
+        if op == SYS_READ:
+            h, buf, n = word(arg, 0), word(arg, 1), word(arg, 2)
+            if h != _H_STDIN:
+                return n
+            chunk = stdin[pos[0]:pos[0] + n]
+            pos[0] += len(chunk)
+            uc.mem_write(buf, bytes(chunk))
+            return n - len(chunk)
+        if op == SYS_WRITE0:
+            err.extend(cstring(arg))
+            return 0
+        if op == SYS_WRITEC:
+            err.extend(bytes(uc.mem_read(arg, 1)))
+            return 0
+        if op == SYS_GET_CMDLINE:
+            buf, n = word(arg, 0), word(arg, 1)
+            text = cmdline[: max(0, n - 1)] + b"\0"
+            uc.mem_write(buf, text)
+            uc.mem_write(arg + 4, struct.pack("<I", len(text) - 1))
+            return 0
+        if op in (SYS_CLOSE, SYS_ERRNO):
+            return 0
+        if op == SYS_ISTTY:
+            return 1 if handles.get(word(arg, 0)) == ":tt" else 0
+        if op == SYS_FLEN:
+            return 0xFFFFFFFF
+        if op == SYS_EXIT_EXTENDED:
+            exit_code[0] = word(arg, 1) if word(arg, 0) == ADP_STOPPED_APPLICATION_EXIT else 1
+            uc.emu_stop()
+            return 0
+        if op == SYS_EXIT:
+            exit_code[0] = 0 if arg == ADP_STOPPED_APPLICATION_EXIT else 1
+            uc.emu_stop()
+            return 0
+        raise BuildError(f"{m.elf_path.name}: semihosting call {op:#x} not supported in unicorn")
+
+    fault = []
+
+    def on_intr(uc_, intno, _user):
+        pc = uc_.reg_read(A.UC_ARM_REG_PC)
+        hw = struct.unpack("<H", uc_.mem_read(pc & ~1, 2))[0]
+        if hw == 0xBEAB:  # bkpt 0xab
+            try:
+                r0 = semihost(uc_.reg_read(A.UC_ARM_REG_R0), uc_.reg_read(A.UC_ARM_REG_R1))
+            except BuildError as exc:
+                fault.append(str(exc))
+                uc_.emu_stop()
+                return
+            uc_.reg_write(A.UC_ARM_REG_R0, r0 & 0xFFFFFFFF)
+            uc_.reg_write(A.UC_ARM_REG_PC, (pc + 2) | 1)
+        else:
+            fault.append(f"exception {intno} at pc={pc:#x}")
+            uc_.emu_stop()
+
+    uc.hook_add(uc_mod.UC_HOOK_INTR, on_intr)
+    sp0, reset = struct.unpack("<II", uc.mem_read(0, 8))
+    uc.reg_write(A.UC_ARM_REG_SP, sp0)
+    try:
+        uc.emu_start(reset | 1, 0xFFFFFFFF)
+    except uc_mod.UcError as exc:
+        pc = uc.reg_read(A.UC_ARM_REG_PC)
+        raise BuildError(f"{m.elf_path.name}: fault in unicorn at pc={pc:#x}: {exc}") from exc
+    if fault:
+        raise BuildError(f"{m.elf_path.name}: {fault[0]}")
+    if exit_code[0] is None:
+        raise BuildError(f"{m.elf_path.name}: did not exit within {max_instructions} instructions")
+    return ProgramRun(bytes(out), bytes(err), exit_code[0], counter.total, counter.stats)

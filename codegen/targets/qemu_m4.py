@@ -341,6 +341,37 @@ def object_sizes(map_file: str | os.PathLike) -> dict[str, dict[str, int]]:
     return sizes
 
 
+def object_functions(map_file: str | os.PathLike) -> dict[str, list[str]]:
+    """{object path: [function names]} of the code the linker kept, from the map.
+
+    Relies on -ffunction-sections (every function in ``.text.<name>``), which
+    :func:`build_elf` always passes.
+    """
+    text = Path(map_file).read_text(errors="replace").splitlines()
+    start = next((i for i, l in enumerate(text) if l.startswith("Linker script and memory map")), len(text))
+    funcs: dict[str, list[str]] = {}
+    pending = None
+    for line in text[start + 1:]:
+        m = _MAP_SECTION.match(line)
+        if m:
+            if m.group(2) is None:
+                pending = m.group(1)
+                continue
+            sec, size, obj = m.group(1), m.group(3), m.group(4)
+        elif pending is not None:
+            c = _MAP_CONT.match(line)
+            sec, pending = pending, None
+            if not c:
+                continue
+            size, obj = c.group(2), c.group(3)
+        else:
+            continue
+        pending = None
+        if sec.startswith(".text.") and int(size, 16) > 0 and not obj.startswith("load address"):
+            funcs.setdefault(obj.strip(), []).append(sec[len(".text."):])
+    return funcs
+
+
 def elf_sizes(elf: str | os.PathLike) -> dict[str, int]:
     """Whole-ELF {"text", "data", "bss", "flash", "ram"} from ``arm-none-eabi-size -A``.
 

@@ -206,8 +206,49 @@ def test_bench_cli_json_on_generated_mlp(tmp_path, capsys):
     assert name == "eps_identifier"
     for key in ("flash_bytes", "ram_bytes", "instructions_mean", "instructions_max"):
         assert key in b
-    assert b["calls"] == 300 and b["mismatches_vs_reference"] == 0
+    assert b["calls"] == 300 and b["mismatches"] == 0 and b["function"] == "eps_identifier_step"
+    assert set(b["functions"]) >= {"eps_identifier_step", "eps_identifier_reset_to"}
     assert 50 < b["instructions_mean"] <= b["instructions_max"] < 5000
     assert b["flash_bytes"] >= b["own_flash_bytes"] > 0 and b["ram_bytes"] >= b["state_bytes"] > 0
     assert main(["build", str(model), "--source", str(tmp_path / "gen"), "-o", str(tmp_path / "elf")]) == 0
     assert (tmp_path / "elf" / "eps_identifier" / "eps_identifier_runner.elf").is_file()
+
+
+RUNNER = r"""
+#include <stdint.h>
+#include <stdio.h>
+
+int32_t dot(const int16_t *a, const int16_t *b, int n);
+
+int main(void)
+{
+    int16_t v[16];
+    unsigned char n;
+    while (fread(&n, 1, 1, stdin) == 1 && n <= 16 && fread(v, 2, n, stdin) == n) {
+        int32_t s = dot(v, v, n);
+        fwrite(&s, sizeof s, 1, stdout);
+    }
+    fputs("done\n", stderr);
+    return 3;
+}
+"""
+
+
+def test_run_program_counts_calls_from_a_runner(tmp_path):
+    """A fread/fwrite runner from reset in unicorn: semihosting stdio, exit code, per-call counts."""
+    (tmp_path / "funcs.c").write_text(SRC.replace("int main(void)\n{\n    return 0;\n}\n", ""))
+    (tmp_path / "runner.c").write_text(RUNNER)
+    elf = qemu_m4.build_elf([tmp_path / "runner.c", tmp_path / "funcs.c"], [], tmp_path / "b", "hard")
+    ns = [0, 1, 2, 4, 8, 16, 3]
+    stdin = b"".join(bytes([n]) + struct.pack(f"<{n}h", *range(-n, 0)) for n in ns)
+    run = icount.run_program(elf, stdin, ["dot"])
+    assert run.exit_code == 3 and run.stderr == b"done\n"
+    assert list(struct.unpack(f"<{len(ns)}i", run.stdout)) == [sum(v * v for v in range(-n, 0)) for n in ns]
+    counts = run.calls["dot"].counts
+    assert len(counts) == len(ns)
+    # the same counts as calling dot directly
+    m = icount.M4Machine(elf)
+    for n, c in zip(ns, counts):
+        a = m.alloc_bytes(struct.pack(f"<{n}h", *range(-n, 0)) or b"\0\0")
+        assert m.call("dot", a, a, n)[1] == c
+    assert run.instructions > sum(counts)
