@@ -1,0 +1,59 @@
+"""Controller training: PID record, LM imitation, the ANN in the loop, refmodel objective."""
+
+import numpy as np
+import pytest
+
+from models.training import controller as ct
+from models.training.loop import AnnController
+
+
+@pytest.fixture(scope="module")
+def imitation():
+    return ct.train_imitation(max_iter=60)
+
+
+def test_pid_record():
+    rec = ct.pid_record()
+    assert len(rec["r"]) == 2 * ct.N_SAMPLES
+    assert np.abs(rec["u"]).max() <= 12.0
+    assert np.abs(rec["r"]).max() == pytest.approx(10.0, abs=1e-3)
+
+
+def test_imitation_fits_the_pid_command(imitation):
+    assert imitation.info["mse_V2"]["test"] < 1e-3
+    m = imitation.model
+    assert m.regressors == ct.REGRESSORS and m.net.n_hidden == 10 and m.net.b1 is None
+
+
+def test_ann_controller_feeds_back_its_limited_command(imitation):
+    m = imitation.model
+    c = AnnController(m, u_max=0.5)
+    rng = np.random.default_rng(0)
+    r = rng.uniform(-10, 10, 30)
+    y = rng.uniform(-10, 10, 30)
+    u = [c.step(a, b) for a, b in zip(r, y)]
+    assert max(abs(v) for v in u) <= 0.5
+    k = 10                       # recompute step k from the model and the recorded history
+    row = np.array([[r[k - 1], r[k - 2], u[k - 1], u[k - 2], y[k - 1], y[k - 2]]])
+    assert u[k] == pytest.approx(float(np.clip(m(row)[0], -0.5, 0.5)))
+
+
+def test_reference_model_step():
+    r = np.ones(400)
+    y = ct.reference_model(r, wn=90.0)
+    assert y[0] == 0.0 and y[1] == 0.0 and y[-1] == pytest.approx(1.0, abs=1e-6)
+    t10 = np.argmax(y > 0.1) * ct.TS
+    t90 = np.argmax(y > 0.9) * ct.TS
+    assert t90 - t10 == pytest.approx(3.36 / 90.0, abs=2 * ct.TS)
+
+
+def test_refmodel_iteration_lowers_the_closed_loop_cost(imitation):
+    res = ct.train_refmodel(imitation.model, max_iter=1)
+    assert res.info["cost_end"] < res.info["cost_start"]
+
+
+def test_meets_table4():
+    good = {"rise_time_s": 0.05, "settling_time_s": 0.1, "overshoot_pct": 2.0, "steady_state_error_pct": -0.5}
+    bad = dict(good, settling_time_s=float("nan"))
+    assert all(ct.meets_table4({"step:+10": good, "step:-10": good}).values())
+    assert not ct.meets_table4({"step:+10": good, "step:-10": bad})["settling<=0.18"]

@@ -1,0 +1,60 @@
+"""The shipped identifier and controllers load with models.model_file and keep their figures."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from models import datasets as ds
+from models.model_file import load_model
+from models.training.identifier import evaluate
+from models.training.model_io import load_narx
+
+MODELS = Path(__file__).resolve().parents[2] / "models"
+
+
+def _need(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"{path.name} not trained yet")
+    return path
+
+
+def test_identifier_structure_and_fits():
+    p = _need(MODELS / "eps_identifier_sim.json")
+    m = load_model(p)
+    assert m.name == "eps_identifier" and m.sample_time_s == 0.032 and m.output == "y"
+    assert [(i.signal, i.lag) for i in m.inputs] == [("r", 0), ("r", 1), ("r", 2), ("y", 1), ("y", 2)]
+    assert [l.activation for l in m.layers] == ["tanh", "linear"]
+    assert len(m.layers[0].weights) == 5 and all(l.bias is None for l in m.layers)
+    narx = load_narx(p)
+    recs = ds.read_all()
+    # scaling ranges are the training record's (eq. (20))
+    assert narx.ranges["r"].min == pytest.approx(recs["train"].r.min())
+    assert narx.ranges["y"].max == pytest.approx(recs["train"].y.max())
+    fits = evaluate(narx, {n: recs[n] for n in ds.TEST_RECORDS})
+    stated = m.metadata["fits_pct"]
+    for n in ds.TEST_RECORDS:
+        assert fits[n]["free_run"] == pytest.approx(stated[n]["free_run"], abs=1e-3)
+        assert fits[n]["one_step"] == pytest.approx(stated[n]["one_step"], abs=1e-3)
+
+
+@pytest.mark.parametrize("fname", ["eps_controller_6-10-1.json", "eps_controller_6-10-1_refmodel.json"])
+def test_controllers_structure(fname):
+    m = load_model(_need(MODELS / fname))
+    assert m.sample_time_s == 0.0025 and m.output == "u"
+    assert [(i.signal, i.lag) for i in m.inputs] == [("r", 1), ("r", 2), ("u", 1), ("u", 2), ("y", 1), ("y", 2)]
+    assert len(m.layers[0].weights) == 10 and len(m.layers[0].weights[0]) == 6
+    assert m.signals["u"].unit == "V" and m.signals["u"].max == 12.0
+
+
+def test_refmodel_controller_step_figures():
+    from models.closed_loop import run_scenario
+    from models.training.loop import AnnController
+
+    ctrl = AnnController(load_narx(_need(MODELS / "eps_controller_6-10-1_refmodel.json")))
+    _, fig = run_scenario("step:+10", ctrl)
+    stated = load_model(MODELS / "eps_controller_6-10-1_refmodel.json").metadata.get("figures", {})
+    if "step:+10" in stated:
+        for k in ("rise_time_s", "settling_time_s", "overshoot_pct"):
+            assert fig[k] == pytest.approx(stated["step:+10"][k], rel=1e-6, abs=1e-9)
+    assert np.isfinite(fig["rise_time_s"])
