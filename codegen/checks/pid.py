@@ -195,20 +195,23 @@ class PidCheck:
                                   "pid_runner")
         sets = pid_vectors(self.plan, n, seed)
         raw = target.run(exe, encode_pid(sets))
-        got_all = np.frombuffer(raw, dtype="<i2").astype(np.int64)
         total = sum(v.steps for v in sets)
-        if got_all.size != total:
-            raise BuildError(f"pid runner returned {got_all.size} outputs, expected {total}")
+        if len(raw) != 26 * total:
+            raise BuildError(f"pid runner returned {len(raw)} bytes, expected {26 * total}")
+        rec = np.frombuffer(raw, dtype=[("u", "<i2"), ("i", "<i8"), ("d", "<i8"), ("a", "<i8")])
         lsb = 2.0 ** -self.plan.u_frac
         pos = seq_base = 0
         errs = []
         for v in sets:
-            us, uf = run_pid(self.plan, v.r, v.y, v.lo, v.hi, v.reset, v.u_now, want_float=True)
+            tr: dict = {}
+            us, uf = run_pid(self.plan, v.r, v.y, v.lo, v.hi, v.reset, v.u_now, want_float=True, trace=tr)
             n_seq, steps = v.shape
-            got = got_all[pos:pos + v.steps].reshape(n_seq, steps)
+            g = rec[pos:pos + v.steps].reshape(n_seq, steps)
+            got = g["u"].astype(np.int64)
             pos += v.steps
             res.vectors += v.steps
-            bad = got != us
+            # the output and the whole state after each step must agree
+            bad = (got != us) | (g["i"] != tr["i"]) | (g["d"] != tr["d"]) | (g["a"] != tr["u_acc"])
             if bad.any() and res.first_mismatch is None:
                 q, kk = map(int, np.argwhere(bad)[0])
                 res.first_mismatch = {
@@ -216,6 +219,9 @@ class PidCheck:
                     "inputs": {"r": int(v.r[q, kk]), "y": int(v.y[q, kk]), "u_lo": int(v.lo[q, kk]),
                                "u_hi": int(v.hi[q, kk]), "bumpless": bool(v.reset[q, kk]), "u_now": int(v.u_now[q, kk])},
                     "expected": int(us[q, kk]), "got": int(got[q, kk]),
+                    "expected_state": {"i_acc": int(tr["i"][q, kk]), "d_acc": int(tr["d"][q, kk]),
+                                       "u_acc": int(tr["u_acc"][q, kk])},
+                    "got_state": {"i_acc": int(g["i"][q, kk]), "d_acc": int(g["d"][q, kk]), "u_acc": int(g["a"][q, kk])},
                 }
             res.mismatches += int(bad.sum())
             if v.kind != "random":   # the float comparison is about the algorithm, not clamped garbage

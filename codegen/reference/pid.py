@@ -161,7 +161,7 @@ class PidReference:
 
     def init_state(self, batch: int) -> dict[str, np.ndarray]:
         z = np.zeros(batch, dtype=np.int64)
-        return {"i": z.copy(), "d": z.copy(), "y_prev": z.copy(), "primed": z.copy()}
+        return {"i": z.copy(), "d": z.copy(), "y_prev": z.copy(), "primed": z.copy(), "u_acc": z.copy()}
 
     def p_term(self, r, y):
         e = fixed.clamp(fixed.clamp(r, -Y_LIM, Y_LIM) - fixed.clamp(y, -Y_LIM, Y_LIM), -Y_LIM, Y_LIM)
@@ -203,7 +203,7 @@ class PidReference:
         i = fixed.clamp(i_new, p.acc_lo, p.acc_hi)
         u_acc = fixed.clamp(pt + i + d, a_lo, a_hi)
         u = fixed.rshift_round(u_acc, p.acc_shift)
-        st["i"], st["d"], st["y_prev"], st["primed"] = i, d, y, np.ones_like(st["primed"])
+        st["i"], st["d"], st["y_prev"], st["primed"], st["u_acc"] = i, d, y, np.ones_like(st["primed"]), u_acc
         return u
 
 
@@ -263,20 +263,29 @@ class PidFloat64:
         return np.clip(pt + self.i + self.d, lo, hi)
 
 
-def run_pid(plan: PidPlan, r, y, lo, hi, reset_mask=None, reset_u=None, want_float=False):
-    """Run (batch, steps) sequences; a reset before step k where reset_mask[:, k] (bumpless to reset_u)."""
+def run_pid(plan: PidPlan, r, y, lo, hi, reset_mask=None, reset_u=None, want_float=False, trace=None):
+    """Run (batch, steps) sequences; a reset before step k where reset_mask[:, k] (bumpless to reset_u).
+
+    ``trace``: a dict that receives (batch, steps) arrays of the state after each step
+    ("i", "d", "u_acc"), what the runner reports besides u."""
     ref = PidReference(plan)
     batch, steps = r.shape
     st = ref.init_state(batch)
     fl = PidFloat64(plan, batch) if want_float else None
     us = np.empty((batch, steps), dtype=np.int64)
     uf = np.empty((batch, steps)) if want_float else None
+    if trace is not None:
+        for key in ("i", "d", "u_acc"):
+            trace[key] = np.empty((batch, steps), dtype=np.int64)
     for k in range(steps):
         if reset_mask is not None and reset_mask[:, k].any():
             ref.bumpless(st, r[:, k], y[:, k], reset_u[:, k], reset_mask[:, k])
             if fl is not None:
                 fl.bumpless(r[:, k], y[:, k], reset_u[:, k], reset_mask[:, k])
         us[:, k] = ref.step(st, r[:, k], y[:, k], lo[:, k], hi[:, k])
+        if trace is not None:
+            for key in ("i", "d", "u_acc"):
+                trace[key][:, k] = st[key]
         if fl is not None:
             uf[:, k] = fl.step(r[:, k], y[:, k], lo[:, k], hi[:, k])
     return (us, uf) if want_float else us
