@@ -1,1 +1,55 @@
-"""Check objects of the firmware blocks for ``annfw verify`` (one module per block)."""
+"""Bit-exact checks of the motor-control blocks (issue 3): encoder, six_step, hall.
+
+Each module holds the block's parameter dataclass (derived from board values),
+``render(params) -> {file name: (role, text)}`` like :func:`codegen.render.render_mlp`,
+the vector generator and the runner encoding, and a check class with ``.name``
+and ``.check(target, manifest, work, n, seed) -> BlockResult`` like
+:class:`codegen.verify.MlpCheck`, for :func:`codegen.verify.run_checks`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..errors import BuildError
+from ..render import environment, tanh_context
+
+
+def fixed_header() -> dict[str, tuple[str, str]]:
+    """annfw_fixed.h, rendered exactly as render_mlp renders it."""
+    common = {"version": __version__, "tanh": tanh_context()}
+    return {"annfw_fixed.h": ("header", environment().get_template("annfw_fixed.h.j2").render(common))}
+
+
+def render_template(name: str, ctx: dict) -> str:
+    return environment().get_template(name).render(dict(ctx, version=__version__))
+
+
+def build_and_run(target, manifest, work: Path, runner_template: str, ctx: dict, exe_name: str,
+                  stdin: bytes) -> bytes:
+    """Render the block's runner into ``work``, build it with every source of the manifest, run it."""
+    src = Path(work) / f"{exe_name}.c"
+    src.write_text(render_template(runner_template, ctx))
+    exe = target.build_runner([src, *manifest.sources()], [manifest.dir, Path(work)], Path(work), exe_name)
+    return target.run(exe, stdin)
+
+
+def first_mismatch(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) -> tuple[int, tuple[int, int] | None]:
+    """(number of steps where any field differs, (sequence, step) of the first one)."""
+    bad = None
+    for k, w in want.items():
+        b = got[k] != w
+        bad = b if bad is None else (bad | b)
+    n = int(bad.sum())
+    if not n:
+        return 0, None
+    q, k = map(int, np.argwhere(bad)[0])
+    return n, (q, k)
+
+
+def check_size(raw: bytes, expected: int, what: str) -> None:
+    if len(raw) != expected:
+        raise BuildError(f"{what} runner returned {len(raw)} bytes, expected {expected}")
