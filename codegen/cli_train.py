@@ -50,6 +50,8 @@ def register(sub) -> None:
     c.add_argument("--report-dir", type=Path, default=REPORT_DIR, help="where figures go")
     c.add_argument("--refmodel-iter", type=int, default=40, help="LM iterations of the refmodel training")
     c.add_argument("--wn", type=float, default=90.0, help="reference model natural frequency (rad/s)")
+    c.add_argument("--robust", action="store_true",
+                   help="refmodel objective also on perturbed plants (extra delay, inertia +20%%, friction -20%%)")
     c.add_argument("--no-eval", action="store_true", help="skip the closed-loop evaluation")
     c.add_argument("--quiet", action="store_true", help="no progress bars")
     c.set_defaults(func=cmd_controller)
@@ -160,7 +162,8 @@ def cmd_controller(args) -> int:
     if args.method in ("refmodel", "both"):
         t0 = time.monotonic()
         with Progress(args.refmodel_iter, "refmodel LM", enabled=not args.quiet) as p:
-            ref = ct.train_refmodel(imi.model, wn=args.wn, max_iter=args.refmodel_iter, progress=p)
+            ref = ct.train_refmodel(imi.model, wn=args.wn, max_iter=args.refmodel_iter,
+                                    variants=ct.ROBUST_VARIANTS if args.robust else (), progress=p)
         path = args.out_dir / "eps_controller_6-10-1_refmodel.json"
         ref.model.save(path)
         models["ANN refmodel"] = (ref.model, path)

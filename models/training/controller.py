@@ -111,23 +111,36 @@ def reference_model(r: np.ndarray, wn: float, delay: int = 1) -> np.ndarray:
 
 
 def training_scenarios() -> list[np.ndarray]:
-    return [step(10.0, 0.6), step(-10.0, 0.6), sine(1.0, 10.0, 1.0)]
+    return [step(10.0, 0.8), step(-10.0, 0.8), sine(1.0, 10.0, 1.0)]
 
 
 def train_refmodel(init: NarxModel, *, wn: float = 90.0, rho: float = 0.02, max_iter: int = 30,
-                   fd_step: float = 1e-4, progress=None) -> ControllerResult:
-    """Closed-loop LM of the controller's weights through the simulated rack."""
+                   fd_step: float = 1e-4, late_weight: float = 3.0,
+                   variants: tuple[Perturbation, ...] = (), progress=None) -> ControllerResult:
+    """Closed-loop LM of the controller's weights through the simulated rack.
+
+    ``late_weight`` multiplies the step errors after 0.3 s (steady state);
+    ``variants`` adds perturbed plants (robust training) to the nominal one.
+    """
     scen = training_scenarios()
     refs = [reference_model(r, wn) for r in scen]
+    weights = []
+    for r in scen:
+        w = np.ones(len(r))
+        if np.all(r == r[0]):                      # a step: weigh the steady state
+            w[int(0.3 / TS):] = late_weight
+        weights.append(w)
+    plants = (None,) + tuple(variants)
     net0 = init.net
 
     def residual(p: np.ndarray) -> np.ndarray:
         ctrl = AnnController(_model(net0.with_params(p), "tmp", "", {}))
         out = []
-        for r, yr in zip(scen, refs):
-            rec = run_loop(ctrl, r)
-            out.append(rec["y_meas"] - yr)
-            out.append(np.sqrt(rho) * np.diff(rec["u"]))
+        for cfg in plants:
+            for r, yr, w in zip(scen, refs, weights):
+                rec = run_loop(ctrl, r, cfg)
+                out.append(w * (rec["y_meas"] - yr))
+                out.append(np.sqrt(rho) * np.diff(rec["u"]))
         return np.concatenate(out)
 
     def resjac(p: np.ndarray):
@@ -145,7 +158,8 @@ def train_refmodel(init: NarxModel, *, wn: float = 90.0, rho: float = 0.02, max_
     res = levenberg_marquardt(resjac, net0.params(), residual=residual, max_iter=max_iter,
                               lam0=1e-2)
     net = net0.with_params(res.params)
-    info = {"wn_rad_s": wn, "rho": rho, "lm_iterations": res.iterations, "lm_stop": res.stop,
+    info = {"wn_rad_s": wn, "rho": rho, "late_weight": late_weight,
+            "variants": [v.name for v in variants], "lm_iterations": res.iterations, "lm_stop": res.stop,
             "cost_start": res.history[0], "cost_end": res.cost}
     model = _model(net, "eps_controller_refmodel",
                    "6-10-1 tanh ANN controller (structure of 000 eq. (13)-(14), no biases) trained by "
@@ -157,6 +171,8 @@ def train_refmodel(init: NarxModel, *, wn: float = 90.0, rho: float = 0.02, max_
 
 # -- evaluation --------------------------------------------------------------------------
 ROBUSTNESS = ROBUSTNESS_CASES
+ROBUST_VARIANTS = (Perturbation("one extra sample of delay", extra_delay=1),
+                   Perturbation("inertia +20%", inertia=1.2), Perturbation("friction -20%", friction=0.8))
 
 
 SCENARIOS = ("step:+10", "step:-10", "sine:0.25:10", "sine:0.5:10", "sine:1:10")
