@@ -172,8 +172,12 @@ def cmd_controller(args) -> int:
     for name, (_, path) in models.items():
         print(f"{name} -> {path}")
     if not args.no_eval:
-        evaluate_all({k: AnnController(m) for k, (m, _) in models.items()}, args.report_dir,
-                     progress=not args.quiet)
+        out = evaluate_all({k: AnnController(m) for k, (m, _) in models.items()}, args.report_dir,
+                           progress=not args.quiet)
+        for name, (m, path) in models.items():     # the nominal figures travel with the model
+            m.metadata["figures"] = out[name]["nominal"]["scenarios"]
+            m.metadata["pid_figures"] = out["PID"]["nominal"]["scenarios"]
+            m.save(path)
     return 0
 
 

@@ -75,7 +75,7 @@ class NarxModel:
                "bias": None if net.b2 is None else [float(net.b2)]}
         return {
             "format": FORMAT, "name": self.name, "sample_time_s": self.sample_time_s,
-            "description": self.description, "metadata": self.metadata,
+            "description": self.description, "metadata": _finite(self.metadata),
             "signals": {s: {"min": r.min, "max": r.max, "unit": r.unit} for s, r in self.ranges.items()},
             "inputs": [{"signal": s, "lag": int(lag)} for s, lag in self.regressors],
             "output": self.output,
@@ -84,6 +84,19 @@ class NarxModel:
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_json(), indent=2) + "\n")
+
+
+def _finite(obj: Any) -> Any:
+    """JSON-safe copy: NaN/inf become null (the loader rejects non-finite numbers)."""
+    if isinstance(obj, dict):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
 
 
 def load_narx(path: str | Path) -> NarxModel:
