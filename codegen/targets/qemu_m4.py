@@ -392,3 +392,96 @@ def elf_sizes(elf: str | os.PathLike) -> dict[str, int]:
         elif sec == ".bss":
             bss += size
     return {"text": text, "data": data, "bss": bss, "flash": text + data, "ram": data + bss}
+
+
+# --- long-running firmware with UART0 on TCP (HIL/PIL) --------------------------------
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class QemuProcess:
+    """A firmware ELF running in QEMU with UART0 as a TCP server on 127.0.0.1.
+
+    ``url`` is for pyserial / ``hil.transport`` (``socket://127.0.0.1:PORT``); set
+    TCP_NODELAY on the client too.  QEMU waits for the client before it starts
+    the guest (``wait=on``), so no byte the firmware sends is lost.  Semihosting
+    stays on (stdout/stderr of the guest go to ``stdout_path``/QEMU's stderr).
+    Use as a context manager, or call ``close()``.
+    """
+
+    def __init__(self, elf: str | os.PathLike, port: int | None = None, args: Sequence[str] = ()):
+        if not qemu_available():
+            raise BuildError(f"{QEMU} not found (install qemu-system-arm)")
+        self.elf = Path(elf)
+        self.port = port or _free_port()
+        self.url = f"socket://127.0.0.1:{self.port}"
+        self._tmp = tempfile.TemporaryDirectory(prefix="annfw-qemu-")
+        self.stdout_path = Path(self._tmp.name) / "stdout.bin"
+        serial = f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on"
+        cmd = qemu_command(self.elf, [self.elf.name, f"annfw-stdout={self.stdout_path}", *args], serial=serial)
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.PIPE)
+
+    def wait_listening(self, timeout: float = 10.0) -> None:
+        """Block until QEMU accepts connections on the port."""
+        import socket
+        import time
+
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                err = self.proc.stderr.read().decode(errors="replace") if self.proc.stderr else ""
+                raise BuildError(f"QEMU exited with status {self.proc.returncode}: {err.strip()}")
+            try:
+                # QEMU's tcp chardev listens before the guest runs: probing with
+                # connect would take the one client slot, so look at the socket table.
+                with open("/proc/net/tcp") as f:
+                    if any(f":{self.port:04X} " in line and " 0A " in line for line in f):
+                        return
+            except OSError:
+                with socket.socket() as s:
+                    s.settimeout(0.1)
+                    if s.connect_ex(("127.0.0.1", self.port)) == 0:
+                        return
+            time.sleep(0.02)
+        raise BuildError(f"QEMU did not listen on port {self.port} within {timeout:g} s")
+
+    def wait(self, timeout: float | None = None) -> int:
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired as exc:
+            raise BuildError(f"{self.elf.name} did not finish within {timeout:g} s") from exc
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if self.proc.stderr:
+            self.proc.stderr.close()
+        self._tmp.cleanup()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def spawn_elf(elf: str | os.PathLike, port: int | None = None, args: Sequence[str] = ()) -> QemuProcess:
+    """Start ``elf`` in QEMU with UART0 on a TCP server; returns once QEMU listens."""
+    q = QemuProcess(elf, port, args)
+    try:
+        q.wait_listening()
+    except BaseException:
+        q.close()
+        raise
+    return q

@@ -182,6 +182,8 @@ LOOP_APP = r"""
 #include "port.h"
 extern volatile uint32_t annfw_loop_overruns;
 static unsigned long steps;
+static volatile unsigned long echoed;
+static volatile unsigned long echo_target = ECHO_BYTES;
 void app_init(void)
 {
 }
@@ -195,9 +197,11 @@ int app_step(uint32_t tick)
     }
     if (n) {
         port_link_write(buf, n);
+        echoed += n;
     }
     steps++;
-    if (tick >= STOP_TICK) {
+    /* stop after STOP_TICK ticks once ECHO_BYTES bytes went through (at most 30 s) */
+    if ((tick >= STOP_TICK && echoed >= echo_target) || tick >= 30u * 400u) {
         printf("steps %lu ticks %lu overflows %lu\n", steps, (unsigned long)tick,
                (unsigned long)port_link_overflows());
         return 1;
@@ -214,7 +218,17 @@ def loop_elf(tmp_path_factory):
     app.write_text(LOOP_APP)
     srcs = [app, PORTS / "loop_400hz.c", PORTS / "cortex_m" / "port_cortex_m.c",
             PORTS / "cortex_m" / "uart_cmsdk.c"]
-    return qemu_m4.build_elf(srcs, [], d / "b", defines=["STOP_TICK=40u"])
+    return qemu_m4.build_elf(srcs, [], d / "b", defines=["STOP_TICK=40u", "ECHO_BYTES=0u"])
+
+
+@pytest.fixture(scope="module")
+def echo_elf(tmp_path_factory):
+    d = tmp_path_factory.mktemp("echo")
+    app = d / "app.c"
+    app.write_text(LOOP_APP)
+    srcs = [app, PORTS / "loop_400hz.c", PORTS / "cortex_m" / "port_cortex_m.c",
+            PORTS / "cortex_m" / "uart_cmsdk.c"]
+    return qemu_m4.build_elf(srcs, [], d / "b", defines=["STOP_TICK=4u", "ECHO_BYTES=3u"])
 
 
 def test_400hz_loop_runs_on_systick(loop_elf):
@@ -224,7 +238,7 @@ def test_400hz_loop_runs_on_systick(loop_elf):
     assert ticks >= 40 and 1 <= steps <= ticks
 
 
-def test_uart_echo_over_tcp(loop_elf):
+def test_uart_echo_over_tcp(echo_elf):
     """UART0 on a loopback TCP socket (nodelay): bytes in through the RX IRQ ring, out polled."""
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
@@ -235,7 +249,7 @@ def test_uart_echo_over_tcp(loop_elf):
 
     def run():
         try:
-            result["res"] = qemu_m4.run_elf_full(loop_elf, b"", timeout=30,
+            result["res"] = qemu_m4.run_elf_full(echo_elf, b"", timeout=40,
                                                  serial=f"tcp:127.0.0.1:{port},nodelay=on")
         except BuildError as exc:  # pragma: no cover - reported below
             result["err"] = exc
@@ -268,7 +282,7 @@ def test_host_port_builds(tmp_path):
     app = tmp_path / "app.c"
     app.write_text(LOOP_APP)
     exe = tmp_path / "loop_host"
-    subprocess.run(["gcc", *qemu_m4.STRICT_FLAGS, "-O2", "-DSTOP_TICK=4u", f"-I{PORTS}", str(app),
+    subprocess.run(["gcc", *qemu_m4.STRICT_FLAGS, "-O2", "-DSTOP_TICK=4u", "-DECHO_BYTES=0u", f"-I{PORTS}", str(app),
                     str(PORTS / "loop_400hz.c"), str(PORTS / "host" / "port_host.c"), "-o", str(exe)],
                    check=True)
     out = subprocess.run([str(exe)], stdin=subprocess.DEVNULL, capture_output=True, timeout=10).stdout
@@ -292,3 +306,22 @@ def test_verify_mlp_on_m4(tmp_path):
         s = run_checks([MlpCheck(plan)], tmp_path / "gen", 2000, 3, target=get_target("qemu-m4", float_abi=fa))
         assert s["target"] == "qemu-m4"
         assert s["vectors"] >= 2000 and s["mismatches"] == 0
+
+
+def test_spawn_elf_uart_server(echo_elf):
+    """spawn_elf: QEMU listens with UART0 as a TCP server (the HIL side connects, nodelay)."""
+    with qemu_m4.spawn_elf(echo_elf) as q:
+        assert q.url.startswith("socket://127.0.0.1:")
+        conn = socket.create_connection(("127.0.0.1", q.port), timeout=10)
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.sendall(b"abc")
+        got = b""
+        while len(got) < 3:
+            chunk = conn.recv(16)
+            if not chunk:
+                break
+            got += chunk
+        assert got == b"bcd"
+        assert q.wait(40) == 0
+        conn.close()
+        assert q.stdout_path.read_bytes().startswith(b"steps ")
