@@ -357,7 +357,13 @@ def _mech_substep(th, w, stuck, tm, h, inv_j, tc_pos, tc_neg, ts, ws, b, lim, st
 
 
 def _phase_currents(st, v_pwm, vb, i, e, den, hl):
-    """Backward-Euler step of the three phase currents for the given half-bridge states."""
+    """Backward-Euler step of the three phase currents for the given half-bridge states.
+
+    A FLOAT phase with current is clamped by a body diode (to 0 V for current
+    into the motor, to ``vb`` for current out of it) until the current reaches
+    zero; with zero current it is open unless its terminal would leave the
+    rails, in which case a diode starts to conduct.
+    """
     v = [0.0, 0.0, 0.0]
     open_ = []
     for x in range(3):
@@ -375,8 +381,7 @@ def _phase_currents(st, v_pwm, vb, i, e, den, hl):
     if len(open_) == 1:
         x = open_[0]
         p, q = [y for y in range(3) if y != x]
-        vn = 0.5 * (v[p] + v[q] - e[p] - e[q])
-        vx = vn + e[x]
+        vx = 0.5 * (v[p] + v[q] - e[p] - e[q]) + e[x]  # neutral + own back-EMF
         if vx > vb:  # the open terminal would rise above the rail: high diode conducts
             v[x] = vb
             open_ = []
@@ -385,6 +390,8 @@ def _phase_currents(st, v_pwm, vb, i, e, den, hl):
             open_ = []
         else:
             ip = (i[p] + hl * 0.5 * ((v[p] - e[p]) - (v[q] - e[q]))) / den
+            if (st[p] == 0 and ip * i[p] < 0.0) or (st[q] == 0 and -ip * i[q] < 0.0):
+                ip = 0.0  # a conducting diode blocks at zero current
             out = [0.0, 0.0, 0.0]
             out[p], out[q] = ip, -ip
             return out[0], out[1], out[2]
@@ -392,12 +399,15 @@ def _phase_currents(st, v_pwm, vb, i, e, den, hl):
         return 0.0, 0.0, 0.0
     vn = (v[0] + v[1] + v[2] - e[0] - e[1] - e[2]) / 3.0
     new = [(i[x] + hl * (v[x] - vn - e[x])) / den for x in range(3)]
-    # a diode stops conducting when its current reaches zero
-    for x in range(3):
-        if st[x] == 0 and new[x] * i[x] < 0.0:
-            d = new[x]
-            new[x] = 0.0
-            others = [y for y in range(3) if y != x]
-            for y in others:
-                new[y] += 0.5 * d
+    blocked = [st[x] == 0 and new[x] * i[x] <= 0.0 for x in range(3)]
+    if any(blocked):
+        for x in range(3):
+            if blocked[x]:
+                new[x] = 0.0
+        free = [x for x in range(3) if not blocked[x]]
+        if len(free) < 2:
+            return 0.0, 0.0, 0.0
+        res = (new[0] + new[1] + new[2]) / len(free)
+        for x in free:
+            new[x] -= res
     return new[0], new[1], new[2]
