@@ -31,6 +31,11 @@ def cmd_build(args) -> int:
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     extra = [Path(m) for m in args.main or []]
+    if args.loop:
+        if not extra:
+            raise InputError(None, "--loop", "expected --main FILE.c with app_init() and app_step()")
+        extra += [qemu_m4.PORTS_DIR / "loop_400hz.c", qemu_m4.PORT_DIR / "port_cortex_m.c",
+                  qemu_m4.PORT_DIR / "uart_cmsdk.c"]
     elfs = []
     if extra:
         elfs.append(qemu_m4.build_elf([*manifest.sources(), *extra], [manifest.dir, *map(Path, args.include or [])],
@@ -46,7 +51,8 @@ def cmd_build(args) -> int:
                                           args.float_abi, args.opt, name=f"{plan.name}_runner"))
     for elf in elfs:
         sz = qemu_m4.elf_sizes(elf)
-        print(f"wrote {elf}  (flash {sz['flash']} B, static RAM {sz['ram']} B)")
+        print(f"wrote {elf}  (flash {sz['flash']} B, static RAM {sz['ram']} B)",
+              file=sys.stderr if args.run is not None else sys.stdout)
     if args.run is not None:
         data = sys.stdin.buffer.read() if args.run == "-" else Path(args.run).read_bytes()
         sys.stdout.buffer.write(qemu_m4.run_elf(elfs[0], data, timeout=args.timeout))
@@ -88,6 +94,9 @@ def register(sub) -> None:
     _common(b)
     b.add_argument("-o", "--output", metavar="OUT", default="build/qemu-m4", help="output directory")
     b.add_argument("--main", metavar="FILE.c", action="append", help="extra C source(s) with main() to link")
+    b.add_argument("--loop", action="store_true",
+                   help="link the 400 Hz loop skeleton, SysTick and the UART driver (ports/loop_400hz.c); "
+                        "--main then provides app_init() and app_step()")
     b.add_argument("-I", "--include", metavar="DIR", action="append", help="extra include directory")
     b.add_argument("--name", help="ELF name (default: the first --main's stem)")
     b.add_argument("--run", metavar="FILE", help="run the ELF in QEMU with FILE ('-' = stdin) as its stdin")

@@ -51,10 +51,18 @@ class UnicornM4Target:
         elf = qemu_m4.build_elf(sources, include_dirs, Path(work) / f"{exe_name}-m4", self.float_abi, self.opt,
                                 name=exe_name)
         manifest = read_manifest(Path(include_dirs[0]))
+        blocks = manifest.doc.get("blocks", [])
         block = exe_name[: -len("_runner")] if exe_name.endswith("_runner") else exe_name
-        entry = next((b for b in manifest.doc.get("blocks", []) if b.get("name") == block), None)
-        block_files = {f for b in manifest.doc.get("blocks", []) for f in b.get("files", [])}
+        entry = next((b for b in blocks if b.get("name") == block), None)
+        if entry is None:  # a runner named otherwise: the longest block name it starts with
+            starts = [b for b in blocks if exe_name.startswith(b.get("name", "\0"))]
+            entry = max(starts, key=lambda b: len(b["name"]), default=blocks[0] if len(blocks) == 1 else None)
+            if entry is not None:
+                block = entry["name"]
+        block_files = {f for b in blocks for f in b.get("files", [])}
         own = [f for f in (entry or {}).get("files", []) if f.endswith(".c")]
+        if entry is None:  # unknown: every block's objects
+            own = sorted(f for f in block_files if f.endswith(".c"))
         shared = [f["path"] for f in manifest.files if f["role"] == "source" and f["path"] not in block_files]
         objs = qemu_m4.object_sizes(elf.with_suffix(".map"))
         funcs = qemu_m4.object_functions(elf.with_suffix(".map"))
