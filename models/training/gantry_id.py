@@ -35,7 +35,7 @@ TS = 0.06
 SEED = 2007
 
 
-def pulse_signal(n: int, rng: np.random.Generator, amp: float = 3.0) -> np.ndarray:
+def pulse_signal(n: int, rng: np.random.Generator, amp: float = 1.0) -> np.ndarray:
     """Pairs of opposite voltage pulses (width 2-8 samples) separated by rests."""
     u = np.zeros(n)
     k = 5
