@@ -1,0 +1,150 @@
+#!/usr/bin/env python3
+"""HIL link benchmarks against the C test target (tests/hil/c/test_target.c).
+
+    .venv/bin/python benchmarks/hil_link.py codec              # codec throughput
+    .venv/bin/python benchmarks/hil_link.py pil --steps 20000  # PIL lockstep over a pty
+    .venv/bin/python benchmarks/hil_link.py stream --minutes 10  # 400 Hz, count lost frames
+    .venv/bin/python benchmarks/hil_link.py pil --transport slcan
+
+Prints one JSON object per run.  The composed firmware replaces the test target
+once it lands (same link layer, same harness code path).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hil.faults import ByteFaultInjector, GroundTruth  # noqa: E402
+from hil.link import LinkSession  # noqa: E402
+from hil.protocol import Deframer, Message, Mode, MsgType, PilStep, encode_frame  # noqa: E402
+from hil.simtarget import SimTarget  # noqa: E402
+from hil.transport import (  # noqa: E402
+    CanMessageTransport, CanTransport, SerialMessageTransport, SerialTransport,
+)
+
+
+def _target(tmp: Path) -> Path:
+    from tests.hil.conftest import build_target
+
+    return build_target(tmp)
+
+
+def bench_codec(n: int) -> dict:
+    rng = random.Random(0)
+    msgs = [Message(MsgType.TELEMETRY, i & 0xFFFF, rng.randbytes(52)) for i in range(n)]
+    t0 = time.perf_counter()
+    frames = [encode_frame(m) for m in msgs]
+    t1 = time.perf_counter()
+    stream = b"".join(frames)
+    d = Deframer()
+    got = []
+    for off in range(0, len(stream), 4096):
+        got += d.feed(stream[off:off + 4096])
+    t2 = time.perf_counter()
+    assert got == msgs
+    inj = ByteFaultInjector(1e-3, seed=1)
+    truth, clean, rx = GroundTruth(), Deframer(), Deframer()
+    acc = []
+    for off in range(0, len(stream), 4096):
+        ch = stream[off:off + 4096]
+        truth.expect(clean.feed(ch))
+        for _, part in inj.apply(ch):
+            acc += rx.feed(part)
+    t3 = time.perf_counter()
+    return {"bench": "codec", "frames": n, "payload_bytes": 52,
+            "encode_frames_per_s": round(n / (t1 - t0)), "decode_frames_per_s": round(n / (t2 - t1)),
+            "decode_MB_per_s": round(len(stream) / (t2 - t1) / 1e6, 2),
+            "faulted_run_s": round(t3 - t2, 2), "faults_injected": inj.counts.total,
+            "frames_accepted": len(acc), "crc_errors": rx.stats.crc_errors,
+            "other_rejects": rx.stats.bad_frames - rx.stats.crc_errors,
+            "undetected": sum(not truth.verify(m) for m in acc)}
+
+
+def _open(st: SimTarget) -> LinkSession:
+    if st.transport == "slcan":
+        return LinkSession(CanMessageTransport(CanTransport("slcan", st.endpoint, bitrate=1_000_000)))
+    return LinkSession(SerialMessageTransport(SerialTransport(st.endpoint)))
+
+
+def bench_pil(exe: Path, steps: int, transport: str) -> dict:
+    cmd = [str(exe), "serve"] + (["can"] if transport == "slcan" else [])
+    with SimTarget(cmd, transport) as st:
+        s = _open(st)
+        try:
+            s.handshake()
+            s.set_watchdog(5000)
+            s.set_mode(Mode.PIL)
+            t0 = time.perf_counter()
+            for k in range(steps):
+                s.pil_step(k, (k, -k, 2 * k))
+            dt = time.perf_counter() - t0
+            return {"bench": "pil", "transport": transport, "steps": steps,
+                    "steps_per_s": round(steps / dt), **s.summary()}
+        finally:
+            s.close()
+
+
+def bench_stream(exe: Path, seconds: float, transport: str) -> dict:
+    cmd = [str(exe), "serve"] + (["can"] if transport == "slcan" else [])
+    with SimTarget(cmd, transport) as st:
+        s = _open(st)
+        try:
+            s.handshake()
+            s.set_watchdog(200)
+            s.set_mode(Mode.STREAM)
+            n = 0
+            first = last = None
+            t0 = time.monotonic()
+            next_hb = t0
+            while time.monotonic() - t0 < seconds:
+                m = s.poll(0.05)
+                if m is not None and m.type == MsgType.TELEMETRY:
+                    tick = PilStep.unpack(m.payload).step
+                    first = tick if first is None else first
+                    last = tick
+                    n += 1
+                if time.monotonic() >= next_hb:
+                    s.setpoint([n])
+                    next_hb += 0.02
+            s.set_mode(Mode.IDLE)
+            dt = time.monotonic() - t0
+            expected = (last - first + 1) if first is not None else 0
+            return {"bench": "stream", "transport": transport, "seconds": round(dt, 1),
+                    "telemetry": n, "rate_hz": round(n / dt, 1),
+                    "ticks_missing": expected - n, **s.summary()}
+        finally:
+            s.close()
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("what", choices=["codec", "pil", "stream"])
+    p.add_argument("--frames", type=int, default=100_000)
+    p.add_argument("--steps", type=int, default=20_000)
+    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--transport", choices=["pty", "tcp", "slcan"], default="pty")
+    a = p.parse_args()
+    if a.what == "codec":
+        print(json.dumps(bench_codec(a.frames)))
+        return 0
+    with tempfile.TemporaryDirectory() as d:
+        exe = _target(Path(d))
+        if a.what == "pil":
+            r = bench_pil(exe, a.steps, a.transport)
+        else:
+            r = bench_stream(exe, a.minutes * 60, a.transport)
+    print(json.dumps(r))
+    return 0 if r.get("lost_frames", 0) == 0 and r.get("ticks_missing", 0) == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
