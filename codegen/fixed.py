@@ -27,19 +27,16 @@ INT32_MAX = 2**31 - 1
 # Odd symmetry; |z| is clamped to TANH_A_MAX (6 - 2**-16), beyond which tanh
 # rounds to 32767 in Q15 anyway.  [0, 6) is cut into TANH_SEGMENTS segments of
 # 2**TANH_SEG_BITS counts (h = 1/4), each with a cubic
-#   y = A + (B + (C + D*u)*u)*u,   u = t / 2**S,  t = |z| mod 2**S,  S = TANH_SEG_BITS
-# evaluated by Horner's rule in integers, each coefficient stored as int16
-# scaled by 2**k (k = TANH_COEF_BITS = (0, kB, kC, kD)):
-#   v = Ds
-#   v = Cs + rshift_round(v * t, S + kD - kC)
-#   v = Bs + rshift_round(v * t, S + kC - kB)
-#   y = A  + rshift_round(v * t, S + kB)
-# Every product stays below 2**30, so int32 arithmetic is exact.
+#   y = A + (B + (C + D*u)*u)*u,   u = t / 2**14,  t = |z| mod 2**14
+# evaluated by Horner's rule with the M4's SMLAWB (acc + (a*b) >> 16, with b
+# a signed halfword): with t15 = 2*t (so u = t15 / 2**15) and the coefficients
+# stored as int16 scaled by 2**(0, 1, 2, 3), every step is one smlawb:
+#   v = smlawb(Ds, t15, Cs);  v = smlawb(v, t15, Bs);  y = smlawb(v, t15, A)
+# then y is clamped to [0, 32767] and the sign restored.
 TANH_IN_FRAC = 16
 TANH_OUT_FRAC = 15
 TANH_SEG_BITS = 14
 TANH_SEGMENTS = 24
-TANH_COEF_BITS = (0, 1, 5, 7)
 TANH_A_MAX = TANH_SEGMENTS * (1 << TANH_SEG_BITS) - 1  # 393215 = 6 - 2**-16 in Q16
 TANH_Z_LIM = 1 << 30  # pre-activations are clamped to +/- this before tanh
 
@@ -76,14 +73,38 @@ def shift(x, n):
     return np.where(n >= 0, right, left)
 
 
-def _tanh_body(Bs, Cs, Ds, t):
-    """Horner part of the tanh polynomial (everything but A)."""
-    S = TANH_SEG_BITS
-    _, kB, kC, kD = TANH_COEF_BITS
-    v = Ds
-    v = Cs + rshift_round(v * t, S + kD - kC)
-    v = Bs + rshift_round(v * t, S + kC - kB)
-    return rshift_round(v * t, S + kB)
+def pack16(lo, hi):
+    """Two int16 in one int32 word: lo in bits 0-15, hi in bits 16-31."""
+    lo = np.asarray(lo, dtype=np.int64)
+    hi = np.asarray(hi, dtype=np.int64)
+    return hi * 65536 + (lo & 0xFFFF)
+
+
+def lo16(w):
+    w = np.asarray(w, dtype=np.int64)
+    return ((w & 0xFFFF) ^ 0x8000) - 0x8000
+
+
+def hi16(w):
+    return np.asarray(w, dtype=np.int64) >> 16
+
+
+def smlad(w, x, acc):
+    """acc + lo(w)*lo(x) + hi(w)*hi(x) (the M4's SMLAD without overflow)."""
+    return np.asarray(acc, dtype=np.int64) + lo16(w) * lo16(x) + hi16(w) * hi16(x)
+
+
+def smlawb(a, b, acc):
+    """acc + floor(a * b / 2**16), a int32, b int16 (the M4's SMLAWB)."""
+    a = np.asarray(a, dtype=np.int64)
+    return np.asarray(acc, dtype=np.int64) + ((a * np.asarray(b, dtype=np.int64)) >> 16)
+
+
+def _tanh_body(Bs, Cs, Ds, t15):
+    """Horner part of the tanh cubic (everything but A)."""
+    v = smlawb(Ds, t15, Cs)
+    v = smlawb(v, t15, Bs)
+    return smlawb(v, t15, 0)
 
 
 def _fit_tanh_table() -> np.ndarray:
@@ -96,9 +117,9 @@ def _fit_tanh_table() -> np.ndarray:
     for i in range(TANH_SEGMENTS):
         target = np.tanh((i * h + t) / (1 << TANH_IN_FRAC)) * (1 << TANH_OUT_FRAC)
         c = np.linalg.lstsq(V, target, rcond=None)[0]
-        Bs, Cs, Ds = (int(round(c[j] * (1 << TANH_COEF_BITS[j]))) for j in (1, 2, 3))
-        resid = target - _tanh_body(Bs, Cs, Ds, t)
-        A = int(np.floor((resid.max() + resid.min()) / 2 + 0.5))
+        Bs, Cs, Ds = (int(round(c[j] * 2**j)) for j in (1, 2, 3))
+        resid = target - _tanh_body(Bs, Cs, Ds, 2 * t)
+        A = 0 if i == 0 else int(np.floor((resid.max() + resid.min()) / 2 + 0.5))  # tanh(0) = 0 exactly
         rows.append((min(A, INT16_MAX), Bs, Cs, Ds))
     tab = np.array(rows, dtype=np.int64)
     assert np.all(np.abs(tab) <= INT16_MAX)
@@ -111,45 +132,9 @@ TANH_TABLE = _fit_tanh_table()
 def tanh_q16_q15(z):
     """tanh of an int32 Q16 value, as int16 Q15 (cubic segments, see above)."""
     z = np.asarray(z, dtype=np.int64)
-    neg = z < 0
     a = np.minimum(np.abs(z), TANH_A_MAX)
     i = a >> TANH_SEG_BITS
-    t = a & ((1 << TANH_SEG_BITS) - 1)
-    y = TANH_TABLE[i, 0] + _tanh_body(TANH_TABLE[i, 1], TANH_TABLE[i, 2], TANH_TABLE[i, 3], t)
-    y = np.minimum(y, INT16_MAX)
-    return np.where(neg, -y, y)
-
-
-# --- modular integer helpers (encoder, six-step) ------------------------------
-# C twins: annfw_wrap32, annfw_mulmod_u32 in annfw_fixed.h.
-
-def wrap32(x):
-    """Two's-complement int32 view of x mod 2**32 (C: annfw_wrap32 of a uint32_t)."""
-    x = np.asarray(x, dtype=np.int64)
-    return ((x + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
-
-
-def mulmod_params(a: int, c: int, m_max: int) -> tuple[int, int]:
-    """(r, s) for :func:`mulmod`: the largest s <= 31 with m_max * floor(a * 2**s / c) < 2**32.
-
-    Requires a, c, m_max >= 1, a * m_max < 2**32 and m_max <= 2**s.
-    """
-    if a < 1 or c < 1 or m_max < 1 or a * m_max >= 1 << 32:
-        raise ValueError(f"mulmod_params: out of range a={a} c={c} m_max={m_max}")
-    for s in range(31, -1, -1):
-        r = (a << s) // c
-        if m_max * r < 1 << 32:
-            break
-    if m_max > 1 << s:
-        raise ValueError(f"mulmod_params: no shift for a={a} c={c} m_max={m_max}")
-    return r, s
-
-
-def mulmod(m, a: int, c: int, r: int, s: int):
-    """(a * m) mod c for 0 <= m <= m_max, without division: q = (m*r) >> s is floor(a*m/c)
-    or one less (because m <= 2**s), so one conditional subtract corrects the remainder.
-    (r, s) come from :func:`mulmod_params`; every intermediate fits uint32."""
-    m = np.asarray(m, dtype=np.int64)
-    q = (m * r) >> s
-    x = a * m - q * c
-    return np.where(x >= c, x - c, x)
+    t15 = (a & ((1 << TANH_SEG_BITS) - 1)) << 1
+    T = TANH_TABLE
+    y = np.clip(smlawb(smlawb(smlawb(T[i, 3], t15, T[i, 2]), t15, T[i, 1]), t15, T[i, 0]), 0, INT16_MAX)
+    return np.where(z < 0, -y, y)

@@ -34,6 +34,7 @@ from .errors import InputError
 
 FRAC_MIN, FRAC_MAX = -16, 40
 Q_MAX = 30  # largest Q format for a linear hidden neuron
+INT32_DROP_MAX = 3  # weight bits given up, at most, to keep an accumulator in int32
 
 
 @dataclass(frozen=True)
@@ -144,6 +145,32 @@ def _tanh_range(lo: int, hi: int) -> tuple[int, int]:
     return int(y.min()), int(y.max())
 
 
+def _neuron(w_eff: np.ndarray, b_eff: float, e: int, x_lo: list[int], x_hi: list[int], activation: str,
+            last: bool, out: SignalFormat, path, fp: str) -> Neuron:
+    """Integer weights, shift, accumulator type and proven ranges of one neuron at weight exponent e."""
+    W = [int(v) for v in np.round(w_eff * 2.0**e)]
+    B = int(round(float(b_eff) * 2.0**e))
+    acc_lo, acc_hi, absum = _acc_bounds(W, B, x_lo, x_hi)
+    tanh = activation == "tanh" and not last
+    if tanh:
+        tgt, lo_c, hi_c = fixed.TANH_IN_FRAC, -fixed.TANH_Z_LIM, fixed.TANH_Z_LIM
+    elif last:
+        tgt, lo_c, hi_c = 0, out.lo - out.centre, out.hi - out.centre
+    else:
+        # linear hidden neuron: largest Q that holds the proven real range
+        m = max(abs(acc_lo), abs(acc_hi)) * 2.0**-e
+        tgt = Q_MAX if m == 0 else max(-16, min(Q_MAX, math.floor(math.log2(32767.0 / max(m, 1e-300)))))
+        lo_c, hi_c = fixed.INT16_MIN, fixed.INT16_MAX
+    sh = e - tgt
+    rnd = (1 << (sh - 1)) if sh > 0 else 0
+    if absum + rnd > 2**62:
+        raise InputError(path, fp, "expected weights whose accumulator fits in 62 bits")
+    pre = fixed.clamp(fixed.shift(np.array([acc_lo, acc_hi]), sh), lo_c, hi_c)
+    n = Neuron(W, B, e, sh, lo_c, hi_c, absum + rnd > fixed.INT32_MAX, acc_lo, acc_hi, int(pre[0]), int(pre[1]))
+    n.post_lo, n.post_hi = _tanh_range(n.pre_lo, n.pre_hi) if tanh else (n.pre_lo, n.pre_hi)
+    return n
+
+
 def plan_model(model: Model) -> MlpPlan:
     """Compute the fixed-point plan of ``model``."""
     hist = model.history
@@ -184,33 +211,20 @@ def plan_model(model: Model) -> MlpPlan:
             b_eff = b_eff * k + out_sig.centre * 2.0**out.frac - out.centre
         neurons, out_fracs = [], []
         for i in range(layer.n_out):
-            e = _weight_exp(w_eff[i])
-            W = [int(v) for v in np.round(w_eff[i] * 2.0**e)]
-            B = int(round(float(b_eff[i]) * 2.0**e))
-            acc_lo, acc_hi, absum = _acc_bounds(W, B, x_lo, x_hi)
-            if layer.activation == "tanh" and not last:
-                tgt, lo_c, hi_c = fixed.TANH_IN_FRAC, -fixed.TANH_Z_LIM, fixed.TANH_Z_LIM
-            elif last:
-                tgt, lo_c, hi_c = 0, out.lo - out.centre, out.hi - out.centre
+            e_max = _weight_exp(w_eff[i])
+            fp = f"layers[{min(li, len(model.layers) - 1)}].weights[{i}]"
+            # int32 first: give up at most INT32_DROP_MAX bits of weight precision to keep the
+            # accumulator in int32 (one SMLAD per two MACs on the M4); beyond that, int64.
+            for e in range(e_max, e_max - INT32_DROP_MAX - 1, -1):
+                n = _neuron(w_eff[i], b_eff[i], e, x_lo, x_hi, layer.activation, last, out, model.path, fp)
+                if not n.acc64:
+                    break
             else:
-                # linear hidden neuron: largest Q that holds the proven real range
-                m = max(abs(acc_lo), abs(acc_hi)) * 2.0**-e
-                tgt = Q_MAX if m == 0 else max(-16, min(Q_MAX, math.floor(math.log2(32767.0 / max(m, 1e-300)))))
-                lo_c, hi_c = fixed.INT16_MIN, fixed.INT16_MAX
-            sh = e - tgt
-            rnd = (1 << (sh - 1)) if sh > 0 else 0
-            acc64 = absum + rnd > fixed.INT32_MAX
-            if absum + rnd > 2**62:
-                raise InputError(model.path, f"layers[{min(li, len(model.layers) - 1)}].weights[{i}]",
-                                 "expected weights whose accumulator fits in 62 bits")
-            pre = fixed.clamp(fixed.shift(np.array([acc_lo, acc_hi]), sh), lo_c, hi_c)
-            n = Neuron(W, B, e, sh, lo_c, hi_c, acc64, acc_lo, acc_hi, int(pre[0]), int(pre[1]))
+                n = _neuron(w_eff[i], b_eff[i], e_max, x_lo, x_hi, layer.activation, last, out, model.path, fp)
             if layer.activation == "tanh" and not last:
-                n.post_lo, n.post_hi = _tanh_range(n.pre_lo, n.pre_hi)
                 out_fracs.append(fixed.TANH_OUT_FRAC)
             else:
-                n.post_lo, n.post_hi = n.pre_lo, n.pre_hi
-                out_fracs.append(0 if last else tgt)
+                out_fracs.append(0 if last else n.exp - n.shift)
             neurons.append(n)
         plans.append(LayerPlan(layer.activation if not last else "linear", neurons, list(scale), out_fracs, last))
         # next layer's inputs

@@ -135,7 +135,9 @@ def test_catches_patched_constant(tmp_path, which):
     if which == "weight":
         f = tmp_path / "eps_identifier.c"
         src = f.read_text()
-        new = src.replace("(int32_t)8498 * s->r_hist[0]", "(int32_t)8499 * s->r_hist[0]", 1)
+        # first row of the packed layer table: {bias + round, w01, ...}; +1 on the word is +1 LSB on w0
+        m = re.search(r"(eps_identifier_layer0\[\d+\]\[\d+\] = \{\n    \{ -?\d+, )(-?\d+)", src)
+        new = src[:m.start(2)] + str(int(m.group(2)) + 1) + src[m.end(2):]
     else:
         f = tmp_path / "annfw_tanh.c"
         src = f.read_text()

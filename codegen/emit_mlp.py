@@ -1,0 +1,137 @@
+"""C code of the ANN step, emitted from the plan.
+
+Two shapes, the same integers (both computed exactly as codegen.reference.mlp):
+
+* *packed*: a layer whose neurons all have int32 accumulators and a right
+  shift becomes a loop over pairs of neurons; weights are int16 pairs in int32
+  words (one SMLAD per two MACs on a Cortex-M4), each row is
+  ``{bias + 2^(shift-1), w01, w23, ..., shift}`` so that rounding costs
+  nothing, and the outputs are stored as packed pairs for the next layer.
+  Odd layers are padded with one all-zero neuron (its output is 0 and the next
+  layer's weight for it is 0).
+* *unrolled*: any other layer (int64 accumulators, left shifts) is written
+  neuron by neuron with literal weights.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import fixed
+from .plan import LayerPlan, MlpPlan, Neuron
+
+
+def c_int32(v: int) -> str:
+    return "(-2147483647 - 1)" if v == -(2**31) else str(int(v))
+
+
+def _acc_expr(n: Neuron, inputs: list[str]) -> str:
+    t = "int64_t" if n.acc64 else "int32_t"
+    terms = []
+    if n.bias:
+        terms.append(f"INT64_C({n.bias})" if n.acc64 else f"(int32_t){c_int32(n.bias)}")
+    for w, x in zip(n.weights, inputs):
+        if w:  # int16 x int16 always fits int32: widen the product, not the operands
+            terms.append(f"(int64_t)((int32_t){w} * {x})" if n.acc64 else f"(int32_t){w} * {x}")
+    return "(" + " + ".join(terms) + ")" if terms else f"({t})0"
+
+
+def neuron_expr(n: Neuron, inputs: list[str], tanh: bool, force_clamp: bool) -> str:
+    """Unrolled C expression of one neuron."""
+    acc = _acc_expr(n, inputs)
+    bits = "64" if n.acc64 else "32"
+    if n.shift < 0:
+        pre = f"annfw_lshift_sat{bits}({acc}, {-n.shift}, {n.out_lo}, {n.out_hi})"
+    else:
+        shifted = acc if n.shift == 0 else f"annfw_rshift_rnd{bits}({acc}, {n.shift})"
+        raw = fixed.shift(np.array([n.acc_lo, n.acc_hi]), n.shift)
+        if force_clamp or n.acc64 or raw[0] < n.out_lo or raw[1] > n.out_hi:
+            if n.acc64:
+                pre = f"(int32_t)annfw_clamp64({shifted}, {n.out_lo}, {n.out_hi})"
+            else:
+                pre = f"annfw_clamp32({shifted}, {n.out_lo}, {n.out_hi})"
+        else:
+            pre = shifted
+    return f"annfw_tanh_q16_q15({pre})" if tanh else f"(int16_t){pre}"
+
+
+def packable(lp: LayerPlan) -> bool:
+    return all(not n.acc64 and n.shift >= 1 for n in lp.neurons)
+
+
+def _packed_weights(n: Neuron, nw: int) -> list[int]:
+    w = list(n.weights) + [0] * (2 * nw - len(n.weights))
+    return [int(fixed.pack16(w[2 * k], w[2 * k + 1])) for k in range(nw)]
+
+
+def _activation(lp: LayerPlan, n: Neuron | None, x: str) -> str:
+    tanh = lp.activation == "tanh" and not lp.is_output
+    if tanh:
+        return f"annfw_tanh_q16_q15({x})"
+    lo, hi = (n.out_lo, n.out_hi) if n is not None else (fixed.INT16_MIN, fixed.INT16_MAX)
+    return f"(int16_t)annfw_clamp32({x}, {lo}, {hi})"
+
+
+def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
+    """(const tables, statements of the step body, C expression of the centred output)."""
+    m = plan.model
+    name = m.name
+    vals = [f"d_{i.signal}" if i.lag == 0 else f"s->{i.signal}_hist[{i.lag - 1}]" for i in m.inputs]
+    words: list[str] | None = None
+    tables: list[str] = []
+    body: list[str] = []
+    for li, lp in enumerate(plan.layers):
+        body.append(f"/* layer {li}: {len(lp.neurons)} x {lp.activation}"
+                    f"{' (output)' if lp.is_output else ''} */")
+        if not packable(lp):
+            tanh = lp.activation == "tanh" and not lp.is_output
+            for j, n in enumerate(lp.neurons):
+                body.append(f"const int16_t v{li}_{j} = {neuron_expr(n, vals, tanh, lp.is_output)};")
+            vals = [f"v{li}_{j}" for j in range(len(lp.neurons))]
+            words = None
+            continue
+        nw = (len(vals) + 1) // 2
+        if words is None:
+            packs = [f"annfw_pack16({vals[2 * k]}, {vals[2 * k + 1] if 2 * k + 1 < len(vals) else '0'})"
+                     for k in range(nw)]
+            body.append(f"const int32_t xw{li}[{nw}] = {{ {', '.join(packs)} }};")
+            words = [f"xw{li}[{k}]" for k in range(nw)]
+        if lp.is_output:
+            n = lp.neurons[0]
+            body.append(f"int32_t acc{li} = {c_int32(n.bias + (1 << (n.shift - 1)))};")
+            for k, w in enumerate(_packed_weights(n, nw)):
+                if w:
+                    body.append(f"acc{li} = annfw_smlad({c_int32(w)}, {words[k]}, acc{li});")
+            body.append(f"const int16_t v{li}_0 = {_activation(lp, n, f'acc{li} >> {n.shift}')};")
+            vals, words = [f"v{li}_0"], None
+            continue
+        rows = []
+        neurons: list[Neuron | None] = list(lp.neurons) + ([None] if len(lp.neurons) % 2 else [])
+        for n in neurons:
+            if n is None:
+                rows.append([0] * (nw + 1) + [1])
+            else:
+                rows.append([n.bias + (1 << (n.shift - 1)), *_packed_weights(n, nw), n.shift])
+        row = nw + 2
+        tname = f"{name}_layer{li}"
+        tables.append(f"/* layer {li}: per neuron {{bias + 2^(shift-1), packed weight pairs, shift}} */\n"
+                      f"static const int32_t {tname}[{len(rows)}][{row}] = {{\n"
+                      + "".join(f"    {{ {', '.join(c_int32(v) for v in r)} }},\n" for r in rows) + "};")
+        npairs = len(rows) // 2
+        # every real neuron of a packable hidden layer has the same activation bounds
+        act = lambda x: _activation(lp, lp.neurons[0], x)  # noqa: E731
+        body.append(f"int32_t h{li}[{npairs}];")
+        body.append("{")
+        body.append(f"    const int32_t *p = {tname}[0];")
+        body.append("    int i;")
+        body.append(f"    for (i = 0; i < {npairs}; i++, p += {2 * row}) {{")
+        body.append(f"        int32_t a0 = p[0], a1 = p[{row}];")
+        for k in range(nw):
+            body.append(f"        a0 = annfw_smlad(p[{1 + k}], {words[k]}, a0);")
+            body.append(f"        a1 = annfw_smlad(p[{row + 1 + k}], {words[k]}, a1);")
+        body.append(f"        h{li}[i] = annfw_pack16({act(f'a0 >> p[{row - 1}]')}, {act(f'a1 >> p[{2 * row - 1}]')});")
+        body.append("    }")
+        body.append("}")
+        words = [f"h{li}[{k}]" for k in range(npairs)]
+        vals = [f"annfw_{'hi' if j % 2 else 'lo'}16(h{li}[{j // 2}])" for j in range(len(lp.neurons))]
+    return tables, body, f"v{len(plan.layers) - 1}_0"
