@@ -152,7 +152,9 @@ def bench_checks(checks: list, src_dir: str | Path, n: int = 2000, seed: int = 1
             "state_bytes": info["state_bytes"],
             "mismatches": vb.get("mismatches"),
             "vectors": vb.get("vectors"),
-            "functions": {k: {"instructions_mean": round(v.mean, 2), "instructions_max": v.max, "calls": len(v.counts)}
+            "stack_bytes": st.stack_max if st else None,
+            "functions": {k: {"instructions_mean": round(v.mean, 2), "instructions_max": v.max, "calls": len(v.counts),
+                              "stack_bytes": v.stack_max}
                           for k, v in sorted(calls.items()) if v.counts},
         }
         own_total += info["own"]["flash"]
@@ -179,7 +181,8 @@ def print_bench(summary: dict, out) -> None:
         else:
             ins = "no calls counted"
         bad = f"  {b['mismatches']} MISMATCHES" if b.get("mismatches") else ""
-        print(f"  {name:<20} flash {b['flash_bytes']:>6} B  ram {b['ram_bytes']:>5} B  {ins}{bad}", file=out)
+        stack = f" + stack {b['stack_bytes']} B" if b.get("stack_bytes") is not None else ""
+        print(f"  {name:<20} flash {b['flash_bytes']:>6} B  ram {b['ram_bytes']:>5} B{stack}  {ins}{bad}", file=out)
     sh = summary["shared"]
     if sh["files"]:
         print(f"  shared ({', '.join(sh['files'])}): flash {sh['flash_bytes']} B, included in every block above, "

@@ -122,6 +122,7 @@ def _runs(pages: list[int]):
 class CallStats:
     symbol: str
     counts: list[int] = field(default_factory=list)
+    stack_max: int | None = None  # deepest stack use of a call in bytes (run_program only)
 
     @property
     def mean(self) -> float:
@@ -136,8 +137,11 @@ class CallStats:
         return min(self.counts) if self.counts else 0
 
     def as_dict(self) -> dict:
-        return {"instructions_mean": self.mean, "instructions_max": self.max,
-                "instructions_min": self.min, "calls": len(self.counts)}
+        d = {"instructions_mean": self.mean, "instructions_max": self.max,
+             "instructions_min": self.min, "calls": len(self.counts)}
+        if self.stack_max is not None:
+            d["stack_bytes"] = self.stack_max
+        return d
 
 
 def _unicorn():
@@ -368,6 +372,7 @@ class _CallCounter:
         self.ret = 0
         self.sp = 0
         self.count = 0
+        self.low = 0  # lowest stack address written during the active call
 
     def on_block(self, uc, address, size, _user):
         m = self.m
@@ -381,7 +386,9 @@ class _CallCounter:
             uc.emu_stop()
         if self.active is not None:
             if address == self.ret and uc.reg_read(m._A.UC_ARM_REG_SP) == self.sp:
-                self.stats[self.active].counts.append(self.count)
+                st = self.stats[self.active]
+                st.counts.append(self.count)
+                st.stack_max = max(st.stack_max or 0, self.sp - self.low)
                 self.active = None
             else:
                 self.count += n
@@ -392,7 +399,12 @@ class _CallCounter:
             self.active = name
             self.ret = uc.reg_read(A.UC_ARM_REG_LR) & ~1
             self.sp = uc.reg_read(A.UC_ARM_REG_SP)
+            self.low = self.sp
             self.count = n
+
+    def on_stack_write(self, uc, access, address, size, value, _user):
+        if self.active is not None and address < self.low:
+            self.low = address
 
 
 def run_program(
@@ -406,7 +418,8 @@ def run_program(
 
     The program's stdin is ``stdin_bytes``; what it writes to stdout and stderr
     is returned.  Every call of each function in ``count_functions`` is counted
-    (instructions from entry to the return to its caller, callees included),
+    (instructions from entry to the return to its caller, callees included,
+    and the deepest stack use, from the writes below the entry stack pointer),
     so a verify runner or a closed-loop run gives the exact per-call cost of a
     block on all its recorded inputs.  Raises BuildError on a fault or a
     non-zero exit is reported in ``exit_code``.
@@ -421,6 +434,10 @@ def run_program(
         funcs[m.symbol(name) & ~1] = name
     counter = _CallCounter(m, funcs)
     uc.hook_add(uc_mod.UC_HOOK_BLOCK, counter.on_block)
+    syms = m.image.symbols
+    if "__stack_limit__" in syms and "_estack" in syms:  # stack depth per call: writes to the stack
+        uc.hook_add(uc_mod.UC_HOOK_MEM_WRITE, counter.on_stack_write,
+                    begin=syms["__stack_limit__"][0], end=syms["_estack"][0] - 1)
     stdin = memoryview(stdin_bytes)
     pos = [0]
     out = bytearray()

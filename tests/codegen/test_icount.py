@@ -210,6 +210,7 @@ def test_bench_cli_json_on_generated_mlp(tmp_path, capsys):
     assert set(b["functions"]) >= {"eps_identifier_step", "eps_identifier_reset_to"}
     assert 50 < b["instructions_mean"] <= b["instructions_max"] < 5000
     assert b["flash_bytes"] >= b["own_flash_bytes"] > 0 and b["ram_bytes"] >= b["state_bytes"] > 0
+    assert 0 <= b["stack_bytes"] < 1024
     assert main(["build", str(model), "--source", str(tmp_path / "gen"), "-o", str(tmp_path / "elf")]) == 0
     assert (tmp_path / "elf" / "eps_identifier" / "eps_identifier_runner.elf").is_file()
 
@@ -252,3 +253,4 @@ def test_run_program_counts_calls_from_a_runner(tmp_path):
         a = m.alloc_bytes(struct.pack(f"<{n}h", *range(-n, 0)) or b"\0\0")
         assert m.call("dot", a, a, n)[1] == c
     assert run.instructions > sum(counts)
+    assert 0 <= run.calls["dot"].stack_max <= 64  # a leaf: at most a push of a few registers
