@@ -138,3 +138,38 @@ def tanh_q16_q15(z):
     T = TANH_TABLE
     y = np.clip(smlawb(smlawb(smlawb(T[i, 3], t15, T[i, 2]), t15, T[i, 1]), t15, T[i, 0]), 0, INT16_MAX)
     return np.where(z < 0, -y, y)
+
+
+# --- modular integer helpers (encoder, six-step) ------------------------------
+# C twins: annfw_wrap32, annfw_mulmod_u32 in annfw_fixed.h.
+
+def wrap32(x):
+    """Two's-complement int32 view of x mod 2**32 (C: annfw_wrap32 of a uint32_t)."""
+    x = np.asarray(x, dtype=np.int64)
+    return ((x + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
+
+
+def mulmod_params(a: int, c: int, m_max: int) -> tuple[int, int]:
+    """(r, s) for :func:`mulmod`: the largest s <= 31 with m_max * floor(a * 2**s / c) < 2**32.
+
+    Requires a, c, m_max >= 1, a * m_max < 2**32 and m_max <= 2**s.
+    """
+    if a < 1 or c < 1 or m_max < 1 or a * m_max >= 1 << 32:
+        raise ValueError(f"mulmod_params: out of range a={a} c={c} m_max={m_max}")
+    for s in range(31, -1, -1):
+        r = (a << s) // c
+        if m_max * r < 1 << 32:
+            break
+    if m_max > 1 << s:
+        raise ValueError(f"mulmod_params: no shift for a={a} c={c} m_max={m_max}")
+    return r, s
+
+
+def mulmod(m, a: int, c: int, r: int, s: int):
+    """(a * m) mod c for 0 <= m <= m_max, without division: q = (m*r) >> s is floor(a*m/c)
+    or one less (because m <= 2**s), so one conditional subtract corrects the remainder.
+    (r, s) come from :func:`mulmod_params`; every intermediate fits uint32."""
+    m = np.asarray(m, dtype=np.int64)
+    q = (m * r) >> s
+    x = a * m - q * c
+    return np.where(x >= c, x - c, x)
