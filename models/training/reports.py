@@ -90,7 +90,7 @@ def plot_grid(path: Path, rows: Sequence[GridRow], base: Mapping[str, dict],
     ax.set_ylabel("best fit % (clipped at -50)")
     ax.set_ylim(-55, 102)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=6, ncol=3, loc="lower left")
     ax.set_title("Table 2 grid, paper's BP: free-run fit on the test records")
     ax = axes[1]
     bg = best_of_grid(rows)
@@ -109,7 +109,7 @@ def plot_grid(path: Path, rows: Sequence[GridRow], base: Mapping[str, dict],
             ax.text(b.get_x() + b.get_width() / 2, min(v, 100), f"{v:.1f}", ha="center",
                     va="bottom", fontsize=5, rotation=90)
     ax.set_xticks(np.arange(len(groups)))
-    ax.set_xticklabels([g[0] for g in groups], fontsize=7)
+    ax.set_xticklabels([g[0] for g in groups], fontsize=6, rotation=35, ha="right")
     lo = min(min(g[1].values()) for g in groups)
     ax.set_ylim(max(min(lo - 2, 95), 0), 101)
     ax.set_ylabel("best fit %")
