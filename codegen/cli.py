@@ -20,6 +20,7 @@ SUBCOMMAND_MODULES = [
     "codegen.cli_target",
     "codegen.cli_plant",
     "codegen.cli_train",
+    "hil.cli",
 ]
 
 

@@ -30,7 +30,7 @@ def _write_json_atomic(path: Path, obj: Any) -> None:
 class Recording:
     """Write one session's CSV (+ JSON sidecar, + CAN logs when asked)."""
 
-    def __init__(self, directory: str | Path, columns: Sequence[tuple[str, str]],
+    def __init__(self, directory: str | Path, columns: Sequence[tuple[str, str]] = (),
                  meta: dict[str, Any] | None = None, name: str = "session",
                  can_log: bool = False) -> None:
         self.dir = Path(directory)
@@ -48,8 +48,9 @@ class Recording:
         self.rows = 0
         self._f = open(self.csv_path, "w", newline="", buffering=1)
         self._w = csv.writer(self._f, lineterminator="\n")
-        self._w.writerow([f"{n} [{u}]" if u else n for n, u in self.columns] + ["event"])
-        self._f.flush()
+        self._header_done = False
+        if self.columns:
+            self.set_columns(self.columns)
         self._event = ""
         self._asc: Any = None
         if self.asc_path is not None:
@@ -58,6 +59,20 @@ class Recording:
             self._asc = can.ASCWriter(str(self.asc_path))
         _write_json_atomic(self.json_path, self.meta)
 
+    @property
+    def has_columns(self) -> bool:
+        return self._header_done
+
+    def set_columns(self, columns: Sequence[tuple[str, str]]) -> None:
+        """Set the columns (once, before the first row) when not known at open."""
+        if self._header_done:
+            raise ValueError("columns already written")
+        self.columns = list(columns)
+        self.meta["columns"] = [{"name": n, "unit": u} for n, u in self.columns]
+        self._w.writerow([f"{n} [{u}]" if u else n for n, u in self.columns] + ["event"])
+        self._f.flush()
+        self._header_done = True
+
     def mark_gap(self, reason: str, **info: Any) -> None:
         """Mark a discontinuity (e.g. a target reset); the next row carries it."""
         self._event = reason
@@ -65,6 +80,8 @@ class Recording:
 
     def row(self, values: Iterable[Any]) -> None:
         vals = list(values)
+        if not self._header_done:
+            raise ValueError("set_columns() first")
         if len(vals) != len(self.columns):
             raise ValueError(f"{len(vals)} values for {len(self.columns)} columns")
         self._w.writerow(vals + [self._event])

@@ -1,0 +1,186 @@
+"""``annfw hil``: link sessions with a board or a simulated target (docs/hil-protocol.md).
+
+Until the composed firmware lands, ``--sim`` needs ``--target-cmd`` (a host
+build that speaks the link on stdin/stdout), and PIL comparisons need
+``--reference MODULE:FACTORY``; the rest (handshake and identity check, PIL and
+stream runners, faults, recordings, the DBC) works against any annfw target.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+DEFAULT_BOARD = "models/eps_rack.toml"
+
+
+def _kv(items: list[str] | None) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for it in items or []:
+        k, sep, v = it.partition("=")
+        if not sep:
+            from codegen.errors import InputError
+
+            raise InputError(None, "--can-opt", f"expected KEY=VALUE, got {it!r}")
+        out[k] = int(v) if v.lstrip("-").isdigit() else v
+    return out
+
+
+def _load(spec: str) -> Any:
+    mod, _, attr = spec.partition(":")
+    return getattr(importlib.import_module(mod), attr)
+
+
+def cmd_hil(args: argparse.Namespace) -> int:
+    from codegen.errors import InputError
+
+    from .link import (ExpectedIdentity, IdentityMismatch, LinkError, LinkSession,
+                       identity_problems, sha256_file)
+    from .protocol import check_baud
+    from .recording import Recording
+    from .session import RampPlant, run_pil, run_stream
+    from .simtarget import SimTarget, VirtualCanTarget
+    from .transport import (CanMessageTransport, CanTransport, FaultyCan, FaultySerial,
+                            SerialMessageTransport, SerialTransport)
+
+    if args.write_dbc:
+        from .dbc import write_dbc
+
+        print(f"wrote {write_dbc(args.write_dbc, args.node)}", file=sys.stderr)
+        if not (args.serial or args.can or args.sim):
+            return 0
+    if sum(bool(x) for x in (args.serial, args.can, args.sim)) != 1:
+        raise InputError(None, "link", "give exactly one of --serial URL, --can INTERFACE:CHANNEL, --sim")
+    sim: Any = None
+    rec: Recording | None = None
+    try:
+        if args.sim:
+            if not args.target_cmd:
+                raise InputError(None, "--target-cmd",
+                                 "the simulated target needs a host build of the firmware "
+                                 "(the composed firmware's host build is not in this tree yet)")
+            cmd = shlex.split(args.target_cmd)
+            can_cmd = cmd if "can" in cmd else cmd + ["can"]
+            if args.transport == "serial":
+                sim = SimTarget(cmd, "pty")
+                args.serial = sim.start()
+            elif args.can_mode == "virtual":
+                sim = VirtualCanTarget(can_cmd, channel="annfw-hil")
+                args.can = f"virtual:{sim.start()}"
+            else:
+                sim = SimTarget(can_cmd, "slcan")
+                args.can = f"slcan:{sim.start()}"
+        if args.record:
+            rec = Recording(args.record, meta=_meta(args), can_log=bool(args.can))
+        if args.serial:
+            warn = check_baud(args.baud, args.signals, warn=False)
+            if warn:
+                print(f"annfw hil: warning: {warn}", file=sys.stderr)
+            bt: Any = SerialTransport(args.serial, args.baud)
+            if args.fault_rate:
+                bt = FaultySerial(bt, args.fault_rate, args.seed)
+            transport: Any = SerialMessageTransport(bt)
+        else:
+            iface, _, channel = args.can.partition(":")
+            if not channel:
+                raise InputError(None, "--can", "expected INTERFACE:CHANNEL, e.g. slcan:/dev/ttyACM0")
+            ft: Any = CanTransport(iface, channel, args.bitrate, log=rec, **_kv(args.can_opt))
+            if args.fault_rate:
+                ft = FaultyCan(ft, args.fault_rate, args.seed)
+            transport = CanMessageTransport(ft, args.node)
+        s = LinkSession(transport, timeout=args.timeout, retries=args.retries)
+        board = Path(args.board or DEFAULT_BOARD)
+        expected = ExpectedIdentity(sha256_file(args.model) if args.model else b"",
+                                    sha256_file(board) if board.exists() else b"")
+        try:
+            ident = s.handshake()
+            problems = [p for p in identity_problems(ident, expected)
+                        if not (p.startswith("model") and not args.model)
+                        and not (p.startswith("board") and not board.exists())]
+            if problems and not args.force:
+                raise IdentityMismatch("; ".join(problems) + " (use --force to run anyway)")
+            summary: dict[str, Any] = {
+                "identity": {"fw_version": ident.fw_version, "model_sha256": ident.model_sha256.hex(),
+                             "board_sha256": ident.board_sha256.hex(), "inputs": len(ident.inputs),
+                             "outputs": len(ident.outputs)},
+                "identity_problems": problems}
+            if rec is not None:
+                n_in, n_out = len(ident.inputs), len(ident.outputs)
+                if args.mode != "stream":  # stream: columns from the first telemetry
+                    rec.set_columns([("step", "")] + [(f"in{i}", "raw") for i in range(n_in)]
+                                    + [(f"out{i}", "raw") for i in range(n_out)])
+                rec.meta["identity"] = summary["identity"]
+            if args.mode == "probe":
+                summary["status"] = s.status().__dict__
+                summary.update(s.summary())
+            elif args.mode == "pil":
+                ref = _load(args.reference) if args.reference else None
+                r = run_pil(s, args.steps, RampPlant(len(ident.inputs)), ref, rec)
+                summary.update(r.as_dict())
+            else:
+                r = run_stream(s, args.seconds, lambda t: [0], rec)
+                summary.update(r.as_dict())
+            if args.fault_rate:
+                io = transport.io
+                summary["faults_injected"] = io.rx_faults.counts.total + io.tx_faults.counts.total
+        except LinkError as exc:
+            print(f"annfw hil: {exc}", file=sys.stderr)
+            summary = {"error": str(exc), **s.summary()}
+            if args.json:
+                print(json.dumps(summary))
+            return 1
+        finally:
+            s.close()
+            if rec is not None:
+                rec.close(stats=s.summary())
+    finally:
+        if sim is not None:
+            sim.stop()
+    if args.json:
+        print(json.dumps(summary, default=str))
+    else:
+        for k, v in summary.items():
+            print(f"{k}: {v}")
+    return 1 if summary.get("mismatches") else 0
+
+
+def _meta(args: argparse.Namespace) -> dict[str, Any]:
+    return {"mode": args.mode, "board": args.board, "model": args.model,
+            "fault_rate": args.fault_rate, "seed": args.seed}
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("hil", help="HIL sessions over UART or CAN (docs/hil-protocol.md)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    g = p.add_argument_group("link (one of)")
+    g.add_argument("--serial", metavar="URL", help="pyserial URL: /dev/ttyUSB0, COM3, socket://HOST:PORT, a pty")
+    g.add_argument("--baud", type=int, default=921600)
+    g.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can bus, e.g. slcan:/dev/ttyACM0")
+    g.add_argument("--bitrate", type=int, default=None)
+    g.add_argument("--can-opt", action="append", metavar="KEY=VALUE", help="extra python-can settings")
+    g.add_argument("--node", type=int, default=0, help="CAN node id 0..7")
+    g.add_argument("--sim", action="store_true", help="simulated target (host build of the firmware)")
+    g.add_argument("--target-cmd", help="command of the simulated target's host build")
+    g.add_argument("--transport", choices=["serial", "can"], default="serial")
+    g.add_argument("--can-mode", choices=["slcan", "virtual"], default="slcan")
+    p.add_argument("--board", default=None, help=f"board file to check the identity against ({DEFAULT_BOARD})")
+    p.add_argument("--model", default=None, help="model file to check the identity against")
+    p.add_argument("--force", action="store_true", help="run even if the identity does not match")
+    p.add_argument("--mode", choices=["probe", "pil", "stream"], default="probe")
+    p.add_argument("--steps", type=int, default=1000, help="PIL steps")
+    p.add_argument("--seconds", type=float, default=5.0, help="stream duration")
+    p.add_argument("--signals", type=int, default=4, help="signals per step/telemetry (baud check, CSV columns)")
+    p.add_argument("--reference", metavar="MODULE:FACTORY", help="Python reference for PIL comparison")
+    p.add_argument("--fault-rate", type=float, default=0.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--timeout", type=float, default=0.2)
+    p.add_argument("--retries", type=int, default=3)
+    p.add_argument("--record", metavar="DIR")
+    p.add_argument("--write-dbc", metavar="FILE", help="write the DBC of the CAN layout")
+    p.add_argument("--json", action="store_true", help="last line: one JSON object")
+    p.set_defaults(func=cmd_hil)

@@ -1,0 +1,65 @@
+"""``annfw hil`` against the C test target as the simulated target."""
+
+from __future__ import annotations
+
+import json
+
+import cantools
+
+from codegen.cli import main
+
+REF = "tests.hil.test_link_serial:AppModel"
+KEYS = {"steps", "mismatches", "frames_sent", "frames_received", "crc_errors", "timeouts",
+        "retries", "lost_frames"}
+
+
+def _json(capsys) -> dict:
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def test_identity_mismatch_is_refused_without_force(c_target, capsys) -> None:
+    rc = main(["hil", "--sim", "--target-cmd", f"{c_target} serve", "--mode", "pil", "--json"])
+    assert rc == 1
+    assert "board sha256" in _json(capsys)["error"]
+
+
+def test_pil_over_pty_with_faults_and_recording(c_target, capsys, tmp_path) -> None:
+    rc = main(["hil", "--sim", "--target-cmd", f"{c_target} serve", "--force", "--mode", "pil",
+               "--steps", "400", "--reference", REF, "--fault-rate", "1e-3", "--seed", "2",
+               "--timeout", "0.05", "--retries", "8", "--record", str(tmp_path), "--json"])
+    out = _json(capsys)
+    assert rc == 0, out
+    assert KEYS <= set(out)
+    assert out["steps"] == 400 and out["mismatches"] == 0 and out["undetected"] == 0
+    rows = (tmp_path / "session.csv").read_text().splitlines()
+    assert rows[0].startswith("step,in0 [raw]") and len(rows) == 401
+    meta = json.loads((tmp_path / "session.json").read_text())
+    assert meta["status"] == "complete" and meta["link"]["frames_sent"] >= 400
+
+
+def test_pil_over_slcan_with_asc_log_and_dbc(c_target, capsys, tmp_path) -> None:
+    dbc = tmp_path / "annfw.dbc"
+    rc = main(["hil", "--sim", "--transport", "can", "--target-cmd", f"{c_target} serve", "--force",
+               "--mode", "pil", "--steps", "100", "--reference", REF, "--record", str(tmp_path),
+               "--write-dbc", str(dbc), "--json"])
+    out = _json(capsys)
+    assert rc == 0 and out["mismatches"] == 0 and out["steps"] == 100
+    assert (tmp_path / "session.asc").stat().st_size > 0 and (tmp_path / "session.blf").exists()
+    assert cantools.database.load_file(str(dbc)).get_message_by_name("PARAM_SET").length == 7
+
+
+def test_stream_over_virtual_can(c_target, capsys, tmp_path) -> None:
+    rc = main(["hil", "--sim", "--transport", "can", "--can-mode", "virtual", "--target-cmd",
+               f"{c_target} serve", "--force", "--mode", "stream", "--seconds", "0.5",
+               "--record", str(tmp_path), "--json"])
+    out = _json(capsys)
+    assert rc == 0 and out["telemetry"] >= 100
+    assert (tmp_path / "session.csv").read_text().startswith("tick,t [s],v0 [raw]")
+
+
+def test_probe_and_bad_arguments(c_target, capsys) -> None:
+    assert main(["hil", "--sim", "--target-cmd", f"{c_target} serve", "--force", "--json"]) == 0
+    out = _json(capsys)
+    assert out["identity"]["fw_version"] == "test-1.0" and out["status"]["mode"] == 0
+    assert main(["hil", "--mode", "pil"]) == 2  # no link given
+    assert main(["hil", "--sim", "--mode", "pil"]) == 2  # no target command yet
