@@ -92,9 +92,10 @@ def hall_vectors(params: HallParams, six_params: six.SixStepParams, n_steps: int
         gg = g[: n * st].reshape(n, st, 3)
         sets.append(six.SixStepVectors("grid", gg[..., 0], gg[..., 1], gg[..., 2] | 0x8000))
     rest = n_steps - sum(v.steps for v in sets)
-    if rest > 0:
+    while rest > 0:
         st = min(seq_len, rest)
         n = max(1, rest // st)
+        rest -= n * st
         speed = rng.choice(np.array([0.05, 0.3, 1.0, -0.05, -0.3, -1.0]), (n, 1))
         pos = np.floor(rng.uniform(0, 6, (n, 1)) + speed * np.arange(st)[None, :]).astype(np.int64) % 6
         code = np.array(order)[pos]

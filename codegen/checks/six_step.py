@@ -202,50 +202,59 @@ def six_step_vectors(params: SixStepParams, n_steps: int, seed: int, seq_len: in
     ang, cmds = _boundary_angles(k), _cmd_edges(k)
     fl = np.array([0, 1, 2, 4, 5, 6, 7], dtype=np.int64)
     g = np.stack(np.meshgrid(ang, cmds, fl, indexing="ij"), -1).reshape(-1, 3)
-    g = g[rng.permutation(len(g))]
-    if len(g) > max(n_steps // 4, 1):
-        g = g[: max(n_steps // 4, 1)]
-    steps = min(seq_len, len(g))
-    n_seq = len(g) // steps
-    if n_seq:
-        gg = g[: n_seq * steps].reshape(n_seq, steps, 3)
+    first = g[:, 2] == 0          # every angle x every command edge without flags comes first
+    g = np.concatenate([g[first], g[~first][rng.permutation(int((~first).sum()))]])
+    g = g[: max(n_steps // 4, int(first.sum()))][:n_steps]
+    while used < len(g):
+        steps = min(seq_len, len(g) - used)
+        n_seq = (len(g) - used) // steps
+        gg = g[used: used + n_seq * steps].reshape(n_seq, steps, 3)
         sets.append(SixStepVectors("boundary", gg[..., 0], gg[..., 1], gg[..., 2] | 0x8000))
         used += n_seq * steps
     # 2. the same grid as running sequences (dead-time guard between neighbours)
     rest = n_steps - used
     plan = [("sweep", 0.35), ("rotate", 0.35), ("random", 0.30)]
     for i, (kind, share) in enumerate(plan):
-        want = rest - sum(v.steps for v in sets[1:]) if i == len(plan) - 1 else int(round(rest * share))
+        want = n_steps - sum(v.steps for v in sets) if i == len(plan) - 1 else int(round(rest * share))
         if want <= 0:
             continue
         st = min(seq_len, want)
         n = max(1, want // st)
-        if kind == "sweep":
-            # every angle in order, up or down, from a random start, one command per sequence
-            start = rng.integers(0, C, (n, 1))
-            stride = rng.choice(np.array([1, 1, 1, -1, -1, -1, 3, -7]), (n, 1))
-            elec = (start + stride * np.arange(st)[None, :]) % C
-            cmd = np.repeat(rng.choice(_cmd_edges(k), (n, 1)), st, axis=1)
-            cmd = np.where(cmd == 0, 1, cmd)
-            flags = np.zeros((n, st), dtype=np.int64)
-            flags[:, 0] = 0x8000
-        elif kind == "rotate":
-            speed = rng.choice(np.array([0.02, 0.3, 2.0, 25.0, -0.02, -0.3, -2.0, -25.0]), (n, 1)) * max(1, C / 4096)
-            ph = rng.uniform(0, C, (n, 1))
-            elec = np.floor(ph + speed * np.arange(st)[None, :]).astype(np.int64) % C
-            base = rng.integers(-32768, 32768, (n, 1))
-            flip = np.cumsum(rng.random((n, st)) < 0.02, axis=1) % 2
-            cmd = np.clip(np.where(flip == 1, -base, base) + rng.integers(-300, 301, (n, st)), -32768, 32767)
-            ev = rng.random((n, st))
-            flags = np.where(ev < 0.01, 4, np.where(ev < 0.015, 1, np.where(ev < 0.02, 2, 0)))
-            flags[:, 0] |= 0x8000
-        else:
-            elec = np.where(rng.random((n, st)) < 0.9, rng.integers(0, C, (n, st)), rng.integers(0, 65536, (n, st)))
-            cmd = np.where(rng.random((n, st)) < 0.2, rng.choice(_cmd_edges(k), (n, st)),
-                           rng.integers(-32768, 32768, (n, st)))
-            flags = rng.integers(0, 8, (n, st)) | np.where(rng.random((n, st)) < 0.02, 0x8000, 0)
-        sets.append(SixStepVectors(kind, elec, cmd, flags))
+        extra = want - n * st
+        if extra:
+            # one short sequence makes the total exact
+            sets.extend(six_step_vectors_kind(rng, k, kind, 1, extra))
+        sets.extend(six_step_vectors_kind(rng, k, kind, n, st))
     return sets
+
+
+def six_step_vectors_kind(rng, k, kind: str, n: int, st: int) -> list[SixStepVectors]:
+    C = k.cpr
+    if kind == "sweep":
+        # every angle in order, up or down, from a random start, one command per sequence
+        start = rng.integers(0, C, (n, 1))
+        stride = rng.choice(np.array([1, 1, 1, -1, -1, -1, 3, -7]), (n, 1))
+        elec = (start + stride * np.arange(st)[None, :]) % C
+        cmd = np.repeat(rng.choice(_cmd_edges(k), (n, 1)), st, axis=1)
+        cmd = np.where(cmd == 0, 1, cmd)
+        flags = np.zeros((n, st), dtype=np.int64)
+        flags[:, 0] = 0x8000
+    elif kind == "rotate":
+        speed = rng.choice(np.array([0.02, 0.3, 2.0, 25.0, -0.02, -0.3, -2.0, -25.0]), (n, 1)) * max(1, C / 4096)
+        ph = rng.uniform(0, C, (n, 1))
+        elec = np.floor(ph + speed * np.arange(st)[None, :]).astype(np.int64) % C
+        base = rng.integers(-32768, 32768, (n, 1))
+        flip = np.cumsum(rng.random((n, st)) < 0.02, axis=1) % 2
+        cmd = np.clip(np.where(flip == 1, -base, base) + rng.integers(-300, 301, (n, st)), -32768, 32767)
+        ev = rng.random((n, st))
+        flags = np.where(ev < 0.01, 4, np.where(ev < 0.015, 1, np.where(ev < 0.02, 2, 0)))
+        flags[:, 0] |= 0x8000
+    else:
+        elec = np.where(rng.random((n, st)) < 0.9, rng.integers(0, C, (n, st)), rng.integers(0, 65536, (n, st)))
+        cmd = np.where(rng.random((n, st)) < 0.2, rng.choice(_cmd_edges(k), (n, st)),
+                       rng.integers(-32768, 32768, (n, st)))
+        flags = rng.integers(0, 8, (n, st)) | np.where(rng.random((n, st)) < 0.02, 0x8000, 0)
+    return [SixStepVectors(kind, elec, cmd, flags)]
 
 
 def encode(sets: list[SixStepVectors], magic: bytes = b"AF61") -> bytes:
