@@ -24,20 +24,21 @@ INT32_MAX = 2**31 - 1
 
 # --- tanh -------------------------------------------------------------------
 # Input: int32 in Q16 (real = z / 65536).  Output: int16 in Q15.
-# Odd symmetry; |z| is clamped to TANH_A_MAX (6 - 2**-16), beyond which tanh
-# rounds to 32767 in Q15 anyway.  [0, 6) is cut into TANH_SEGMENTS segments of
+# Odd symmetry; |z| is clamped to TANH_A_MAX (8 - 2**-16: one USAT on the M4;
+# tanh rounds to 32767 in Q15 from 5.9 on).  [0, 8) is cut into TANH_SEGMENTS segments of
 # 2**TANH_SEG_BITS counts (h = 1/4), each with a cubic
 #   y = A + (B + (C + D*u)*u)*u,   u = t / 2**14,  t = |z| mod 2**14
 # evaluated by Horner's rule with the M4's SMLAWB (acc + (a*b) >> 16, with b
 # a signed halfword): with t15 = 2*t (so u = t15 / 2**15) and the coefficients
 # stored as int16 scaled by 2**(0, 1, 2, 3), every step is one smlawb:
 #   v = smlawb(Ds, t15, Cs);  v = smlawb(v, t15, Bs);  y = smlawb(v, t15, A)
-# then y is clamped to [0, 32767] and the sign restored.
+# then y is clamped to [0, 32767] (one USAT) and the sign restored with the
+# sign mask m = z >> 31 as (y ^ m) - m.
 TANH_IN_FRAC = 16
 TANH_OUT_FRAC = 15
 TANH_SEG_BITS = 14
-TANH_SEGMENTS = 24
-TANH_A_MAX = TANH_SEGMENTS * (1 << TANH_SEG_BITS) - 1  # 393215 = 6 - 2**-16 in Q16
+TANH_SEGMENTS = 32
+TANH_A_MAX = TANH_SEGMENTS * (1 << TANH_SEG_BITS) - 1  # 2**19 - 1 = 8 - 2**-16 in Q16
 TANH_Z_LIM = 1 << 30  # pre-activations are clamped to +/- this before tanh
 
 
@@ -94,6 +95,11 @@ def smlad(w, x, acc):
     return np.asarray(acc, dtype=np.int64) + lo16(w) * lo16(x) + hi16(w) * hi16(x)
 
 
+def usat(x, n: int):
+    """Clamp to [0, 2**n - 1] (the M4's USAT)."""
+    return np.clip(np.asarray(x, dtype=np.int64), 0, (1 << n) - 1)
+
+
 def smlawb(a, b, acc):
     """acc + floor(a * b / 2**16), a int32, b int16 (the M4's SMLAWB)."""
     a = np.asarray(a, dtype=np.int64)
@@ -132,12 +138,13 @@ TANH_TABLE = _fit_tanh_table()
 def tanh_q16_q15(z):
     """tanh of an int32 Q16 value, as int16 Q15 (cubic segments, see above)."""
     z = np.asarray(z, dtype=np.int64)
-    a = np.minimum(np.abs(z), TANH_A_MAX)
+    a = usat(np.abs(z), 19)
     i = a >> TANH_SEG_BITS
     t15 = (a & ((1 << TANH_SEG_BITS) - 1)) << 1
     T = TANH_TABLE
-    y = np.clip(smlawb(smlawb(smlawb(T[i, 3], t15, T[i, 2]), t15, T[i, 1]), t15, T[i, 0]), 0, INT16_MAX)
-    return np.where(z < 0, -y, y)
+    y = usat(smlawb(smlawb(smlawb(T[i, 3], t15, T[i, 2]), t15, T[i, 1]), t15, T[i, 0]), 15)
+    m = z >> 63
+    return (y ^ m) - m
 
 
 # --- modular integer helpers (encoder, six-step) ------------------------------
