@@ -72,6 +72,11 @@ def cmd_hil(args: argparse.Namespace) -> int:
             elif args.can_mode == "virtual":
                 sim = VirtualCanTarget(can_cmd, channel="annfw-hil")
                 args.can = f"virtual:{sim.start()}"
+            elif args.can_mode == "socketcand":
+                sim = SimTarget(can_cmd, "socketcand")
+                host, _, port = sim.start().partition(":")
+                args.can = "socketcand:can0"
+                args.can_opt = (args.can_opt or []) + [f"host={host}", f"port={port}"]
             else:
                 sim = SimTarget(can_cmd, "slcan")
                 args.can = f"slcan:{sim.start()}"
@@ -167,7 +172,7 @@ def register(sub: Any) -> None:
     g.add_argument("--sim", action="store_true", help="simulated target (host build of the firmware)")
     g.add_argument("--target-cmd", help="command of the simulated target's host build")
     g.add_argument("--transport", choices=["serial", "can"], default="serial")
-    g.add_argument("--can-mode", choices=["slcan", "virtual"], default="slcan")
+    g.add_argument("--can-mode", choices=["slcan", "socketcand", "virtual"], default="slcan")
     p.add_argument("--board", default=None, help=f"board file to check the identity against ({DEFAULT_BOARD})")
     p.add_argument("--model", default=None, help="model file to check the identity against")
     p.add_argument("--force", action="store_true", help="run even if the identity does not match")

@@ -9,6 +9,9 @@ frames as ``"ID DLC HEX"`` lines (``--can``).  This module exposes it:
   from the target written with one send); the harness uses ``socket://``.
 * ``slcan``: an slcan adapter emulator on loopback TCP in front of the CAN
   side; the harness uses python-can ``interface="slcan"``.
+* ``socketcand``: a socketcand server on loopback TCP in front of the CAN
+  side (endpoint ``127.0.0.1:PORT``); the harness uses python-can
+  ``interface="socketcand", host=..., port=...``.
 
 Run as ``python -m hil.simtarget --transport pty -- ./target serve``; the first
 stdout line is the endpoint (pty path or ``socket://127.0.0.1:PORT``).  The
@@ -27,20 +30,21 @@ import threading
 import tty
 
 from .slcan_emu import SlcanServer, SubprocessBackend
+from .socketcand_emu import SocketcandServer
 
 
 class SimTarget:
     """Run ``cmd`` and expose its link; ``endpoint`` is what the harness opens."""
 
     def __init__(self, cmd: list[str], transport: str = "pty", port: int = 0) -> None:
-        if transport not in ("pty", "tcp", "slcan"):
+        if transport not in ("pty", "tcp", "slcan", "socketcand"):
             raise ValueError(f"unknown transport {transport!r}")
         self.cmd = cmd
         self.transport = transport
         self.port = port
         self.endpoint = ""
         self.proc: subprocess.Popen | None = None
-        self._slcan: SlcanServer | None = None
+        self._slcan: SlcanServer | SocketcandServer | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._fds: list[int] = []
@@ -65,6 +69,11 @@ class SimTarget:
             t = threading.Thread(target=self._tcp_bridge, args=(srv,), daemon=True)
             t.start()
             self._threads.append(t)
+        elif self.transport == "socketcand":
+            self._slcan = SocketcandServer(SubprocessBackend(self.cmd), port=self.port).start()
+            self.port = self._slcan.port
+            self.endpoint = f"127.0.0.1:{self.port}"
+            self.proc = self._slcan.backend.proc  # type: ignore[attr-defined]
         else:
             self._slcan = SlcanServer(SubprocessBackend(self.cmd), port=self.port).start()
             self.port = self._slcan.port
@@ -134,7 +143,7 @@ class SimTarget:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hil.simtarget", description=__doc__.split("\n")[0])
-    p.add_argument("--transport", choices=["pty", "tcp", "slcan"], default="pty")
+    p.add_argument("--transport", choices=["pty", "tcp", "slcan", "socketcand"], default="pty")
     p.add_argument("--port", type=int, default=0, help="TCP port (0 = any free one)")
     p.add_argument("cmd", nargs=argparse.REMAINDER, help="target command (after --)")
     a = p.parse_args(argv)

@@ -146,3 +146,29 @@ def test_segment_sizes(payload: bytes) -> None:
     frames = can_layout.segment(Message(MsgType.PIL_RESULT, 1, payload))
     assert len(frames) == can_layout.n_segments(len(payload))
     assert all(a == 0x400 | 0x03 for a, _ in frames)
+
+
+def test_socketcand_emulator_with_python_can_client() -> None:
+    from hil.socketcand_emu import SocketcandServer
+
+    srv = SocketcandServer(EchoBackend(id_xor=0x400)).start()
+    try:
+        bus = can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=srv.port)
+        try:
+            sent = [can.Message(arbitration_id=i, data=bytes(range(i % 9)), is_extended_id=False)
+                    for i in range(1, 100)]
+            for m in sent:
+                bus.send(m)
+            got = []
+            deadline = time.monotonic() + 10
+            while len(got) < len(sent) and time.monotonic() < deadline:
+                r = bus.recv(0.5)
+                if r is not None:
+                    got.append(r)
+            assert [(r.arbitration_id, bytes(r.data)) for r in got] == \
+                   [(m.arbitration_id ^ 0x400, bytes(m.data)) for m in sent]
+            assert srv.errors == 0
+        finally:
+            bus.shutdown()
+    finally:
+        srv.stop()

@@ -63,3 +63,11 @@ def test_probe_and_bad_arguments(c_target, capsys) -> None:
     assert out["identity"]["fw_version"] == "test-1.0" and out["status"]["mode"] == 0
     assert main(["hil", "--mode", "pil"]) == 2  # no link given
     assert main(["hil", "--sim", "--mode", "pil"]) == 2  # no target command yet
+
+
+def test_pil_over_socketcand(c_target, capsys) -> None:
+    rc = main(["hil", "--sim", "--transport", "can", "--can-mode", "socketcand", "--target-cmd",
+               f"{c_target} serve", "--force", "--mode", "pil", "--steps", "200", "--reference", REF,
+               "--json"])
+    out = _json(capsys)
+    assert rc == 0 and out["steps"] == 200 and out["mismatches"] == 0
