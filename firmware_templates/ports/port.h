@@ -26,6 +26,9 @@ void port_tick_start(uint32_t hz);
 uint32_t port_tick_wait(void);
 /* Ticks since port_tick_start. */
 uint32_t port_ticks(void);
+/* Sleep until an interrupt (a received byte, a tick); returns at once when a
+ * received byte is already waiting. */
+void port_idle(void);
 /* Byte link to the host (UART on the chip, stdin/stdout on the host).
  * read: non-blocking, returns the number of bytes copied (0 if none);
  * write: blocking, returns len. */

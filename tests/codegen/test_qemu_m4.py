@@ -325,3 +325,91 @@ def test_spawn_elf_uart_server(echo_elf):
         assert q.wait(40) == 0
         conn.close()
         assert q.stdout_path.read_bytes().startswith(b"steps ")
+
+
+PIL_APP = r"""
+#include <string.h>
+#include "port.h"
+#include "port_link.h"
+
+static annfw_link_t link;
+static const uint8_t sha[32];
+static const annfw_link_iofmt_t fmts[4] = {ANNFW_IOFMT(1, 2, 0), ANNFW_IOFMT(1, 2, 0),
+                                           ANNFW_IOFMT(1, 2, 0), ANNFW_IOFMT(1, 2, 0)};
+static const annfw_link_identity_t ident = {"m4-pil-test", sha, sha, 2, 2, fmts};
+
+static const annfw_link_identity_t *identity(void *ctx)
+{
+    (void)ctx;
+    return &ident;
+}
+
+static uint8_t set_mode(void *ctx, uint8_t mode)
+{
+    (void)ctx;
+    (void)mode;
+    return ANNFW_OK;
+}
+
+/* out0 = 3 in0 + step, out1 = in1 - in0 (mod 2^32) */
+static uint8_t pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t n_in, int32_t *out, uint8_t *n_out)
+{
+    uint32_t a = n_in > 0u ? (uint32_t)in[0] : 0u;
+    uint32_t b = n_in > 1u ? (uint32_t)in[1] : 0u;
+    uint32_t o0 = 3u * a + step;
+    uint32_t o1 = b - a;
+    (void)ctx;
+    memcpy(&out[0], &o0, sizeof o0);
+    memcpy(&out[1], &o1, sizeof o1);
+    *n_out = 2u;
+    return ANNFW_OK;
+}
+
+int main(void)
+{
+    static const annfw_link_app_t app = {identity, set_mode, pil_step, 0, 0, 0, 0, 0, 0};
+    port_init();
+    port_link_attach(&link, &app, 0u, 1000u);
+    port_tick_start(1000u);
+    annfw_link_announce(&link);
+    for (;;) {
+        if (port_link_service(&link) == 0u) {
+            port_idle();
+        }
+    }
+}
+"""
+
+
+def test_pil_session_against_m4_in_qemu(tmp_path):
+    """The C link layer on the M4 (UART0 on TCP, nodelay) answers a hil.LinkSession: PIL steps, bit-exact."""
+    pytest.importorskip("serial")
+    from hil.link import LinkSession
+    from hil.protocol import Mode
+    from hil.transport import open_transport
+
+    link_dir = qemu_m4.PORTS_DIR.parent / "link"
+    app = tmp_path / "pil_app.c"
+    app.write_text(PIL_APP)
+    srcs = [app, PORTS / "port_link.c", link_dir / "annfw_link.c", PORTS / "cortex_m" / "port_cortex_m.c",
+            PORTS / "cortex_m" / "uart_cmsdk.c"]
+    elf = qemu_m4.build_elf(srcs, [link_dir], tmp_path / "b", name="pil")
+    rng = random.Random(4)
+    with qemu_m4.spawn_elf(elf) as q:
+        transport = open_transport(serial=q.url)
+        try:
+            session = LinkSession(transport, timeout=2.0)
+            ident = session.handshake()
+            assert len(ident.inputs) == 2 and len(ident.outputs) == 2 and ident.fw_version == "m4-pil-test"
+            session.set_mode(Mode.PIL)
+            n = 200
+            t0 = time.perf_counter()
+            for k in range(n):
+                a, b = rng.randint(-2**31, 2**31 - 1), rng.randint(-2**31, 2**31 - 1)
+                r = session.pil_step(k, (a, b))
+                want = [(3 * a + k) & 0xFFFFFFFF, (b - a) & 0xFFFFFFFF]
+                assert [v & 0xFFFFFFFF for v in r.values] == want
+            dt = time.perf_counter() - t0
+            print(f"\nPIL against the M4 in QEMU: {n / dt:,.0f} steps/s")
+        finally:
+            transport.close()

@@ -60,6 +60,17 @@ uint32_t port_tick_wait(void)
     return n;
 }
 
+void port_idle(void)
+{
+    /* With PRIMASK set an interrupt that becomes pending still ends WFI, and one
+     * that arrived before the check is seen by it: no lost wake-up. */
+    __asm__ volatile("cpsid i" ::: "memory");
+    if (cmsdk_uart_rx_pending() == 0u) {
+        __asm__ volatile("wfi");
+    }
+    __asm__ volatile("cpsie i" ::: "memory");
+}
+
 uint32_t port_ticks(void)
 {
     return ticks;

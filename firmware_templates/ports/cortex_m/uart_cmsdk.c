@@ -103,6 +103,14 @@ size_t cmsdk_uart_read(void *buf, size_t max)
     return n;
 }
 
+size_t cmsdk_uart_rx_pending(void)
+{
+    if (!rx_irq_mode) {
+        return (CMSDK_UART0->STATE & CMSDK_UART_STATE_RXFULL) ? 1u : 0u;
+    }
+    return (size_t)((rx_head - rx_tail) & RX_MASK);
+}
+
 int cmsdk_uart_getc(void)
 {
     uint8_t c;

@@ -42,6 +42,8 @@ void cmsdk_uart_write(const void *buf, size_t len);
 /* Non-blocking: bytes copied from the ring buffer (or the data register when
  * polled), 0 if none. */
 size_t cmsdk_uart_read(void *buf, size_t max);
+/* Bytes waiting (ring buffer, or the data register when polled). */
+size_t cmsdk_uart_rx_pending(void);
 /* -1 when nothing is waiting. */
 int cmsdk_uart_getc(void);
 /* Bytes dropped because the ring buffer was full, plus hardware RX overruns. */

@@ -66,6 +66,17 @@ uint32_t port_tick_wait(void)
     return n;
 }
 
+void port_idle(void)
+{
+    struct pollfd p;
+    uint64_t next = (uint64_t)(port_ticks() + 1u) * period_ns;
+    uint64_t t = since_start_ns();
+    p.fd = 0;
+    p.events = POLLIN;
+    p.revents = 0;
+    (void)poll(&p, 1, t < next ? (int)((next - t) / 1000000u) + 1 : 0);
+}
+
 size_t port_link_read(void *buf, size_t max)
 {
     struct pollfd p;
