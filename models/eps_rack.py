@@ -283,43 +283,53 @@ class EpsRack:
         For commutation faster than the caller's step, call this once per
         PWM period (``1 / phase_rate_hz``) or use :meth:`run_commutated`.
         """
+        n = max(1, int(round(dt * self.p.phase_rate_hz)))
+        fixed = (states, duties)
+        self._phase_loop(lambda: fixed, n, dt / n)
+
+    def run_commutated(self, commutate: Callable[["EpsRack"], tuple[Sequence[int], Sequence[float]]], dt: float) -> None:
+        """Advance ``dt``, asking ``commutate(self)`` for phase outputs every PWM period."""
+        n = max(1, int(round(dt * self.p.phase_rate_hz)))
+        self._phase_loop(lambda: commutate(self), n, dt / n)
+
+    def _phase_loop(self, outputs: Callable[[], tuple[Sequence[int], Sequence[float]]], n: int, h: float) -> None:
         p = self.p
-        n = max(1, int(round(dt * p.phase_rate_hz)))
-        h = dt / n
         vb = p.v_bus
-        v_pwm = [min(max(float(d), 0.0), 1.0) * vb for d in duties]
         r, l, ke = p.r_phase, p.l_phase, p.ke_phase
         den = 1.0 + h * r / l
         hl = h / l
         inv_j, tc_pos, tc_neg, ts, ws, b, lim, kc = self._mech_consts()
         pp = p.pole_pairs
         off = p.theta_e_offset_deg * DEG
+        stribeck = p.stribeck
+        exp = math.exp
         s = self.state
         th, w, stuck = s.theta_m, s.omega_m, s.stuck
         ia, ib, ic = s.i_abc
-        st = [int(x) for x in states]
         tm = 0.0
+        last = None
         for _ in range(n):
+            out = outputs()
+            if out is not last:
+                states, duties = out
+                st = [int(x) for x in states]
+                v_pwm = [min(max(float(d), 0.0), 1.0) * vb for d in duties]
+                last = out
             te = pp * th + off
             fa = trapezoid(te)
             fb = trapezoid(te - 2.0943951023931953)
             fc = trapezoid(te - 4.1887902047863905)
-            ea, eb, ec = ke * w * fa, ke * w * fb, ke * w * fc
-            ia, ib, ic = _phase_currents(st, v_pwm, vb, (ia, ib, ic), (ea, eb, ec), den, hl)
-            tm = ke * (fa * ia + fb * ib + fc * ic) - kc * th
-            th, w, stuck = _mech_substep(th, w, stuck, tm, h, inv_j, tc_pos, tc_neg, ts, ws, b, lim, p.stribeck, math.exp)
+            kw = ke * w
+            ia, ib, ic = _phase_currents(st, v_pwm, vb, (ia, ib, ic), (kw * fa, kw * fb, kw * fc), den, hl)
+            tm = ke * (fa * ia + fb * ib + fc * ic)
+            th, w, stuck = _mech_substep(th, w, stuck, tm - kc * th, h, inv_j, tc_pos, tc_neg, ts, ws, b, lim,
+                                         stribeck, exp)
+            # keep the state current for a commutation callback that reads the encoder
+            s.theta_m, s.omega_m = th, w
         s.theta_m, s.omega_m, s.stuck = th, w, stuck
         s.i_abc = [ia, ib, ic]
         self.torque_m = tm
-        self.t += dt
-
-    def run_commutated(self, commutate: Callable[["EpsRack"], tuple[Sequence[int], Sequence[float]]], dt: float) -> None:
-        """Advance ``dt``, asking ``commutate(self)`` for phase outputs every PWM period."""
-        n = max(1, int(round(dt * self.p.phase_rate_hz)))
-        h = dt / n
-        for _ in range(n):
-            states, duties = commutate(self)
-            self.step_phases(states, duties, h)
+        self.t += n * h
 
 
 def _mech_substep(th, w, stuck, tm, h, inv_j, tc_pos, tc_neg, ts, ws, b, lim, stribeck, exp):

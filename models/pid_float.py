@@ -15,9 +15,9 @@ So K1 is in V/deg, K2 in V/(deg s), K3 in V s/deg.
 Discretisation (Ts = 1/fs):
 
 * integral by backward Euler, ``I += K2 Ts e``, with anti-windup by
-  conditional integration: the step is skipped when the output is
-  saturated and the error would drive it further into the limit; ``I`` is
-  also clamped to the output limits;
+  conditional integration: when the step would drive the output past a
+  limit, ``I`` only grows to where ``P + I + D`` meets the limit (and is
+  never pulled back by the clamp); ``I`` is also clamped to the output limits;
 * derivative on the measurement (no kick on reference steps) through a
   first-order low-pass of time constant ``tau_d``:
   ``D = a D + (1 - a) (-K3 (y - y_prev) / Ts)``, ``a = tau_d / (tau_d + Ts)``;
@@ -73,8 +73,10 @@ class PidFloat:
         p = self.k1 * e
         i_new = self.integral + self.k2 * ts * e
         u_try = p + i_new + self.d_term
-        if (u_try > self.u_max and e > 0) or (u_try < self.u_min and e < 0):
-            i_new = self.integral  # conditional integration
+        if u_try > self.u_max and e > 0:  # integrate only up to the limit, never past it
+            i_new = max(self.integral, self.u_max - p - self.d_term)
+        elif u_try < self.u_min and e < 0:
+            i_new = min(self.integral, self.u_min - p - self.d_term)
         self.integral = min(max(i_new, self.u_min), self.u_max)
         u = p + self.integral + self.d_term
         self.u = min(max(u, self.u_min), self.u_max)
