@@ -22,6 +22,7 @@ import re
 import shutil
 import subprocess
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -154,12 +155,15 @@ def build_elf(
     includes = [f"-I{Path(d)}" for d in include_dirs] + [f"-I{PORT_DIR}", f"-I{PORTS_DIR}"]
     defs = [f"-D{d}" for d in defines]
     extra = list(extra_cflags)
-    objects = []
+    jobs = []
     for src, oname in zip(all_sources, _object_names(all_sources)):
         obj = obj_dir / oname
         flags = compile_flags(float_abi, opt, strict=src not in relaxed)
-        _run([CC, *flags, *includes, *defs, *extra, "-c", src, "-o", obj], f"compile {src.name}")
-        objects.append(obj)
+        jobs.append(([CC, *flags, *includes, *defs, *extra, "-c", src, "-o", obj], f"compile {src.name}"))
+    objects = [Path(cmd[-1]) for cmd, _ in jobs]
+    with ThreadPoolExecutor(max_workers=min(len(jobs), os.cpu_count() or 1)) as pool:
+        for fut in [pool.submit(_run, cmd, what) for cmd, what in jobs]:
+            fut.result()  # the first failure, in source order, raises BuildError
     elf = out / f"{name}.elf"
     map_file = out / f"{name}.map"
     link = [

@@ -141,6 +141,11 @@ void semihost_stdio_init(void)
         if (cmdline_path(keys[i], path, sizeof path)) {
             std_handle[i] = semihost_open(path, file_mode[i]);
             std_is_tty[i] = 0;
+            if (std_handle[i] < 0) {
+                semihost_puts("annfw: semihosting cannot open ");
+                semihost_puts(path);
+                semihost_puts("\n");
+            }
         } else {
             std_handle[i] = semihost_open(":tt", tty_mode[i]);
             std_is_tty[i] = 1;
