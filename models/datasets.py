@@ -3,10 +3,13 @@
 The identifier maps the reference ``r`` to the angle ``y`` of the rack under
 its PID loop (the paper's set-up: the upper computer sends the steering
 command to the PID-controlled rack and records both).  Records are generated
-on the simulated rack: the 400 Hz closed loop runs on a reference built at
-400 Hz and the recorder samples ``r`` and ``y`` every 0.032 s, taking the
-latest 400 Hz value (0.032 s is 12.8 loop periods, so the recorder's clock
-drifts against the loop's, as FreeMASTER's does against the MCU's).
+on the simulated rack: the upper computer sends the command ``r(k)`` at each
+recording instant k * 0.032 s ("the EPS steering input command is given by
+the upper computer and at the same time the data acquisition is recorded",
+001 Sec. 4.1), the 400 Hz loop holds it, and the recorder samples the angle
+``y(k)`` as the latest 400 Hz measurement at that instant (0.032 s is 12.8
+loop periods, so the two clocks drift against each other).  ``y(k)`` is read
+before ``r(k)`` can act.
 
 Records (Table 1; the paper shows but does not give the signal shapes, so the
 levels and periods are annfw's choice, written down here):
@@ -88,13 +91,14 @@ class Record:
 
 
 # -- references ---------------------------------------------------------------
-def _steps(n_loop: int, rng: np.random.Generator, amp: float = 35.0) -> np.ndarray:
-    r = np.empty(n_loop)
+def _steps(n: int, rng: np.random.Generator, amp: float = 35.0) -> np.ndarray:
+    """Step variations on the 0.032 s grid; levels U(-amp, amp), holds U(1.0, 3.5) s."""
+    r = np.empty(n)
     i = 0
     k = 0
     forced = [amp, -amp]
-    while i < n_loop:
-        hold = int(round(rng.uniform(1.0, 3.5) / LOOP_TIME_S))
+    while i < n:
+        hold = int(round(rng.uniform(1.0, 3.5) / SAMPLE_TIME_S))
         level = forced.pop(0) if k in (2, 5) and forced else rng.uniform(-amp, amp)
         r[i:i + hold] = level if k > 0 else 0.0
         i += hold
@@ -103,11 +107,14 @@ def _steps(n_loop: int, rng: np.random.Generator, amp: float = 35.0) -> np.ndarr
 
 
 def reference(name: str, n_samples: int, rng: np.random.Generator) -> np.ndarray:
-    """The 400 Hz reference (deg) behind a record of ``n_samples`` at 0.032 s."""
-    n_loop = int(math.ceil(n_samples * SAMPLE_TIME_S / LOOP_TIME_S)) + 1
-    t = np.arange(n_loop) * LOOP_TIME_S
+    """The reference (deg) at the record's sample instants k * 0.032 s.
+
+    The upper computer sends the command when it records (001 Sec. 4.1), so the
+    loop sees it held between sample instants (:func:`hold_to_loop`).
+    """
+    t = np.arange(n_samples) * SAMPLE_TIME_S
     if name in ("train", "validation"):
-        return _steps(n_loop, rng)
+        return _steps(n_samples, rng)
     if name == "sine":
         return 25.0 * np.sin(2 * np.pi * 0.1 * t)
     if name == "square":
@@ -116,6 +123,14 @@ def reference(name: str, n_samples: int, rng: np.random.Generator) -> np.ndarray
         ph = (t / 8.0) % 1.0
         return 25.0 * np.where(ph < 0.25, 4 * ph, np.where(ph < 0.75, 2 - 4 * ph, 4 * ph - 4))
     raise ValueError(f"unknown record {name!r}")
+
+
+def hold_to_loop(r_samples: np.ndarray) -> np.ndarray:
+    """The 400 Hz reference: at tick j (j * 2.5 ms) the latest command sent at a sample instant."""
+    n = len(r_samples)
+    n_loop = int(math.floor((n - 1) * SAMPLE_TIME_S / LOOP_TIME_S + 1e-9)) + 1
+    k = np.floor(np.arange(n_loop) * LOOP_TIME_S / SAMPLE_TIME_S + 1e-9).astype(int)
+    return np.asarray(r_samples)[k]
 
 
 def resample(x_loop: np.ndarray, n_samples: int) -> np.ndarray:
@@ -144,12 +159,12 @@ def generate(loop: LoopSim | None = None, seed: int = SEED,
     out = {}
     for name in TABLE1:  # fixed order so each record's draw does not depend on ``names``
         n = TABLE1[name][0]
-        r_loop = reference(name, n, rng)
+        r = reference(name, n, rng)
         if name not in names:
             continue
-        y_loop = np.asarray(loop(r_loop), dtype=float)
+        y_loop = np.asarray(loop(hold_to_loop(r)), dtype=float)
         out[name] = Record(name, SAMPLE_TIME_S, np.arange(n) * SAMPLE_TIME_S,
-                           resample(r_loop, n), resample(y_loop, n),
+                           r, resample(y_loop, n),
                            {"source": "annfw simulated EPS rack, PID loop", "seed": str(seed),
                             "remark": TABLE1[name][1]})
     return out
