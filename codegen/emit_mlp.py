@@ -120,7 +120,17 @@ def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
         npairs = len(rows) // 2
         # every real neuron of a packable hidden layer has the same activation bounds
         act = lambda x: _activation(lp, lp.neurons[0], x)  # noqa: E731
-        body.append(f"int32_t h{li}[{npairs}];")
+        nxt = plan.layers[li + 1]
+        fuse = nxt.is_output and packable(nxt)
+        if fuse:
+            # the output neuron accumulates pair by pair inside this loop: no hidden vector in memory
+            on = nxt.neurons[0]
+            ow = _packed_weights(on, npairs)
+            tables.append(f"/* layer {li + 1} (output): weight pairs, fused into the layer {li} loop */\n"
+                          f"static const int32_t {name}_layer{li + 1}[{npairs}] = {{ {', '.join(c_int32(v) for v in ow)} }};")
+            body.append(f"int32_t acc{li + 1} = {c_int32(on.bias + (1 << (on.shift - 1)))};")
+        else:
+            body.append(f"int32_t h{li}[{npairs}];")
         body.append("{")
         body.append(f"    const int32_t *p = {tname}[0];")
         body.append("    int i;")
@@ -129,9 +139,17 @@ def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
         for k in range(nw):
             body.append(f"        a0 = annfw_smlad(p[{1 + k}], {words[k]}, a0);")
             body.append(f"        a1 = annfw_smlad(p[{row + 1 + k}], {words[k]}, a1);")
-        body.append(f"        h{li}[i] = annfw_pack16({act(f'a0 >> p[{row - 1}]')}, {act(f'a1 >> p[{2 * row - 1}]')});")
+        pair = f"annfw_pack16({act(f'a0 >> p[{row - 1}]')}, {act(f'a1 >> p[{2 * row - 1}]')})"
+        if fuse:
+            body.append(f"        acc{li + 1} = annfw_smlad({name}_layer{li + 1}[i], {pair}, acc{li + 1});")
+        else:
+            body.append(f"        h{li}[i] = {pair};")
         body.append("    }")
         body.append("}")
+        if fuse:
+            body.append(f"/* layer {li + 1}: 1 x linear (output) */")
+            body.append(f"const int16_t v{li + 1}_0 = {_activation(nxt, on, f'acc{li + 1} >> {on.shift}')};")
+            break
         words = [f"h{li}[{k}]" for k in range(npairs)]
         vals = [f"annfw_{'hi' if j % 2 else 'lo'}16(h{li}[{j // 2}])" for j in range(len(lp.neurons))]
     return tables, body, f"v{len(plan.layers) - 1}_0"
