@@ -413,3 +413,19 @@ def test_pil_session_against_m4_in_qemu(tmp_path):
             print(f"\nPIL against the M4 in QEMU: {n / dt:,.0f} steps/s")
         finally:
             transport.close()
+
+
+def test_verify_cli_target_qemu_m4(tmp_path, capsys):
+    """annfw verify --target qemu-m4 --json: the host's summary plus target."""
+    import json
+    from pathlib import Path
+
+    from codegen.cli import main
+
+    model = Path(__file__).resolve().parents[2] / "models" / "eps_identifier_5-5-1.json"
+    assert main(["generate", str(model), "-o", str(tmp_path / "gen")]) == 0
+    capsys.readouterr()
+    assert main(["verify", str(model), "--source", str(tmp_path / "gen"), "--target", "qemu-m4",
+                 "--vectors", "1500", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert doc["target"] == "qemu-m4" and doc["mismatches"] == 0 and doc["vectors"] >= 1500
