@@ -240,3 +240,21 @@ int main(void) {
     assert int(ys.sum()) == int(a)
     nm = subprocess.run(["nm", str(tmp_path / "two")], capture_output=True, text=True).stdout
     assert not re.search(r" [bBdD] eps_identifier", nm)
+
+
+def test_signal_names_that_look_like_locals(tmp_path):
+    """Signal names are user text: they must never collide with the generated code's own identifiers."""
+    rng = np.random.default_rng(11)
+    doc = random_model_doc(rng, name="s", hidden=[3], ranges={"u": (-1.0, 1.0), "y": (-2.0, 2.0)})
+    ren = {"u": "i", "y": "p"}
+    doc["signals"] = {ren[k]: v for k, v in doc["signals"].items()}
+    doc["signals"]["out"] = {"min": -5.0, "max": 5.0}
+    doc["signals"]["acc1"] = {"min": 0.0, "max": 3.0}
+    for inp in doc["inputs"]:
+        inp["signal"] = ren[inp["signal"]]
+    doc["inputs"] += [{"signal": "out", "lag": 0}, {"signal": "acc1", "lag": 3}]
+    doc["layers"][0]["weights"] = [row + [0.5, -0.25] for row in doc["layers"][0]["weights"]]
+    doc["output"] = "p"
+    p = write_json(tmp_path / "m.json", doc)
+    generate_model(p, tmp_path / "src")
+    assert verify_dir(p, tmp_path / "src", n=4000)["mismatches"] == 0
