@@ -268,8 +268,11 @@ def _counter(rng, k, n, steps, init_pos, kind="counter"):
     k2 = np.floor_divide(p - ii, C)
     cross = (k1 != k2) & bool(k.index_present)
     x = ii + np.maximum(k1, k2) * C
-    jitter = np.where(rng.random((n, steps)) < 0.1, rng.integers(-2 * k.index_window - 2, 2 * k.index_window + 3,
-                                                                  (n, steps)), 0)
+    # early / late pulses: on time, just inside and just outside the window, anywhere
+    w = k.index_window
+    edges = np.array([0, 1, -1, w - 1, -(w - 1), w, -w, w + 1, -(w + 1), w + 2, -(w + 2)])
+    jitter = np.where(rng.random((n, steps)) < 0.3, rng.choice(edges, (n, steps)),
+                      np.where(rng.random((n, steps)) < 0.05, rng.integers(-2 * w - 2, 2 * w + 3, (n, steps)), 0))
     # the capture replaces the next reading: shift the crossing flag one step later
     cap_now = np.zeros_like(cross)
     cap_now[:, 1:] = cross[:, :-1]

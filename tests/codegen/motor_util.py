@@ -56,3 +56,8 @@ def m0_undefined(src: Path, sources: list[str], tmp: Path) -> set[str]:
         objs.append(str(o))
     r = subprocess.run(["arm-none-eabi-nm", "-u", *objs], capture_output=True, text=True, check=True)
     return {ln.split()[-1] for ln in r.stdout.splitlines() if ln.strip() and not ln.endswith(":")}
+
+
+def strip_comments(text: str) -> str:
+    """C text without its comments (to look for forbidden words in code only)."""
+    return re.sub(r"/\*.*?\*/|//[^\n]*", "", text, flags=re.S)
