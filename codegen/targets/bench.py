@@ -61,9 +61,12 @@ class UnicornM4Target:
                 block = entry["name"]
         block_files = {f for b in blocks for f in b.get("files", [])}
         own = [f for f in (entry or {}).get("files", []) if f.endswith(".c")]
-        if entry is None:  # unknown: every block's objects
-            own = sorted(f for f in block_files if f.endswith(".c"))
-        shared = [f["path"] for f in manifest.files if f["role"] == "source" and f["path"] not in block_files]
+        if entry is None:  # no manifest entry: the source named after the block (<block>.c)
+            srcs = [f["path"] for f in manifest.files if f["role"] == "source"]
+            own = [f for f in srcs if Path(f).stem == block] or [
+                f for f in srcs if Path(f).stem.startswith(block) or block.startswith(Path(f).stem)]
+            block_files |= set(own)
+        sources_all = [f["path"] for f in manifest.files if f["role"] == "source"]
         objs = qemu_m4.object_sizes(elf.with_suffix(".map"))
         funcs = qemu_m4.object_functions(elf.with_suffix(".map"))
 
@@ -71,18 +74,11 @@ class UnicornM4Target:
             stem = Path(src).stem
             return next((v for k, v in table.items() if k.endswith(f"/obj/{stem}.o")), None)
 
-        def total(files):
-            acc = {"flash": 0, "ram": 0}
-            for f in files:
-                s = find(objs, f) or {}
-                acc["flash"] += s.get("flash", 0)
-                acc["ram"] += s.get("ram", 0)
-            return acc
-
         own_funcs = sorted({fn for f in own for fn in (find(funcs, f) or []) if "." not in fn})
         self.builds[exe_name] = {
             "elf": elf, "block": block, "kind": (entry or {}).get("kind", "?"),
-            "own": total(own), "shared": total(shared), "shared_files": shared,
+            "own_files": own, "sources": sources_all, "manifest_blocks": sorted(block_files),
+            "sizes": {f: dict(find(objs, f) or {"flash": 0, "ram": 0}) for f in sources_all},
             "functions": own_funcs,
             "state_bytes": _sizeof_state(block, manifest.dir, Path(work), self.float_abi),
         }
@@ -127,38 +123,52 @@ def bench_checks(checks: list, src_dir: str | Path, n: int = 2000, seed: int = 1
         raise InputError(None, "MODEL", "expected at least one block to bench")
     target = UnicornM4Target(float_abi, opt)
     verify = run_checks(checks, Path(src_dir), n, seed, target=target)
-    blocks = {}
+    preferred = {c.name: getattr(c, "bench_function", None) for c in checks if hasattr(c, "name")}
+    builds = target.builds
+    owned = {f for info in builds.values() for f in info["own_files"]}
+    owned |= {f for info in builds.values() for f in info["manifest_blocks"] if f.endswith(".c")}
+    sources = next(iter(builds.values()))["sources"] if builds else []
+    shared_files = [f for f in sources if f not in owned]
     shared = {"flash": 0, "ram": 0}
-    shared_files: list[str] = []
+    for f in shared_files:  # the largest share any block links of each shared file
+        shared["flash"] += max(info["sizes"].get(f, {}).get("flash", 0) for info in builds.values())
+        shared["ram"] += max(info["sizes"].get(f, {}).get("ram", 0) for info in builds.values())
+
+    def add(info, files):
+        return {k: sum(info["sizes"].get(f, {}).get(k, 0) for f in files) for k in ("flash", "ram")}
+
+    blocks = {}
     own_total = 0
-    for exe, info in target.builds.items():
+    for exe, info in builds.items():
         run = target.runs.get(exe)
         name = info["block"]
-        calls = run.calls if run else {}
-        main_fn = f"{name}_step" if f"{name}_step" in calls else max(
-            calls, key=lambda k: len(calls[k].counts), default=None)
+        calls = {k: v for k, v in (run.calls if run else {}).items() if v.counts}
+        main_fn = preferred.get(name)
+        if main_fn not in calls:
+            main_fn = f"{name}_step" if f"{name}_step" in calls else max(
+                calls, key=lambda k: sum(calls[k].counts), default=None)
         st = calls.get(main_fn) if main_fn else None
         vb = verify["blocks"].get(name, {})
+        own, sh = add(info, info["own_files"]), add(info, shared_files)
         blocks[name] = {
-            "flash_bytes": info["own"]["flash"] + info["shared"]["flash"],
-            "ram_bytes": info["own"]["ram"] + info["shared"]["ram"] + info["state_bytes"],
-            "instructions_mean": round(st.mean, 2) if st and st.counts else None,
-            "instructions_max": st.max if st and st.counts else None,
-            "instructions_min": st.min if st and st.counts else None,
+            "flash_bytes": own["flash"] + sh["flash"],
+            "ram_bytes": own["ram"] + sh["ram"] + info["state_bytes"],
+            "instructions_mean": round(st.mean, 2) if st else None,
+            "instructions_max": st.max if st else None,
+            "instructions_min": st.min if st else None,
             "calls": len(st.counts) if st else 0,
             "function": main_fn,
             "kind": info["kind"],
-            "own_flash_bytes": info["own"]["flash"],
+            "own_flash_bytes": own["flash"],
             "state_bytes": info["state_bytes"],
             "mismatches": vb.get("mismatches"),
             "vectors": vb.get("vectors"),
             "stack_bytes": st.stack_max if st else None,
             "functions": {k: {"instructions_mean": round(v.mean, 2), "instructions_max": v.max, "calls": len(v.counts),
                               "stack_bytes": v.stack_max}
-                          for k, v in sorted(calls.items()) if v.counts},
+                          for k, v in sorted(calls.items())},
         }
-        own_total += info["own"]["flash"]
-        shared, shared_files = info["shared"], info["shared_files"]
+        own_total += own["flash"]
     return {
         "target": qemu_m4.TARGET,
         "float_abi": float_abi,
