@@ -254,3 +254,88 @@ def test_run_program_counts_calls_from_a_runner(tmp_path):
         assert m.call("dot", a, a, n)[1] == c
     assert run.instructions > sum(counts)
     assert 0 <= run.calls["dot"].stack_max <= 64  # a leaf: at most a push of a few registers
+
+
+XC_SRC = r"""
+#include <stdint.h>
+#include <stdio.h>
+
+#define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
+#define SYST_RVR (*(volatile uint32_t *)0xE000E014u)
+#define SYST_CVR (*(volatile uint32_t *)0xE000E018u)
+
+int32_t empty(int32_t a, int32_t b);
+int32_t poly(int32_t a, int32_t b);
+int32_t loop(int32_t a, int32_t b);
+
+int32_t empty(int32_t a, int32_t b)
+{
+    (void)b;
+    return a;
+}
+
+int32_t poly(int32_t a, int32_t b)
+{
+    int32_t r = a * a + 3 * b;
+    if (r > 1000) {
+        r = 1000;
+    }
+    return r < -5 ? -r : r;
+}
+
+int32_t loop(int32_t a, int32_t b)
+{
+    int32_t s = 0;
+    int32_t i;
+    for (i = 0; i < (b & 31); i++) {
+        s += a ^ i;
+    }
+    return s;
+}
+
+typedef int32_t (*fn_t)(int32_t, int32_t);
+static volatile fn_t fns[3] = {empty, poly, loop};
+volatile int32_t sink;
+
+int main(void)
+{
+    int k;
+    SYST_RVR = 0xFFFFFFu;
+    SYST_CVR = 0u;
+    SYST_CSR = 5u; /* enable, processor clock, no interrupt */
+    for (k = 0; k < 3; k++) {
+        fn_t f = fns[k];
+        uint32_t t0, t1;
+        int i;
+        t0 = SYST_CVR;
+        for (i = 0; i < REPS; i++) {
+            sink = f(7, 9);
+        }
+        t1 = SYST_CVR;
+        printf("%lu\n", (unsigned long)((t0 - t1) & 0xFFFFFFu));
+    }
+    return 0;
+}
+"""
+
+
+@pytest.mark.skipif(not qemu_m4.qemu_available(), reason="needs qemu-system-arm")
+def test_counts_agree_with_qemu_icount(tmp_path):
+    """Cross-check: QEMU -icount shift=0 + SysTick (1 tick = 40 instructions), each function
+    replayed REPS times and divided, against unicorn's exact count of one call."""
+    import subprocess
+
+    reps = 10000
+    (tmp_path / "xc.c").write_text(XC_SRC)
+    elf = qemu_m4.build_elf([tmp_path / "xc.c"], [], tmp_path / "b", defines=[f"REPS={reps}"],
+                            keep=["empty", "poly", "loop"])
+    proc = subprocess.run(qemu_m4.qemu_command(elf, icount=True), capture_output=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    ticks = [int(x) for x in (proc.stdout + proc.stderr).split()]
+    assert len(ticks) == 3
+    m = icount.M4Machine(elf)
+    counts = [m.call(f, 7, 9)[1] for f in ("empty", "poly", "loop")]
+    per_iter = [t * 40 / reps for t in ticks]
+    overhead = per_iter[0] - counts[0]  # the loop around the call
+    for est, c in zip(per_iter[1:], counts[1:]):
+        assert abs(est - overhead - c) < 0.1, (per_iter, counts)
