@@ -102,11 +102,13 @@ class Board:
     loop_hz: float
     commutation_trigger: str
     commutation_hz: float
+    capture_hz: int
     # safety / start-up
     watchdog_steps: int
     align_v: float
     align_steps: int
     controller: Controller
+    hall_code_to_sector: tuple | None = None
     description: str = ""
     warnings: list[str] = field(default_factory=list)
 
@@ -277,7 +279,7 @@ def attach_model(board: Board, model: Model) -> Board:
 
 # ---------------------------------------------------------------------- parse
 TOP = ("format", "name", "description", "motor", "encoder", "alignment", "steering", "power", "timing",
-       "controller", "safety")
+       "controller", "safety", "hall")
 
 
 def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
@@ -331,26 +333,23 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
                              "low_side_polarity", "duty_min_ticks", "duty_max_ticks", "current_limit_a"))
     supply = pw.num("supply_v", 0.0, 1000.0, lo_open=True)
     period = pw.int("pwm_period_ticks", 16, 65535)
-    dead = pw.int("dead_time_ticks", 0, period // 4)
+    dead = pw.int("dead_time_ticks", 0, period // 4)  # < period/2 - 1 as the six_step block needs
     mode = pw.choice("pwm_mode", PWM_MODES, "complementary")
     hpol = pw.choice("high_side_polarity", POLARITIES, "active_high")
     lpol = pw.choice("low_side_polarity", POLARITIES, "active_high")
-    dmin = pw.int("duty_min_ticks", 0, period, 0)
-    dmax = pw.int("duty_max_ticks", 0, period, period - 2 * dead if mode == "complementary" else period)
-    if dmin >= dmax:
-        raise InputError(path, "power.duty_max_ticks", f"expected duty_min_ticks < duty_max_ticks, got {dmin}, {dmax}")
-    if mode == "complementary" and dmax > period - 2 * dead:
-        raise InputError(path, "power.duty_max_ticks",
-                         f"expected at most pwm_period_ticks - 2 dead_time_ticks = {period - 2 * dead} in complementary "
-                         f"mode (both edges need the dead time), got {dmax}")
+    dmin = pw.int("duty_min_ticks", dead + 1, period - dead - 1, dead + 1)
+    dmax = pw.int("duty_max_ticks", dead + 1, period - dead - 1, period - dead - 1)
+    if dmin > dmax:
+        raise InputError(path, "power.duty_max_ticks", f"expected duty_min_ticks <= duty_max_ticks, got {dmin}, {dmax}")
     ilim = pw.raw("current_limit_a", None)
     if ilim is not None:
         ilim = pw.num("current_limit_a", 0.0, 1e4, lo_open=True)
 
-    tm = top.table("timing", ("loop_hz", "commutation", "commutation_hz"))
+    tm = top.table("timing", ("loop_hz", "commutation", "commutation_hz", "capture_hz"))
     loop_hz = tm.num("loop_hz", 1.0, 100000.0)
     trig = tm.choice("commutation", COMMUTATION_TRIGGERS, "pwm")
     comm_hz = tm.num("commutation_hz", loop_hz, 1e6, 20000.0)
+    capture_hz = tm.int("capture_hz", 1000, 10**9, 1_000_000)
     if comm_hz < 6 * loop_hz:
         raise InputError(path, "timing.commutation_hz",
                          f"expected at least 6 x loop_hz = {6 * loop_hz:g} Hz (commutation must be much faster than "
@@ -361,6 +360,16 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
     watchdog_steps = max(1, int(round(wd_ms * loop_hz / 1000.0)))
     align_v = sf.num("align_v", 0.0, supply, min(1.0, supply), lo_open=True)
     align_steps = max(1, int(round(sf.num("align_ms", 1.0, 10000.0, 200.0) * loop_hz / 1000.0)))
+
+    hl = top.table("hall", ("code_to_sector",), required=False)
+    hall_map = None
+    if hl.has("code_to_sector"):
+        v = hl.raw("code_to_sector")
+        if (not isinstance(v, list) or len(v) != 8 or any(isinstance(x, bool) or not isinstance(x, int) for x in v)
+                or v[0] != -1 or v[7] != -1 or sorted(x for x in v if x != -1) != list(range(6))):
+            raise InputError(path, "hall.code_to_sector",
+                             f"expected 8 integers, -1 for the invalid codes 0 and 7 and sectors 0..5 once each, got {v!r}")
+        hall_map = tuple(None if x == -1 else x for x in v)
 
     ct = top.table("controller", ("kind", "output_min", "output_max", "model", "roles", "k1", "k2", "k3", "tau_d_s",
                                   "anti_windup", "kb"))
@@ -398,8 +407,8 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
 
     return Board(name, path, sha256, pole_pairs, cpr, modulus, index_present, index_count, index_window,
                  index_bad_limit, align, direction, gear, smin, smax, band, homing, home_v, home_off,
-                 supply, period, dead, mode, hpol, lpol, dmin, dmax, ilim, loop_hz, trig, comm_hz,
-                 watchdog_steps, align_v, align_steps, controller, description, warnings)
+                 supply, period, dead, mode, hpol, lpol, dmin, dmax, ilim, loop_hz, trig, comm_hz, capture_hz,
+                 watchdog_steps, align_v, align_steps, controller, hall_map, description, warnings)
 
 
 def load_board(path: str | Path) -> Board:

@@ -1,0 +1,22 @@
+"""The ``commutation_step`` check: the composed fast step over long closed-loop runs.
+
+Same closed-loop machinery as :mod:`codegen.checks.control_step` (one runner
+for both), with 12 fast steps per control step, counting fast steps, and the
+stress scenarios: the control loop pausing long enough for the command word to
+go stale (the fast step must coast), and hardware-counter glitches.
+"""
+
+from __future__ import annotations
+
+from .control_step import ControlStepCheck
+
+NAME = "commutation_step"
+
+
+class CommutationStepCheck(ControlStepCheck):
+    """Bit-exact check of annfw_commutation_step (control steps interleaved)."""
+
+    name = NAME
+    k_fast = 12
+    stress = True
+    count_type = 0

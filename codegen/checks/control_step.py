@@ -1,0 +1,347 @@
+"""The composed drive: closed-loop vectors (a physical rack model), the runner encoding, the ``control_step`` check.
+
+The vectors are long closed-loop runs: the Python reference of the whole drive
+(:func:`codegen.firmware.drive_reference`) runs against a rack model driven by
+the phase outputs (the six_step block's ideal trapezoidal machine with the
+electrical and mechanical constants of models/eps_rack.py, Coulomb friction,
+hard end stops), which produces the HAL inputs: the quadrature counter, index
+captures, edge times, the current, the absolute angle.  The recorded HAL
+inputs and application calls are replayed to the C runner, and every output
+of every event is compared.  Scenarios: arming at a random time, alignment
+against a random electrical offset, homing, steps / sines / ramps of the
+reference beyond the steering limits (soft end stops), watchdog starvation,
+fault pulses, current spikes (foldback), disarm / re-arm, brake while
+disarmed, a missing absolute angle, and (commutation_step) a control loop that
+stops (stale command words).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import BuildError
+from ..verify import BlockResult
+from . import build_and_run, render_template
+
+NAME = "control_step"
+REC = np.dtype([("type", "u1"), ("app", "u1"), ("counter", "<u2"), ("cap", "<u2"), ("hal", "u1"), ("pad", "u1"),
+                ("faults", "<u4"), ("cur", "<i4"), ("abs", "<i2"), ("pad2", "<i2"), ("ref", "<i4"),
+                ("te", "<u4"), ("tn", "<u4")])
+OUT_FAST = np.dtype([("cmp0", "<u2"), ("cmp1", "<u2"), ("cmp2", "<u2"), ("duty", "<u2"), ("states", "u1"),
+                     ("pins", "u1"), ("sector", "u1"), ("flags", "u1"), ("elec", "<u2"), ("cmd_age", "<u2")])
+OUT_CTRL = np.dtype([("cmd", "<u4"), ("state", "u1"), ("fault", "u1"), ("corr", "<u2"), ("pos", "<i4"),
+                     ("steer", "<i2"), ("cl", "<i2")])
+FAST_FIELDS = OUT_FAST.names
+CTRL_FIELDS = OUT_CTRL.names
+
+# rack model (models/eps_rack.py EpsRackParams defaults)
+R_PHASE, KE_PHASE, J_MOTOR, J_RACK = 0.025, 0.02865, 1.5e-4, 0.05
+
+
+@dataclass
+class DriveVectors:
+    kind: str
+    rec: np.ndarray        # (n_seq, n_events) REC
+    want: np.ndarray       # (n_seq, n_events, 16) uint8: the expected output records
+    real: dict             # plant trace for the tests: steer_deg, ref_deg, state (per control event)
+
+    @property
+    def shape(self):
+        return self.rec.shape
+
+    def count(self, kind: int) -> int:
+        return int((self.rec["type"] == kind).sum())
+
+
+def _pack_fast(o, n):
+    a = np.zeros(n, dtype=OUT_FAST)
+    for f in ("cmp0", "cmp1", "cmp2", "duty", "states", "pins", "sector", "flags", "elec"):
+        a[f] = o[f]
+    return a
+
+
+class RackPlant:
+    """Vectorised rack: motor angle/speed, driven by six-step phase outputs; HAL inputs out."""
+
+    def __init__(self, fw, rng, n: int, dt: float):
+        b = fw.board
+        self.fw, self.n, self.dt = fw, n, dt
+        self.cpr, self.P, self.gear = b.counts_per_rev, b.pole_pairs, b.gear_ratio
+        self.vbus, self.period = b.supply_v, b.pwm_period_ticks
+        self.modulus, self.dirn = b.counter_modulus, b.direction
+        self.stop = math.radians(max(-b.steer_min_deg, b.steer_max_deg) + b.home_stop_offset_deg) * self.gear
+        self.stop_lo = math.radians(b.steer_min_deg - b.home_stop_offset_deg) * self.gear
+        self.stop_hi = math.radians(b.steer_max_deg + b.home_stop_offset_deg) * self.gear
+        self.J = (J_MOTOR + J_RACK / self.gear**2) * rng.uniform(0.5, 2.0, n)
+        self.tc = rng.uniform(0.02, 0.4, n)                    # N m Coulomb at the motor
+        self.th = np.radians(rng.uniform(b.steer_min_deg * 0.9, b.steer_max_deg * 0.9, n)) * self.gear
+        self.w = np.zeros(n)
+        self.e_off = rng.uniform(0, 360, n)                     # true electrical angle at count 0 (deg)
+        self.c0 = rng.integers(0, self.modulus, n)              # counter value at count 0
+        self.idx_at = rng.integers(0, self.cpr, n)              # index position within the revolution
+        self.i = np.zeros(n)
+        self.t_ticks = rng.integers(0, 2**32, n)                # capture timer
+        self.t_edge = self.t_ticks.copy()
+        self.cnt = self.count()
+
+    def count(self):
+        return np.floor(self.th / (2 * math.pi) * self.cpr).astype(np.int64)
+
+    def counter(self):
+        c = self.cnt if self.dirn > 0 else -self.cnt
+        return (c + self.c0) % self.modulus
+
+    def theta_e_deg(self):
+        return (self.th * self.P * 180.0 / math.pi + self.e_off) % 360.0
+
+    def step(self, out, mask):
+        """Advance by dt where mask, driven by the six-step outputs; returns (index crossed, captured counter)."""
+        from ..reference.six_step import LOW, PWM
+        from .six_step import phase_k
+        states = np.asarray(out["states"], dtype=np.int64)
+        ph = np.stack([(states >> (2 * x)) & 3 for x in range(3)], axis=-1)
+        hi, lo = ph == PWM, ph == LOW
+        cond = (hi.sum(-1) == 1) & (lo.sum(-1) == 1)
+        brake = lo.sum(-1) == 3
+        k = phase_k(self.theta_e_deg())
+        kd = np.where(cond, (k * hi).sum(-1) - (k * lo).sum(-1), 0.0) * KE_PHASE
+        v = np.asarray(out["duty"], dtype=float) / self.period * self.vbus
+        r2 = 2 * R_PHASE
+        dt, J = self.dt, self.J
+        damp = kd * kd / r2 + np.where(brake, (2 * KE_PHASE) ** 2 / (2 * r2), 0.0)
+        w = (self.w + dt / J * kd * v / r2) / (1 + dt / J * damp)
+        w = np.sign(w) * np.maximum(np.abs(w) - self.tc * dt / J, 0.0)
+        i = np.where(cond, (v - kd * w) / r2, 0.0)
+        th = self.th + w * dt
+        hit = (th < self.stop_lo) | (th > self.stop_hi)
+        th = np.clip(th, self.stop_lo, self.stop_hi)
+        w = np.where(hit, 0.0, w)
+        self.th, self.w, self.i = np.where(mask, th, self.th), np.where(mask, w, self.w), np.where(mask, i, self.i)
+        old = self.cnt
+        self.cnt = self.count()
+        moved = self.cnt != old
+        ticks = int(round(dt * self.fw.board.capture_hz))
+        self.t_ticks = np.where(mask, (self.t_ticks + ticks) & 0xFFFFFFFF, self.t_ticks)
+        self.t_edge = np.where(moved, (self.t_ticks - ticks // 3) & 0xFFFFFFFF, self.t_edge)
+        # index: the count crossed idx_at + n * cpr
+        a = np.floor_divide(old - self.idx_at, self.cpr)
+        bn = np.floor_divide(self.cnt - self.idx_at, self.cpr)
+        cross = (a != bn) & mask
+        bc = self.idx_at + self.cpr * np.maximum(a, bn)
+        c = bc if self.dirn > 0 else -bc
+        return cross, (c + self.c0) % self.modulus
+
+    def steer_deg(self):
+        return np.degrees(self.th / self.gear)
+
+
+def _reference_profile(rng, n, steps, fs, lim):
+    t = np.arange(steps) / fs
+    kind = rng.integers(0, 4, (n, 1))
+    amp = rng.uniform(2, lim * 1.15, (n, 1))
+    f = rng.uniform(0.1, 1.5, (n, 1))
+    ph = rng.uniform(0, 2 * np.pi, (n, 1))
+    sine = amp * np.sin(2 * np.pi * f * t + ph)
+    square = amp * np.sign(np.sin(2 * np.pi * f * t + ph))
+    tri = amp * 2 / np.pi * np.arcsin(np.sin(2 * np.pi * f * t + ph))
+    hold = rng.uniform(-lim * 1.1, lim * 1.1, (n, steps))
+    sw = rng.random((n, steps)) < 0.004
+    sw[:, 0] = True
+    idx = np.maximum.accumulate(np.where(sw, np.arange(steps)[None, :], 0), axis=1)
+    held = np.take_along_axis(hold, idx, axis=1)
+    return np.select([kind == 0, kind == 1, kind == 2], [sine, square, tri], held)
+
+
+def drive_vectors(fw, n_ctrl: int, seed: int, k_fast: int = 4, seq_ctrl: int = 2000, stress: bool = False):
+    """Closed-loop sequences of ``n_ctrl`` control steps in all, ``k_fast`` fast steps per control step.
+    ``stress``: also control-loop pauses (stale commands) and counter glitches (commutation_step)."""
+    from ..firmware import drive_reference
+    from ..reference.commutation_step import CommutationStepReference
+    rng = np.random.default_rng(seed)
+    b, p = fw.board, fw.drive
+    sets = []
+    left = n_ctrl
+    while left > 0:
+        steps = min(seq_ctrl, left)
+        n = max(1, min(512, left // steps))
+        if n * steps > left:
+            n = 1
+        sets.append(_one_batch(fw, rng, n, steps, k_fast, stress))
+        left -= n * steps
+    return sets
+
+
+def _one_batch(fw, rng, n, steps, k_fast, stress):
+    from ..firmware import drive_reference
+    b, p = fw.board, fw.drive
+    drv, fast = drive_reference(fw)
+    st = drv.init_state(n)
+    ts = 1.0 / b.loop_hz
+    plant = RackPlant(fw, rng, n, ts / k_fast)
+    af = 2.0 ** p.angle_frac
+    lim = max(-b.steer_min_deg, b.steer_max_deg)
+    ref = np.round(_reference_profile(rng, n, steps, b.loop_hz, lim) * af).astype(np.int64)
+    ev_per = k_fast + 1
+    ne = steps * ev_per
+    # scenario per sequence (times in control steps, fault pulses in events)
+    arm_at = rng.integers(0, 12, n)
+    wd_stop = np.where(rng.random(n) < 0.12, rng.integers(steps // 4, steps, n), steps + 1)
+    disarm_at = np.where(rng.random(n) < 0.25, rng.integers(steps // 3, steps, n), steps + 1)
+    rearm_at = disarm_at + rng.integers(1, 60, n)
+    fault_at = np.where(rng.random(n) < 0.12, rng.integers(0, ne, n), -(10**9))
+    fault_len = rng.integers(1, 3 * ev_per, n)
+    brake_on = rng.random(n) < 0.3
+    cur_sense = rng.random(n) < 0.7
+    spikes = rng.random(n) < 0.2
+    abs_ok = rng.random(n) < 0.95
+    pause_at = np.where(stress & (rng.random(n) < 0.3), rng.integers(steps // 4, steps, n), steps + 1)
+    pause_len = rng.integers(1, 2 * p.fast_timeout // k_fast + 4, n)
+    glitch = np.full(n, stress) & (rng.random(n) < 0.1)
+
+    rec = np.zeros((n, ne), dtype=REC)
+    want = np.zeros((n, ne, 16), dtype=np.uint8)
+    steer_tr = np.zeros((n, steps))
+    state_tr = np.zeros((n, steps), dtype=np.int64)
+    last_out = {"states": np.zeros(n, dtype=np.int64), "duty": np.zeros(n, dtype=np.int64)}
+    pend = np.zeros(n, dtype=bool)
+    pend_cap = np.zeros(n, dtype=np.int64)
+    hal_bits = np.where(cur_sense, 2, 0) | np.where(abs_ok, 4, 0)
+    for kc in range(steps):
+        for j in range(ev_per):
+            e = kc * ev_per + j
+            r = rec[:, e]
+            if j == k_fast:
+                cm = ~((kc >= pause_at) & (kc < pause_at + pause_len))
+            else:
+                cm = np.zeros(n, dtype=bool)
+            fm = ~cm
+            r["type"] = cm
+            # application calls, before a control step
+            app = np.zeros(n, dtype=np.int64)
+            if cm.any():
+                feed = (kc < wd_stop) & (rng.random(n) < 0.995)
+                arm_now = (kc >= arm_at) & ~((kc >= disarm_at) & (kc < rearm_at))
+                br = brake_on & (kc < arm_at)
+                app = 1 | np.where(feed, 32, 0) | np.where(arm_now, 2, 0) | 4 | np.where(br, 8, 0) | 16
+                app = np.where(cm, app, 0)
+                drv.set_reference(st, ref[:, kc], cm)
+                drv.watchdog_feed(st, cm & feed)
+                drv.arm(st, arm_now, cm)
+                drv.brake(st, br, cm)
+                r["ref"] = np.where(cm, ref[:, kc], 0)
+            r["app"] = app
+            # HAL inputs: the plant now
+            faults = np.where((e >= fault_at) & (e < fault_at + fault_len), rng.integers(1, 2**16, n), 0)
+            counter = plant.counter()
+            if stress:
+                counter = np.where(glitch & fm & (rng.random(n) < 0.002), rng.integers(0, 65536, n), counter)
+            cur_ma = np.round(np.abs(plant.i) * 1000 + np.where(spikes & (rng.random(n) < 0.05),
+                                                                 rng.uniform(0, 200e3, n), 0)).astype(np.int64)
+            a_q = np.clip(np.round(plant.steer_deg() * af), -32768, 32767).astype(np.int64)
+            idx = fm & pend
+            r["faults"], r["counter"], r["cur"], r["abs"] = faults, counter, cur_ma, a_q
+            r["cap"] = np.where(idx, pend_cap, 0)
+            r["hal"] = hal_bits | np.where(idx, 1, 0)
+            r["te"], r["tn"] = plant.t_edge, plant.t_ticks
+            if cm.any():
+                hal_c = {"faults": faults, "cur_valid": cur_sense, "cur_ma": cur_ma, "abs_valid": abs_ok,
+                         "abs_angle": a_q}
+                drv.control_step(st, hal_c, cm)
+                o = drv.control_outputs(st)
+                rw = np.zeros(n, dtype=OUT_CTRL)
+                for f in CTRL_FIELDS:
+                    rw[f] = o[f]
+                want[cm, e] = rw[cm].view(np.uint8).reshape(-1, 16)
+                steer_tr[:, kc] = plant.steer_deg()
+                state_tr[:, kc] = st["state"]
+            if fm.any():
+                hal_f = {"counter": counter, "idx_valid": idx, "idx_cap": pend_cap, "faults": faults,
+                         "t_edge": plant.t_edge, "t_now": plant.t_ticks}
+                out = fast.step(st, hal_f, fm)
+                fo = _pack_fast(out, n)
+                fo["cmd_age"] = st["cmd_age"]
+                want[fm, e] = fo[fm].view(np.uint8).reshape(-1, 16)
+                pend = pend & ~fm
+                for key in ("states", "duty"):
+                    last_out[key] = np.where(fm, out[key], last_out[key])
+                cross, cap = plant.step(last_out, fm)
+                pend_cap = np.where(cross, cap, pend_cap)
+                pend = pend | cross
+    real = {"steer_deg": steer_tr, "ref_deg": ref / af, "state": state_tr}
+    return DriveVectors("closed_loop_stress" if stress else "closed_loop", rec, want, real)
+
+
+def encode(sets: list[DriveVectors]) -> bytes:
+    parts = [b"DRV1", np.array([sum(v.shape[0] for v in sets)], dtype="<i4").tobytes()]
+    for v in sets:
+        n, ne = v.shape
+        count = np.full((n, 1), ne, dtype="<i4").view(np.uint8).reshape(n, 4)
+        parts.append(np.concatenate([count, v.rec.view(np.uint8).reshape(n, -1)], axis=1).tobytes())
+    return b"".join(parts)
+
+
+def compare(sets: list[DriveVectors], raw: bytes, res: BlockResult, count_type: int) -> None:
+    """Every event's 16 output bytes must agree; counts steps of ``count_type`` (1 control, 0 fast)."""
+    total = sum(int(np.prod(v.shape)) for v in sets)
+    if len(raw) != 16 * total:
+        raise BuildError(f"drive runner returned {len(raw)} bytes, expected {16 * total}")
+    got_all = np.frombuffer(raw, dtype=np.uint8).reshape(-1, 16)
+    pos = seq_base = 0
+    for v in sets:
+        n, ne = v.shape
+        got = got_all[pos:pos + n * ne].reshape(n, ne, 16)
+        pos += n * ne
+        bad = (got != v.want).any(axis=2)
+        res.vectors += v.count(count_type)
+        res.mismatches += int(bad.sum())
+        if bad.any() and res.first_mismatch is None:
+            q, k = map(int, np.argwhere(bad)[0])
+            typ = int(v.rec["type"][q, k])
+            dt = OUT_CTRL if typ == 1 else OUT_FAST
+            exp = v.want[q, k].view(dt)[0]
+            gt = got[q, k].copy().view(dt)[0]
+            rr = v.rec[q, k]
+            res.first_mismatch = {
+                "sequence": seq_base + q, "kind": v.kind, "step": k,
+                "event": "control_step" if typ == 1 else "commutation_step",
+                "inputs": {f: int(rr[f]) for f in REC.names if not f.startswith("pad")},
+                "expected": {f: int(exp[f]) for f in dt.names}, "got": {f: int(gt[f]) for f in dt.names},
+            }
+        seq_base += n
+
+
+def runner_ctx(fw) -> dict:
+    return {"p": fw.drive}
+
+
+class ControlStepCheck:
+    """Bit-exact check of annfw_control_step (with the fast step interleaved, 4 per control step)."""
+
+    name = NAME
+    k_fast = 4
+    stress = False
+    count_type = 1
+
+    def __init__(self, fw):
+        self.fw = fw
+        self.last_sets: list[DriveVectors] | None = None
+
+    def vectors(self, n: int, seed: int) -> list[DriveVectors]:
+        steps = n if self.count_type == 1 else max(1, -(-n // self.k_fast))
+        return drive_vectors(self.fw, steps, seed, self.k_fast, stress=self.stress)
+
+    def check(self, target, manifest, work: Path, n: int, seed: int, progress=None) -> BlockResult:
+        t0 = time.perf_counter()
+        res = BlockResult(self.name)
+        sets = self.vectors(n, seed)
+        self.last_sets = sets
+        raw = build_and_run(target, manifest, work, "runners/drive_runner.c.j2", runner_ctx(self.fw),
+                            "drive_runner", encode(sets))
+        compare(sets, raw, res, self.count_type)
+        res.seconds = time.perf_counter() - t0
+        return res

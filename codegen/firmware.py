@@ -1,0 +1,198 @@
+"""The whole firmware source set of a board: block parameters, the drive plan, rendering, checks.
+
+``plan_firmware(board)`` derives every block's parameters from the board file
+(models/board.py) and the composed drive's plan; ``render_firmware`` renders
+every file; ``firmware_checks`` lists the verify checks, one per block:
+``encoder``, ``six_step``, ``hall``, ``pid`` (PID boards), the ANN under its
+model name (ANN boards), ``control_step`` and ``commutation_step``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+
+from models.board import Board
+
+from . import __version__
+from .checks import encoder as enc_mod
+from .checks import fixed_header, render_template
+from .checks import hall as hall_mod
+from .checks import six_step as six_mod
+from .checks.pid import render as render_pid
+from .errors import InputError
+from .plan import MlpPlan, plan_model
+from .reference.control_step import ALIGN_SECTORS, CL_BITS, SOFT_BITS, DrivePlan, mantissa
+from .reference.pid import PidPlan, plan_pid, signal_frac
+from .render import mlp_context, render_mlp
+
+HOME_WINDOW_S = 0.1       # no motion for this long means "at the end stop"
+HOME_STILL_COUNTS = 4     # encoder jitter tolerated while pressed against the stop
+HOME_TIMEOUT_S = 20.0     # the end-stop search gives up after this long
+CL_V_PER_A_STEP = 0.1     # current-limit foldback: volts of command removed per amp of excess per step
+FAST_TIMEOUT_PERIODS = 4  # the fast step coasts when the command word is this many control periods old
+
+
+@dataclass
+class Firmware:
+    board: Board
+    enc: enc_mod.EncoderParams
+    six: six_mod.SixStepParams
+    hall: hall_mod.HallParams
+    pid: PidPlan | None
+    mlp: MlpPlan | None
+    drive: DrivePlan
+
+    @property
+    def controller_name(self) -> str:
+        return "pid" if self.pid is not None else self.mlp.name
+
+
+def angle_frac_of(board: Board) -> int:
+    return min(14, signal_frac(max(-board.steer_min_deg, board.steer_max_deg)))
+
+
+def align_targets(six: six_mod.SixStepParams) -> tuple[int, ...]:
+    """Electrical angle (0..CPR-1) where each ALIGN_SECTORS vector (positive command) holds the rotor:
+    the stable zero of the ideal trapezoidal torque k_hi - k_lo of the six_step block's motor model."""
+    cpr = six.counts_per_rev
+    th = np.arange(0, 360.0, 0.05)
+    k = six_mod.phase_k(th)
+    out = []
+    for s in ALIGN_SECTORS:
+        hi, lo = six_mod.POSITIVE_TABLE[s]
+        t = k[:, hi] - k[:, lo]
+        nxt = np.roll(t, -1)
+        idx = np.nonzero((t > 0) & (nxt <= 0))[0]
+        assert len(idx) == 1, (s, idx)
+        i = idx[0]
+        theta = th[i] + 0.05 * t[i] / (t[i] - nxt[i])
+        out.append(int(round(theta / 360.0 * cpr)) % cpr)
+    return tuple(out)
+
+
+def plan_firmware(board: Board) -> Firmware:
+    c = board.controller
+    fa = angle_frac_of(board)
+    enc = enc_mod.EncoderParams(
+        counts_per_rev=board.counts_per_rev, pole_pairs=board.pole_pairs, counter_modulus=board.counter_modulus,
+        index_present=board.index_present, index_count=board.index_count, index_window=board.index_window,
+        index_bad_limit=board.index_bad_limit, align_offset=board.align_offset_counts, direction=board.direction,
+        gear_ratio=board.gear_ratio, steer_sign=1, steer_frac=fa, capture_hz=board.capture_hz)
+    six = six_mod.SixStepParams(
+        counts_per_rev=board.counts_per_rev, pwm_period=board.pwm_period_ticks, dead_time=board.dead_time_ticks,
+        mode="high_side" if board.pwm_mode == "high_side_chopping" else "complementary",
+        high_active_high=board.high_side_polarity == "active_high",
+        low_active_high=board.low_side_polarity == "active_high",
+        duty_min=board.duty_min_ticks, duty_max=board.duty_max_ticks)
+    hall = hall_mod.HallParams(board.hall_code_to_sector) if board.hall_code_to_sector else hall_mod.HallParams()
+    pid = mlp = None
+    uf = signal_frac(max(-c.output_min, c.output_max))
+    if c.kind == "pid":
+        g = c.pid
+        pid = plan_pid(g.k1, g.k2, g.k3, board.loop_hz, c.output_min, c.output_max, fa, g.tau_d_s, g.anti_windup,
+                       g.kb, u_frac=uf, path=board.path)
+        u_lo, u_hi = pid.u_lo, pid.u_hi
+        shifts = (0, 0, 0)
+    else:
+        mlp = plan_model(c.model)
+        u_lo, u_hi = math.ceil(c.output_min * 2.0**uf), math.floor(c.output_max * 2.0**uf)
+        sig = mlp.signals
+        shifts = (sig[c.roles.reference].frac - fa, sig[c.roles.measured].frac - fa, uf - sig[c.roles.command].frac)
+    uabs = max(u_hi, -u_lo)
+    band = int(round(board.soft_stop_band_deg * 2.0**fa))
+    soft_k = int(round(uabs * 2**SOFT_BITS / band)) if band else 0
+    v2c_k, v2c_s = mantissa(Fraction(2**15) / (Fraction(2**uf) * Fraction(board.supply_v)))
+    a2c_k, a2c_s = mantissa(Fraction(board.counts_per_rev) * Fraction(board.gear_ratio) / (360 * 2**fa))
+    home_pos = int(round((board.steer_min_deg - board.home_stop_offset_deg) / 360.0 * board.counts_per_rev
+                         * board.gear_ratio))
+    drive = DrivePlan(
+        name=board.name, cpr=board.counts_per_rev, angle_frac=fa, u_frac=uf, u_lo=u_lo, u_hi=u_hi,
+        lim_lo=math.ceil(board.steer_min_deg * 2.0**fa), lim_hi=math.floor(board.steer_max_deg * 2.0**fa),
+        band=band, soft_k=soft_k, v2c_k=v2c_k, v2c_s=v2c_s,
+        align_u=min(uabs, int(round(board.align_v * 2.0**uf))), align_steps=max(2, board.align_steps),
+        align_target=align_targets(six), watchdog_steps=board.watchdog_steps, homing=board.homing,
+        home_u=min(uabs, int(round(board.home_search_v * 2.0**uf))),
+        home_window=max(2, int(round(HOME_WINDOW_S * board.loop_hz))), home_still=HOME_STILL_COUNTS,
+        home_timeout=int(round(HOME_TIMEOUT_S * board.loop_hz)), home_pos=home_pos, a2c_k=a2c_k, a2c_s=a2c_s,
+        ilim_ma=int(round(board.current_limit_a * 1000)) if board.current_limit_a else 0,
+        cl_k=int(round(CL_V_PER_A_STEP / 1000.0 * 2.0**uf * 2**CL_BITS)),
+        fast_timeout=FAST_TIMEOUT_PERIODS * math.ceil(board.commutation_hz / board.loop_hz),
+        controller=c.kind, ann_r_shift=shifts[0], ann_y_shift=shifts[1], ann_u_shift=shifts[2])
+    if abs(home_pos) >= 2**30:
+        raise InputError(board.path, "steering", "expected an end-stop position within 2^30 counts")
+    return Firmware(board, enc, six, hall, pid, mlp, drive)
+
+
+def drive_context(fw: Firmware) -> dict:
+    b, p = fw.board, fw.drive
+    ctx = {"version": __version__, "b": b, "p": p, "board_sha256": b.sha256, "ann": None,
+           "align_sectors": ALIGN_SECTORS, "soft_bits": SOFT_BITS, "cl_bits": CL_BITS,
+           "ctrl": fw.controller_name}
+    if fw.mlp is not None:
+        mc = mlp_context(fw.mlp)
+        roles = b.controller.roles
+        mc["role_of"] = {s: ("r" if s == roles.reference else "y" if s == roles.measured else "u")
+                         for s in fw.mlp.model.signals}
+        ctx["ann"] = mc
+    return ctx
+
+
+def render_firmware(fw: Firmware) -> dict[str, tuple[str, str]]:
+    """Every file of the firmware source set: {name: (role, text)}."""
+    files: dict[str, tuple[str, str]] = {}
+    files.update(enc_mod.render(fw.enc))
+    files.update(six_mod.render(fw.six))
+    files.update(hall_mod.render(fw.hall))
+    if fw.pid is not None:
+        files.update(render_pid(fw.pid, fw.board.name, fw.board.sha256))
+        files.update(fixed_header())
+    else:
+        files.update(render_mlp(fw.mlp))
+    ctx = drive_context(fw)
+    files["annfw_hal.h"] = ("header", render_template("annfw_hal.h.j2", ctx))
+    files["annfw_drive.h"] = ("header", render_template("drive.h.j2", ctx))
+    files["annfw_drive.c"] = ("source", render_template("drive.c.j2", ctx))
+    return files
+
+
+def manifest_blocks(fw: Firmware) -> list[dict]:
+    ctrl = [{"name": "pid", "kind": "pid", "files": ["pid.h", "pid.c"]}] if fw.pid is not None else \
+        [{"name": fw.mlp.name, "kind": "mlp", "files": [f"{fw.mlp.name}.h", f"{fw.mlp.name}.c"]}]
+    return [
+        {"name": "encoder", "kind": "encoder", "files": ["encoder.h", "encoder.c"]},
+        {"name": "six_step", "kind": "six_step", "files": ["six_step.h", "six_step.c"]},
+        {"name": "hall", "kind": "hall", "files": ["hall.h", "hall.c"]},
+        *ctrl,
+        {"name": "control_step", "kind": "control_step", "files": ["annfw_drive.h", "annfw_drive.c", "annfw_hal.h"]},
+        {"name": "commutation_step", "kind": "commutation_step", "files": ["annfw_drive.h", "annfw_drive.c", "annfw_hal.h"]},
+    ]
+
+
+def firmware_checks(fw: Firmware) -> list:
+    """One verify check per block, in manifest order."""
+    from .checks.commutation_step import CommutationStepCheck
+    from .checks.control_step import ControlStepCheck
+    from .checks.pid import PidCheck
+    from .verify import MlpCheck
+    ctrl = PidCheck(fw.pid) if fw.pid is not None else MlpCheck(fw.mlp)
+    return [enc_mod.EncoderCheck(fw.enc), six_mod.SixStepCheck(fw.six), hall_mod.HallCheck(fw.hall, fw.six), ctrl,
+            ControlStepCheck(fw), CommutationStepCheck(fw)]
+
+
+def drive_reference(fw: Firmware):
+    """The composed Python reference: (DriveReference, CommutationStepReference)."""
+    from .reference.commutation_step import CommutationStepReference
+    from .reference.control_step import DriveReference
+    from .reference.encoder import EncoderReference
+    from .reference.mlp import MlpReference
+    from .reference.pid import PidReference
+    from .reference.six_step import SixStepReference
+    ctrl = PidReference(fw.pid) if fw.pid is not None else MlpReference(fw.mlp)
+    d = DriveReference(fw.drive, EncoderReference(fw.enc), SixStepReference(fw.six), ctrl)
+    if fw.mlp is not None:
+        d.roles = (fw.board.controller.roles.reference, fw.board.controller.roles.measured)
+    return d, CommutationStepReference(d)
