@@ -24,7 +24,7 @@ from . import build_and_run, check_size, first_mismatch, fixed_header, render_te
 
 NAME = "encoder"
 QDEC_ILLEGAL = 2
-# A/B state s = (A << 1) | B.  Counting up (motor... encoder sense +1) is A leading B: 0 -> 2 -> 3 -> 1 -> 0.
+# A/B state s = (A << 1) | B.  Counting up (+1, encoder sense) is A leading B: 0 -> 2 -> 3 -> 1 -> 0.
 GRAY_UP = (0, 2, 3, 1)
 
 

@@ -28,6 +28,39 @@ POSITIVE_TABLE = ((V, W), (V, U), (W, U), (W, V), (U, V), (U, W))
 MODES = ("high_side", "complementary")
 
 
+def sector_of(elec, cpr: int):
+    """Sector 0..5 of electrical angles 0..CPR-1 from the thresholds (the specification)."""
+    e = np.asarray(elec, dtype=np.int64)
+    th = sector_thresholds(cpr)
+    s = sum((e >= t).astype(np.int64) for t in th[:5])
+    return np.where(e >= th[5], 0, s)
+
+
+def sector_buckets(cpr: int) -> tuple[int, list[int], list[int]]:
+    """The C's lookup for the sector: (k, thr, lohi) with bucket b = elec >> k holding at most one
+    threshold, sector = lohi[b] >> 4 if elec >= thr[b] else lohi[b] & 15.  Exact for every elec
+    (tests check it exhaustively); 2**k is the largest power of two not above the narrowest sector."""
+    th = sector_thresholds(cpr)
+    gaps = [th[j + 1] - th[j] for j in range(5)] + [th[0] + cpr - th[5]]
+    k = max(0, min(gaps).bit_length() - 1) if min(gaps) > 0 else 0
+    while True:
+        nb = -(-cpr // (1 << k))
+        ok = True
+        thr, lohi = [], []
+        for b in range(nb):
+            a, z = b << k, min(cpr, (b + 1) << k) - 1
+            inside = [t for t in th if a < t <= z]
+            if len(set(inside)) > 1:
+                ok = False
+                break
+            lo, hi = int(sector_of(a, cpr)), int(sector_of(z, cpr))
+            thr.append(inside[0] if inside else a)
+            lohi.append(lo | (hi if inside else lo) << 4)
+        if ok:
+            return k, thr, lohi
+        k -= 1
+
+
 def _err(field: str, msg: str) -> InputError:
     return InputError("six_step parameters", field, msg)
 
@@ -89,6 +122,7 @@ class SixStepParams:
             duty_max=self.pwm_period - self.dead_time - 1 if self.duty_max is None else self.duty_max,
             high_active_high=bool(self.high_active_high), low_active_high=bool(self.low_active_high),
             pol_mask=pol, thresholds=sector_thresholds(self.counts_per_rev), table=table,
+            buckets=sector_buckets(self.counts_per_rev),
         )
 
 
@@ -96,6 +130,7 @@ def context(params: SixStepParams) -> dict:
     k = params.constants()
     d = dict(vars(k))
     d["table"] = [[int(v) for v in row] for row in k.table]
+    d["bucket_shift"], d["bucket_thr"], d["bucket_lohi"] = k.buckets
     d["rows"] = [[f"{PHASES[h]}+ {PHASES[l]}-" for h, l in POSITIVE_TABLE],
                  [f"{PHASES[l]}+ {PHASES[h]}-" for h, l in POSITIVE_TABLE]]
     d["counts_per_sector"] = f"{k.cpr / 6:.4f}"

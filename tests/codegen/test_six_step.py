@@ -34,6 +34,16 @@ def test_sector_thresholds_exact(cpr):
     assert np.array_equal(ref.sector(e), want)
 
 
+@pytest.mark.parametrize("cpr", list(range(4, 140)) + [1000, 1001, 4000, 4095, 4096, 4097, 40000, 65535, 65536])
+def test_sector_buckets_exact(cpr):
+    # the C looks the sector up in <= 16 buckets of 2**k counts, one compare; same as the thresholds
+    k, thr, lohi = six.sector_buckets(cpr)
+    e = np.arange(cpr)
+    b = e >> k
+    s = np.where(e >= np.array(thr)[b], np.array(lohi)[b] >> 4, np.array(lohi)[b] & 15)
+    assert np.array_equal(s, six.sector_of(e, cpr)) and len(thr) <= 16
+
+
 def test_rack_sector_zero_origin():
     # 4096 counts, 4 pole pairs: the electrical input is 0..4095 per electrical turn, 682.67 per sector;
     # sector 0 = [-30, 30) degrees = elec in [3755, 4096) and [0, 342)
@@ -174,8 +184,10 @@ def test_verify_catches_swapped_table_entry(tmp_path):
 @pytest.mark.parametrize("delta", [1, -1])
 def test_verify_catches_wrong_threshold(tmp_path, j, delta):
     t = six.sector_thresholds(4096)[j]
+    _, thr, _ = six.sector_buckets(4096)
+    bad = [v + delta if v == t else v for v in thr]
     src = write(tmp_path / "src", six.render(RACK))
-    patch(src, "six_step.c", f"(elec >= {t}u)", f"(elec >= {t + delta}u)")
+    patch(src, "six_step.c", "{ " + ", ".join(map(str, thr)) + " }", "{ " + ", ".join(map(str, bad)) + " }")
     assert verify(src, [six.SixStepCheck(RACK)], 10000)["blocks"]["six_step"]["mismatches"] > 0
 
 
