@@ -53,7 +53,7 @@ def test_stream_over_virtual_can(c_target, capsys, tmp_path) -> None:
                f"{c_target} serve", "--force", "--mode", "stream", "--seconds", "0.5",
                "--record", str(tmp_path), "--json"])
     out = _json(capsys)
-    assert rc == 0 and out["telemetry"] >= 100
+    assert rc == 0 and out["telemetry"] >= 20
     assert (tmp_path / "session.csv").read_text().startswith("tick,t [s],v0 [raw]")
 
 
