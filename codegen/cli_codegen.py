@@ -1,4 +1,4 @@
-"""``annfw generate`` and ``annfw verify``."""
+"""``annfw generate`` and ``annfw verify``: a MODEL alone (the ANN block), or a whole board (docs/board-config.md)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from models.board import Board, attach_model, load_board
 from models.model_file import load_model
 
 from .errors import InputError
@@ -35,8 +36,40 @@ def generate_model(model_path: str, out_dir: str) -> Path:
     return write_sources(Path(out_dir), files, inputs, blocks)
 
 
+def load_board_and_model(board_path: str, model_path: str | None = None, warn=True) -> Board:
+    """The board, with MODEL (if given) replacing its controller; warnings go to stderr."""
+    board = load_board(board_path)
+    if model_path:
+        board = attach_model(board, load_model(model_path))
+    if warn:
+        for w in board.warnings:
+            print(f"annfw: warning: {w}", file=sys.stderr)
+    return board
+
+
+def board_inputs(board: Board) -> dict:
+    inputs = {"board": {"path": Path(board.path).name, "sha256": board.sha256}}
+    m = board.controller.model
+    if m is not None:
+        inputs["model"] = {"path": Path(m.path).name, "sha256": m.sha256}
+    return inputs
+
+
+def generate_board(board_path: str, out_dir: str, model_path: str | None = None, board: Board | None = None) -> Path:
+    """The whole firmware source set of a board (docs/board-config.md, docs/porting.md)."""
+    from .firmware import manifest_blocks, plan_firmware, render_firmware
+    board = board or load_board_and_model(board_path, model_path)
+    fw = plan_firmware(board)
+    return write_sources(Path(out_dir), render_firmware(fw), board_inputs(board), manifest_blocks(fw))
+
+
 def cmd_generate(args) -> int:
-    manifest = generate_model(args.model, args.output)
+    if args.board:
+        manifest = generate_board(args.board, args.output, args.model)
+    elif args.model:
+        manifest = generate_model(args.model, args.output)
+    else:
+        raise InputError(None, "MODEL", "expected a model file, or --board BOARD")
     doc = json.loads(manifest.read_text())
     for f in doc["files"]:
         print(f"wrote {Path(args.output) / f['path']}  ({f['role']})")
@@ -60,12 +93,22 @@ def print_summary(summary: dict, out=sys.stdout) -> None:
 
 
 def cmd_verify(args) -> int:
-    if not args.model:
-        raise InputError(None, "MODEL", "expected a model file")
-    model = load_model(args.model)
-    plan = plan_model(model)
-    summary = run_checks([MlpCheck(plan)], Path(args.source), args.vectors, args.seed,
-                         target=get_target(args.target), expected_sha={"model": model.sha256})
+    if args.board:
+        from .firmware import firmware_checks, plan_firmware
+        board = load_board_and_model(args.board, args.model)
+        fw = plan_firmware(board)
+        expected = {"board": board.sha256}
+        if board.controller.model is not None:
+            expected["model"] = board.controller.model.sha256
+        summary = run_checks(firmware_checks(fw), Path(args.source), args.vectors, args.seed,
+                             target=get_target(args.target), expected_sha=expected)
+    else:
+        if not args.model:
+            raise InputError(None, "MODEL", "expected a model file, or --board BOARD")
+        model = load_model(args.model)
+        plan = plan_model(model)
+        summary = run_checks([MlpCheck(plan)], Path(args.source), args.vectors, args.seed,
+                             target=get_target(args.target), expected_sha={"model": model.sha256})
     if args.json:
         print_summary(summary, out=sys.stderr)
         print(json.dumps(summary, sort_keys=True))
@@ -76,10 +119,15 @@ def cmd_verify(args) -> int:
 
 def register(sub) -> None:
     g = sub.add_parser(
-        "generate", help="write fixed-point C sources for a model",
+        "generate", help="write fixed-point C sources for a model, or the whole firmware of a board",
         description="Write NAME.h, NAME.c, the shared fixed-point files and annfw-manifest.json for MODEL into DIR. "
+                    "With --board BOARD: the whole firmware source set of the drive (encoder, six_step, hall, the "
+                    "controller, the composed control_step/commutation_step and the HAL header); the controller "
+                    "comes from the board, or MODEL replaces it (it must fit the board's roles and sample time). "
                     "The output is byte-identical for the same input.")
-    g.add_argument("model", metavar="MODEL", help="model file (annfw-mlp/1 JSON, see docs/model-format.md)")
+    g.add_argument("model", metavar="MODEL", nargs="?",
+                   help="model file (annfw-mlp/1 JSON, see docs/model-format.md); with --board: the ANN controller")
+    g.add_argument("--board", metavar="BOARD", help="board file (annfw-board/1 TOML, see docs/board-config.md)")
     g.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory (created if missing)")
     g.set_defaults(func=cmd_generate)
 
@@ -90,6 +138,9 @@ def register(sub) -> None:
                     "error against float64 on the same saturated inputs. Exit 0: bit-exact; 1: mismatches; "
                     "2: bad input; 3: the C does not build or the runner fails.")
     v.add_argument("model", metavar="MODEL", nargs="?", help="model file the sources must implement")
+    v.add_argument("--board", metavar="BOARD",
+                   help="board file: verify every block of the firmware (encoder, six_step, hall, pid or the ANN, "
+                        "control_step, commutation_step); --vectors counts steps per block")
     v.add_argument("--source", metavar="DIR", required=True, help="directory with annfw-manifest.json and the C files")
     v.add_argument("--vectors", metavar="N", type=_positive_int, default=100000, help="steps per block (default 100000)")
     v.add_argument("--seed", metavar="S", type=int, default=1, help="random seed of the vectors (default 1)")

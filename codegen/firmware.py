@@ -155,7 +155,8 @@ def render_firmware(fw: Firmware) -> dict[str, tuple[str, str]]:
     ctx = drive_context(fw)
     files["annfw_hal.h"] = ("header", render_template("annfw_hal.h.j2", ctx))
     files["annfw_drive.h"] = ("header", render_template("drive.h.j2", ctx))
-    files["annfw_drive.c"] = ("source", render_template("drive.c.j2", ctx))
+    # role "drive": built into the firmware and the drive runner, not into the block runners (it needs the HAL)
+    files["annfw_drive.c"] = ("drive", render_template("drive.c.j2", ctx))
     return files
 
 

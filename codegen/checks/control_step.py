@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BuildError
+from ..errors import BuildError, InputError
 from ..verify import BlockResult
-from . import build_and_run, render_template
+from . import render_template
 
 NAME = "control_step"
 REC = np.dtype([("type", "u1"), ("app", "u1"), ("counter", "<u2"), ("cap", "<u2"), ("hal", "u1"), ("pad", "u1"),
@@ -78,7 +78,7 @@ class RackPlant:
         self.stop_lo = math.radians(b.steer_min_deg - b.home_stop_offset_deg) * self.gear
         self.stop_hi = math.radians(b.steer_max_deg + b.home_stop_offset_deg) * self.gear
         self.J = (J_MOTOR + J_RACK / self.gear**2) * rng.uniform(0.5, 2.0, n)
-        self.tc = rng.uniform(0.02, 0.4, n)                    # N m Coulomb at the motor
+        self.tc = rng.uniform(0.1, 0.8, n)                     # N m Coulomb at the motor (20 N m / 26 in eps_rack)
         self.th = np.radians(rng.uniform(b.steer_min_deg * 0.9, b.steer_max_deg * 0.9, n)) * self.gear
         self.w = np.zeros(n)
         self.e_off = rng.uniform(0, 360, n)                     # true electrical angle at count 0 (deg)
@@ -122,6 +122,7 @@ class RackPlant:
         th = np.clip(th, self.stop_lo, self.stop_hi)
         w = np.where(hit, 0.0, w)
         self.th, self.w, self.i = np.where(mask, th, self.th), np.where(mask, w, self.w), np.where(mask, i, self.i)
+        self.torque = np.where(mask, kd * i, 0.0)
         old = self.cnt
         self.cnt = self.count()
         moved = self.cnt != old
@@ -210,6 +211,8 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
     last_out = {"states": np.zeros(n, dtype=np.int64), "duty": np.zeros(n, dtype=np.int64)}
     pend = np.zeros(n, dtype=bool)
     pend_cap = np.zeros(n, dtype=np.int64)
+    agree = np.zeros(n, dtype=np.int64)       # RUN fast steps with |u| >= 1 V whose torque has the command's sign
+    driven = np.zeros(n, dtype=np.int64)
     hal_bits = np.where(cur_sense, 2, 0) | np.where(abs_ok, 4, 0)
     for kc in range(steps):
         for j in range(ev_per):
@@ -270,9 +273,14 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
                 for key in ("states", "duty"):
                     last_out[key] = np.where(fm, out[key], last_out[key])
                 cross, cap = plant.step(last_out, fm)
+                u_now = st["u_cmd"]
+                sel = fm & (st["state"] == 3) & (np.abs(u_now) >= 2**p.u_frac)
+                driven += sel
+                agree += sel & (np.sign(plant.torque) == np.sign(u_now))
                 pend_cap = np.where(cross, cap, pend_cap)
                 pend = pend | cross
-    real = {"steer_deg": steer_tr, "ref_deg": ref / af, "state": state_tr}
+    real = {"steer_deg": steer_tr, "ref_deg": ref / af, "state": state_tr, "torque_agree": agree,
+            "torque_driven": driven}
     return DriveVectors("closed_loop_stress" if stress else "closed_loop", rec, want, real)
 
 
@@ -340,8 +348,15 @@ class ControlStepCheck:
         res = BlockResult(self.name)
         sets = self.vectors(n, seed)
         self.last_sets = sets
-        raw = build_and_run(target, manifest, work, "runners/drive_runner.c.j2", runner_ctx(self.fw),
-                            "drive_runner", encode(sets))
+        src = Path(work) / "drive_runner.c"
+        src.write_text(render_template("runners/drive_runner.c.j2", runner_ctx(self.fw)))
+        drive_src = [manifest.dir / f["path"] for f in manifest.files if f["role"] == "drive"]
+        if not drive_src:
+            raise InputError(str(manifest.dir), "files", "expected annfw_drive.c (role 'drive') in the manifest: "
+                                                         "generate with --board")
+        exe = target.build_runner([src, *manifest.sources(), *drive_src], [manifest.dir, Path(work)], Path(work),
+                                  "drive_runner")
+        raw = target.run(exe, encode(sets))
         compare(sets, raw, res, self.count_type)
         res.seconds = time.perf_counter() - t0
         return res
