@@ -15,6 +15,8 @@ Two shapes, the same integers (both computed exactly as codegen.reference.mlp):
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from . import fixed
@@ -56,12 +58,24 @@ def neuron_expr(n: Neuron, inputs: list[str], tanh: bool, force_clamp: bool) -> 
 
 
 def packable(lp: LayerPlan) -> bool:
-    return all(not n.acc64 and n.shift >= 1 for n in lp.neurons)
+    """int32 accumulators and right shifts; tanh layers need shift >= 2 so that the
+    unclamped pre-activation already lies within +/-2**29 (the tanh input range)."""
+    tanh = lp.activation == "tanh" and not lp.is_output
+    return all(not n.acc64 and n.shift >= (2 if tanh else 1) for n in lp.neurons)
 
 
 def _packed_weights(n: Neuron, nw: int) -> list[int]:
     w = list(n.weights) + [0] * (2 * nw - len(n.weights))
     return [int(fixed.pack16(w[2 * k], w[2 * k + 1])) for k in range(nw)]
+
+
+def _pair(vals: list[str], j: int) -> str:
+    """C expression of the packed word (vals[j], vals[j+1])."""
+    lo, hi = vals[j], (vals[j + 1] if j + 1 < len(vals) else "0")
+    m1, m2 = re.fullmatch(r"s->(\w+)_hist\[(\d+)\]", lo), re.fullmatch(r"s->(\w+)_hist\[(\d+)\]", hi)
+    if m1 and m2 and m1.group(1) == m2.group(1) and int(m2.group(2)) == int(m1.group(2)) + 1:
+        return f"annfw_load_pair(&{lo})"  # adjacent delay-line entries: one word load
+    return f"annfw_pack16({lo}, {hi})"
 
 
 def _activation(lp: LayerPlan, n: Neuron | None, x: str) -> str:
@@ -92,8 +106,7 @@ def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
             continue
         nw = (len(vals) + 1) // 2
         if words is None:
-            packs = [f"annfw_pack16({vals[2 * k]}, {vals[2 * k + 1] if 2 * k + 1 < len(vals) else '0'})"
-                     for k in range(nw)]
+            packs = [_pair(vals, 2 * k) for k in range(nw)]
             body.append(f"const int32_t xw{li}[{nw}] = {{ {', '.join(packs)} }};")
             words = [f"xw{li}[{k}]" for k in range(nw)]
         if lp.is_output:
@@ -131,6 +144,12 @@ def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
             body.append(f"int32_t acc{li + 1} = {c_int32(on.bias + (1 << (on.shift - 1)))};")
         else:
             body.append(f"int32_t h{li}[{npairs}];")
+        asm = fuse and nw == 3 and lp.activation == "tanh"
+        if asm:  # hand-scheduled M4 kernel (firmware_templates/annfw_kernels_m4.S), same integers
+            body.append("#if ANNFW_DSP")
+            body.append(f"acc{li + 1} = annfw_m4_tanh_pairs3({tname}[0], {tname}[{len(rows)}], {words[0].split('[')[0]}, "
+                        f"{name}_layer{li + 1}, acc{li + 1});")
+            body.append("#else")
         body.append("{")
         body.append(f"    const int32_t *p = {tname}[0];")
         body.append("    int i;")
@@ -146,6 +165,8 @@ def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
             body.append(f"        h{li}[i] = {pair};")
         body.append("    }")
         body.append("}")
+        if asm:
+            body.append("#endif")
         if fuse:
             body.append(f"/* layer {li + 1}: 1 x linear (output) */")
             body.append(f"const int16_t v{li + 1}_0 = {_activation(nxt, on, f'acc{li + 1} >> {on.shift}')};")

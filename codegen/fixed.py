@@ -24,12 +24,12 @@ INT32_MAX = 2**31 - 1
 
 # --- tanh -------------------------------------------------------------------
 # Input: int32 in Q16 (real = z / 65536).  Output: int16 in Q15.
-# Odd symmetry; |z| is clamped to TANH_A_MAX (8 - 2**-16: one USAT on the M4;
-# tanh rounds to 32767 in Q15 from 5.9 on).  [0, 8) is cut into TANH_SEGMENTS segments of
+# Odd symmetry; a2 = usat(2|z|, 20) is twice |z| clamped to 8 - 2**-17 (one USAT
+# with a shifted operand on the M4; tanh rounds to 32767 in Q15 from 5.9 on).  [0, 8) is cut into TANH_SEGMENTS segments of
 # 2**TANH_SEG_BITS counts (h = 1/4), each with a cubic
 #   y = A + (B + (C + D*u)*u)*u,   u = t / 2**14,  t = |z| mod 2**14
 # evaluated by Horner's rule with the M4's SMLAWB (acc + (a*b) >> 16, with b
-# a signed halfword): with t15 = 2*t (so u = t15 / 2**15) and the coefficients
+# a signed halfword): with t15 = a2 mod 2**15 (so u = t15 / 2**15) and the coefficients
 # stored as int16 scaled by 2**(0, 1, 2, 3), every step is one smlawb:
 #   v = smlawb(Ds, t15, Cs);  v = smlawb(v, t15, Bs);  y = smlawb(v, t15, A)
 # then y is clamped to [0, 32767] (one USAT) and the sign restored with the
@@ -39,7 +39,7 @@ TANH_OUT_FRAC = 15
 TANH_SEG_BITS = 14
 TANH_SEGMENTS = 32
 TANH_A_MAX = TANH_SEGMENTS * (1 << TANH_SEG_BITS) - 1  # 2**19 - 1 = 8 - 2**-16 in Q16
-TANH_Z_LIM = 1 << 30  # pre-activations are clamped to +/- this before tanh
+TANH_Z_LIM = 1 << 29  # pre-activations are clamped to +/- this before tanh (2|z| fits int32)
 
 
 def sat16(x):
@@ -136,19 +136,16 @@ TANH_TABLE = _fit_tanh_table()
 
 
 def tanh_q16_q15(z):
-    """tanh of an int32 Q16 value, as int16 Q15 (cubic segments, see above)."""
+    """tanh of an int32 Q16 value (|z| <= 2**29), as int16 Q15 (cubic segments, see above)."""
     z = np.asarray(z, dtype=np.int64)
-    a = usat(np.abs(z), 19)
-    i = a >> TANH_SEG_BITS
-    t15 = (a & ((1 << TANH_SEG_BITS) - 1)) << 1
+    a2 = usat(2 * np.abs(z), 20)
+    i = a2 >> (TANH_SEG_BITS + 1)
+    t15 = a2 & ((1 << (TANH_SEG_BITS + 1)) - 1)
     T = TANH_TABLE
     y = usat(smlawb(smlawb(smlawb(T[i, 3], t15, T[i, 2]), t15, T[i, 1]), t15, T[i, 0]), 15)
     m = z >> 63
     return (y ^ m) - m
 
-
-# --- modular integer helpers (encoder, six-step) ------------------------------
-# C twins: annfw_wrap32, annfw_mulmod_u32 in annfw_fixed.h.
 
 def wrap32(x):
     """Two's-complement int32 view of x mod 2**32 (C: annfw_wrap32 of a uint32_t)."""

@@ -13,7 +13,7 @@ both the Python reference (codegen/reference/mlp.py) and the C templates
 * Each neuron has its own weight exponent ``E``: the largest for which every
   integer weight fits int16.  The accumulator is int32 unless the worst-case
   sum of |W|*|x| + |B| + rounding can exceed it, then int64.
-* tanh inputs are int32 Q16 (clamped to +/-2**30), tanh outputs int16 Q15; linear hidden outputs are
+* tanh inputs are int32 Q16 (clamped to +/-2**29), tanh outputs int16 Q15; linear hidden outputs are
   int16 with the largest Q format that holds the neuron's proven range; the
   last layer lands directly in the output signal's physical format (a model
   whose last layer is tanh gets an identity linear layer appended, which folds
@@ -166,7 +166,11 @@ def _neuron(w_eff: np.ndarray, b_eff: float, e: int, x_lo: list[int], x_hi: list
     if absum + rnd > 2**62:
         raise InputError(path, fp, "expected weights whose accumulator fits in 62 bits")
     pre = fixed.clamp(fixed.shift(np.array([acc_lo, acc_hi]), sh), lo_c, hi_c)
-    n = Neuron(W, B, e, sh, lo_c, hi_c, absum + rnd > fixed.INT32_MAX, acc_lo, acc_hi, int(pre[0]), int(pre[1]))
+    if sh < -30:
+        raise InputError(path, fp, "expected weights below 2**30 per LSB of the next format")
+    # int32 needs every partial sum in range, and a C shift count below 31 either way
+    acc64 = absum + rnd > fixed.INT32_MAX or sh > 30
+    n = Neuron(W, B, e, sh, lo_c, hi_c, acc64, acc_lo, acc_hi, int(pre[0]), int(pre[1]))
     n.post_lo, n.post_hi = _tanh_range(n.pre_lo, n.pre_hi) if tanh else (n.pre_lo, n.pre_hi)
     return n
 

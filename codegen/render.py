@@ -76,6 +76,7 @@ def render_mlp(plan: MlpPlan) -> dict[str, tuple[str, str]]:
         f"{plan.name}.c": ("source", env.get_template("mlp.c.j2").render(ctx)),
         "annfw_fixed.h": ("header", env.get_template("annfw_fixed.h.j2").render(common)),
         "annfw_tanh.c": ("source", env.get_template("annfw_tanh.c.j2").render(common)),
+        "annfw_kernels_m4.S": ("source", (TEMPLATE_DIR / "annfw_kernels_m4.S").read_text()),
     }
 
 

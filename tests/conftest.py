@@ -32,8 +32,8 @@ def random_model_doc(rng: np.random.Generator, name: str = "rnd", hidden: list[i
     sizes = [len(inputs), *hidden, 1]
     layers = []
     for i in range(len(sizes) - 1):
-        w = (rng.standard_normal((sizes[i + 1], sizes[i])) * scale / np.sqrt(sizes[i])).round(6)
-        b = (rng.standard_normal(sizes[i + 1]) * 0.3 * scale).round(6).tolist() if bias else None
+        w = rng.standard_normal((sizes[i + 1], sizes[i])) * scale / np.sqrt(sizes[i])
+        b = (rng.standard_normal(sizes[i + 1]) * 0.3 * scale).tolist() if bias else None
         layers.append({"activation": acts[i], "weights": w.tolist(), "bias": b})
     return {"format": "annfw-mlp/1", "name": name, "sample_time_s": 0.0025,
             "signals": {s: {"min": lo, "max": hi, "unit": "x"} for s, (lo, hi) in ranges.items()},

@@ -36,7 +36,7 @@ def test_clamp_and_sat16(x, lo, hi):
     assert int(fixed.sat16(x)) == min(max(x, -32768), 32767)
 
 
-@given(st.integers(-(2**30), 2**30))
+@given(st.integers(-(2**29), 2**29))
 def test_tanh_odd_and_bounded(z):
     y = int(fixed.tanh_q16_q15(z))
     assert -32767 <= y <= 32767
@@ -45,7 +45,7 @@ def test_tanh_odd_and_bounded(z):
 
 def _tanh_domain() -> np.ndarray:
     lim = fixed.TANH_A_MAX
-    return np.concatenate([np.arange(-lim - 2, lim + 3), [-(2**30), -(2**24), -lim * 3, lim * 3, 2**24, 2**30]])
+    return np.concatenate([np.arange(-lim - 2, lim + 3), [-(2**29), -(2**24), -lim * 3, lim * 3, 2**24, 2**29]])
 
 
 def test_tanh_exhaustive_error_bound():
@@ -55,7 +55,7 @@ def test_tanh_exhaustive_error_bound():
     assert err.max() <= 1.5 / 32768
     assert int(fixed.tanh_q16_q15(0)) == 0
     # saturation: beyond the table tanh is 32767
-    assert int(fixed.tanh_q16_q15(2**30)) == 32767 and int(fixed.tanh_q16_q15(-(2**30))) == -32767
+    assert int(fixed.tanh_q16_q15(2**29)) == 32767 and int(fixed.tanh_q16_q15(-(2**29))) == -32767
     # negative inputs are not zero (CMSIS_5 #985)
     neg = fixed.tanh_q16_q15(np.arange(-fixed.TANH_A_MAX, 0))
     assert np.all(neg <= 0) and np.all(neg[:-4] < 0)
@@ -75,7 +75,7 @@ int main(void) {
         if (n == 4096) { fwrite(out, 2, n, stdout); n = 0; }
     }
     {
-        const int32_t extra[6] = {-(1 << 30), -(1 << 24), -ANNFW_TANH_A_MAX * 3, ANNFW_TANH_A_MAX * 3, 1 << 24, 1 << 30};
+        const int32_t extra[6] = {-(1 << 29), -(1 << 24), -ANNFW_TANH_A_MAX * 3, ANNFW_TANH_A_MAX * 3, 1 << 24, 1 << 29};
         int i;
         for (i = 0; i < 6; i++) out[n++] = annfw_tanh_q16_q15(extra[i]);
     }

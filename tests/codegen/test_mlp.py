@@ -56,6 +56,8 @@ RANDOM_CASES = [
     dict(hidden=[6], ranges={"u": (1000.0, 1000.5), "y": (-0.001, 0.002)}),
     dict(hidden=[6], ranges={"u": (-1e6, 3e6), "y": (0.0, 60000.0)}, scale=2.0),
     dict(hidden=[8], acts=["linear", "tanh"], ranges={"u": (-3.0, -1.0), "y": (5.0, 7.0)}),
+    dict(hidden=[4], scale=1e-5),  # shift counts beyond 30 bits: int64 path, no undefined C shifts
+    dict(hidden=[10], lags=(1, 2), ranges={"u": (-12.0, 12.0), "y": (-46.0, 46.0)}),  # the controller's shape
 ]
 
 
@@ -258,3 +260,20 @@ def test_signal_names_that_look_like_locals(tmp_path):
     p = write_json(tmp_path / "m.json", doc)
     generate_model(p, tmp_path / "src")
     assert verify_dir(p, tmp_path / "src", n=4000)["mismatches"] == 0
+
+
+@pytest.mark.parametrize("float_abi", ["soft", "hard"])
+def test_bit_exact_on_cortex_m4_including_the_asm_kernel(tmp_path, float_abi):
+    """The controller's shape takes the hand-scheduled SMLAD/SMLAWB kernel on the M4: same integers."""
+    from codegen.targets import QemuM4Target
+    from codegen.targets.qemu_m4 import missing_tools
+    if missing_tools():
+        pytest.skip(f"missing {missing_tools()} (scripts/bootstrap.sh installs them)")
+    rng = np.random.default_rng(2026)
+    p = write_json(tmp_path / "c.json", random_model_doc(rng, "ctl", hidden=[10], lags=(1, 2),
+                                                        ranges={"u": (-12.0, 12.0), "y": (-46.0, 46.0)}))
+    generate_model(p, tmp_path / "src")
+    assert "annfw_m4_tanh_pairs3" in (tmp_path / "src" / "ctl.c").read_text()
+    plan = plan_model(load_model(p))
+    s = run_checks([MlpCheck(plan)], tmp_path / "src", 3000, 5, target=QemuM4Target(float_abi=float_abi))
+    assert s["target"] == "qemu-m4" and s["vectors"] == 3000 and s["mismatches"] == 0
