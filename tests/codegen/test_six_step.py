@@ -85,14 +85,15 @@ def test_torque_sign_and_never_zero_at_every_angle(params, cmd):
 
 
 def test_torque_test_has_teeth():
-    # the same table one sector late would leave angles with too little or wrong-signed torque
-    bad = six.SixStepParams(counts_per_rev=4096, pwm_period=4200)
-    ref = SixStepReference(bad)
-    ref.k.table = np.roll(ref.k.table, 2, axis=1)
+    # one sector off: torque collapses towards zero at the sector edges; two off: wrong sign somewhere
     e = np.arange(4096)
-    out = ref.commutate(ref.init_state(4096), e, np.full(4096, 1000), np.zeros(4096, dtype=np.int64))
-    tq = six.model_torque(out, 360.0 * e / 4096, 4200)
-    assert np.any(tq <= 0)
+    for shift in (1, 2, -1):
+        ref = SixStepReference(six.SixStepParams(counts_per_rev=4096, pwm_period=4200))
+        ref.k.table = np.roll(ref.k.table, shift, axis=1)
+        out = ref.commutate(ref.init_state(4096), e, np.full(4096, 1000), np.zeros(4096, dtype=np.int64))
+        tq = six.model_torque(out, 360.0 * e / 4096, 4200)
+        nominal = 2 * (out["duty"][0] / 4200) / 2
+        assert np.min(tq) < 0.05 * nominal, shift
 
 
 def test_duty_rounding_limits_and_polarity():
