@@ -106,6 +106,16 @@ def test_intermediates_stay_in_planned_ranges(i):
             assert -32768 <= n.post_lo and n.post_hi <= 32767
 
 
+def controller_doc(rng) -> dict:
+    """A random 6-10-1 with the controller's inputs r(k-1..2), u(k-1..2), y(k-1..2) and output u."""
+    doc = random_model_doc(rng, "ctl", hidden=[10], lags=(1, 2), ranges={"u": (-12.0, 12.0), "y": (-46.0, 46.0)})
+    doc["signals"] = {"r": {"min": -46.0, "max": 46.0, "unit": "deg"}, **doc["signals"]}
+    doc["inputs"] = [{"signal": "r", "lag": 1}, {"signal": "r", "lag": 2}, *doc["inputs"]]
+    doc["layers"][0]["weights"] = (rng.standard_normal((10, 6)) / np.sqrt(6)).tolist()
+    doc["output"] = "u"
+    return doc
+
+
 def load_model_doc(doc):
     from models.model_file import parse_model
     return parse_model(doc)
@@ -269,9 +279,7 @@ def test_bit_exact_on_cortex_m4_including_the_asm_kernel(tmp_path, float_abi):
     from codegen.targets.qemu_m4 import missing_tools
     if missing_tools():
         pytest.skip(f"missing {missing_tools()} (scripts/bootstrap.sh installs them)")
-    rng = np.random.default_rng(2026)
-    p = write_json(tmp_path / "c.json", random_model_doc(rng, "ctl", hidden=[10], lags=(1, 2),
-                                                        ranges={"u": (-12.0, 12.0), "y": (-46.0, 46.0)}))
+    p = write_json(tmp_path / "c.json", controller_doc(np.random.default_rng(2026)))
     generate_model(p, tmp_path / "src")
     assert "annfw_m4_tanh_pairs3" in (tmp_path / "src" / "ctl.c").read_text()
     plan = plan_model(load_model(p))
