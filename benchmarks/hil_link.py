@@ -93,34 +93,48 @@ def bench_pil(exe: Path, steps: int, transport: str) -> dict:
             s.close()
 
 
-def bench_stream(exe: Path, seconds: float, transport: str) -> dict:
+def bench_stream(exe: Path, seconds: float, transport: str, watchdog_ms: int) -> dict:
+    """400 Hz telemetry for ``seconds``; counts missing ticks and watchdog trips.
+
+    The harness sends a setpoint every 20 ms (it feeds the target's watchdog).
+    A watchdog trip (the harness stalled longer than ``watchdog_ms``, e.g. on a
+    loaded machine) is counted, and stream mode is re-entered."""
     cmd = [str(exe), "serve"] + (["can"] if transport == "slcan" else [])
     with SimTarget(cmd, transport) as st:
         s = _open(st)
         try:
             s.handshake()
-            s.set_watchdog(200)
+            s.set_watchdog(watchdog_ms)
             s.set_mode(Mode.STREAM)
-            n = 0
+            n = trips = 0
             first = last = None
             t0 = time.monotonic()
-            next_hb = t0
+            next_sp = t0
+            worst_gap = 0.0
+            prev_rx = t0
             while time.monotonic() - t0 < seconds:
-                m = s.poll(0.05)
+                m = s.poll(max(0.0, min(0.05, next_sp - time.monotonic())))
+                now = time.monotonic()
                 if m is not None and m.type == MsgType.TELEMETRY:
                     tick = PilStep.unpack(m.payload).step
+                    if first is not None:
+                        worst_gap = max(worst_gap, now - prev_rx)
                     first = tick if first is None else first
                     last = tick
                     n += 1
-                if time.monotonic() >= next_hb:
+                    prev_rx = now
+                elif m is not None and m.type == MsgType.STATUS_EVENT:
+                    trips += 1
+                    s.set_mode(Mode.STREAM)
+                if now >= next_sp:
                     s.setpoint([n])
-                    next_hb += 0.02
+                    next_sp = max(next_sp + 0.02, now)
             s.set_mode(Mode.IDLE)
             dt = time.monotonic() - t0
             expected = (last - first + 1) if first is not None else 0
             return {"bench": "stream", "transport": transport, "seconds": round(dt, 1),
-                    "telemetry": n, "rate_hz": round(n / dt, 1),
-                    "ticks_missing": expected - n, **s.summary()}
+                    "telemetry": n, "rate_hz": round(n / dt, 1), "ticks_missing": expected - n,
+                    "watchdog_trips": trips, "worst_gap_ms": round(worst_gap * 1000, 1), **s.summary()}
         finally:
             s.close()
 
@@ -132,6 +146,7 @@ def main() -> int:
     p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--minutes", type=float, default=10.0)
     p.add_argument("--transport", choices=["pty", "tcp", "slcan"], default="pty")
+    p.add_argument("--watchdog-ms", type=int, default=500)
     a = p.parse_args()
     if a.what == "codec":
         print(json.dumps(bench_codec(a.frames)))
@@ -141,9 +156,10 @@ def main() -> int:
         if a.what == "pil":
             r = bench_pil(exe, a.steps, a.transport)
         else:
-            r = bench_stream(exe, a.minutes * 60, a.transport)
+            r = bench_stream(exe, a.minutes * 60, a.transport, a.watchdog_ms)
     print(json.dumps(r))
-    return 0 if r.get("lost_frames", 0) == 0 and r.get("ticks_missing", 0) == 0 else 1
+    ok = r.get("lost_frames", 0) == 0 and r.get("ticks_missing", 0) == 0 and not r.get("watchdog_trips")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

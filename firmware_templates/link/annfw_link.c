@@ -516,6 +516,9 @@ static void dispatch(annfw_link_t *l, uint8_t port, uint8_t type, uint16_t seq, 
         (void)send_msg(l, port, l->resp_type, seq, l->resp, l->resp_len);
         return;
     }
+    if (type == ANNFW_MSG_HELLO) {
+        l->have_rx_seq = 0; /* a new host session numbers from scratch */
+    }
     if (l->have_rx_seq) {
         uint16_t d = (uint16_t)(seq - l->last_rx_seq);
         if (d > 1u && d < 0x8000u) {
@@ -809,6 +812,6 @@ void annfw_link_tick(annfw_link_t *l, uint32_t elapsed_ms)
             }
         }
         n = build_status(l, r);
-        (void)annfw_link_send(l, ANNFW_MSG_STATUS, r, n);
+        (void)annfw_link_send(l, ANNFW_MSG_STATUS_EVENT, r, n);
     }
 }
