@@ -279,16 +279,16 @@ def test_verify_catches_one_lsb_steering_scale(tmp_path):
 
 def test_verify_catches_alignment_off_by_one(tmp_path):
     src = write(tmp_path / "src", enc.render(ODD))
-    patch(src, "encoder.h", f"#define ENCODER_ALIGN_OFFSET        {ODD.align_offset}L",
-          f"#define ENCODER_ALIGN_OFFSET        {ODD.align_offset + 1}L")
+    patch(src, "encoder.h", f"#define ENCODER_ALIGN_OFFSET        ((int32_t){ODD.align_offset})",
+          f"#define ENCODER_ALIGN_OFFSET        ((int32_t){ODD.align_offset + 1})")
     assert verify(src, [enc.EncoderCheck(ODD)], 10000)["blocks"]["encoder"]["mismatches"] > 0
 
 
 def test_verify_catches_index_window_off_by_one(tmp_path):
     k = ODD.constants()
     src = write(tmp_path / "src", enc.render(ODD))
-    patch(src, "encoder.h", f"#define ENCODER_INDEX_WINDOW        {k.index_window}L",
-          f"#define ENCODER_INDEX_WINDOW        {k.index_window + 1}L")
+    patch(src, "encoder.h", f"#define ENCODER_INDEX_WINDOW        ((int32_t){k.index_window})",
+          f"#define ENCODER_INDEX_WINDOW        ((int32_t){k.index_window + 1})")
     assert verify(src, [enc.EncoderCheck(ODD)], 10000)["blocks"]["encoder"]["mismatches"] > 0
 
 
