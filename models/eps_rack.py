@@ -99,6 +99,10 @@ class EpsRackParams:
     stribeck: bool = True  # False: no Stribeck term, breakaway = Coulomb
     # --- centring (tie rods and tyres, or the testbed's load) ----------------
     centring_nm_per_rad: float = 0.0  # N m/rad at the steering axis, restoring torque
+    # --- drive-train compliance (HTD belt, gears, column) between the motor
+    # (where the encoder sits) and the rack; 0 = rigid ------------------------
+    belt_nm_per_rad: float = 0.0  # N m/rad at the steering axis
+    belt_damping_nms: float = 0.0  # N m s/rad at the steering axis
     # --- end stops (000 Sec. II-A: +-46 deg) ---------------------------------
     stop_deg: float = 46.0
     end_stops: bool = True
@@ -184,6 +188,8 @@ class RackState:
 
     theta_m: float = 0.0
     omega_m: float = 0.0
+    theta_s: float = 0.0  # rack (steering) angle, rad; theta_m / gear when rigid
+    omega_s: float = 0.0
     stuck: bool = True
     i_line: float = 0.0
     i_abc: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
@@ -202,7 +208,8 @@ class EpsRack:
         """Rest at ``theta_s_deg`` (default: the construction angle), no current."""
         if theta_s_deg is None:
             theta_s_deg = self._theta_s0_deg
-        self.state = RackState(theta_m=theta_s_deg * DEG * self.p.gear)
+        self.state = RackState(theta_m=theta_s_deg * DEG * self.p.gear, theta_s=theta_s_deg * DEG)
+        self._consts = self._mech_consts()
         self.t = 0.0
         self.torque_m = 0.0
 
@@ -213,8 +220,8 @@ class EpsRack:
 
     @property
     def steering_angle_deg(self) -> float:
-        """True steering angle (deg)."""
-        return self.state.theta_m / (self.p.gear * DEG)
+        """True steering (rack) angle (deg)."""
+        return self.state.theta_s / DEG
 
     @property
     def electrical_angle_rad(self) -> float:
@@ -239,17 +246,21 @@ class EpsRack:
         return self.encoder_count * self.p.deg_per_count
 
     # ------------------------------------------------------------- mechanics
-    def _mech_consts(self):
+    def _mech_consts(self) -> tuple:
+        """Constants of :func:`_mech_advance`: motor side, rack side, compliance."""
         p = self.p
         g = p.gear
-        tc_pos = p.coulomb_pos_nm / g
-        tc_neg = p.coulomb_neg_nm / g
-        ts = (p.static_nm if p.stribeck else max(p.coulomb_pos_nm, p.coulomb_neg_nm)) / g
-        ws = p.stribeck_rad_s * g
-        b = p.viscous_nms / (g * g)
-        lim = p.stop_deg * DEG * g if p.end_stops else math.inf
-        kc = p.centring_nm_per_rad / (g * g)
-        return 1.0 / p.j_total, tc_pos, tc_neg, ts, ws, b, lim, kc
+        ts = p.static_nm if p.stribeck else max(p.coulomb_pos_nm, p.coulomb_neg_nm)
+        lim = p.stop_deg * DEG if p.end_stops else math.inf
+        if p.belt_nm_per_rad > 0.0:
+            # two masses at the steering axis: friction on the rack side only
+            fr = (1.0 / p.j_rack, p.coulomb_pos_nm, p.coulomb_neg_nm, ts, p.stribeck_rad_s, p.viscous_nms, lim,
+                  p.stribeck, math.exp)
+            return (True, g, 1.0 / p.j_motor, p.belt_nm_per_rad, p.belt_damping_nms, p.centring_nm_per_rad, fr)
+        # rigid: one mass at the motor shaft
+        fr = (1.0 / p.j_total, p.coulomb_pos_nm / g, p.coulomb_neg_nm / g, ts / g, p.stribeck_rad_s * g,
+              p.viscous_nms / (g * g), lim * g, p.stribeck, math.exp)
+        return (False, g, 0.0, 0.0, 0.0, p.centring_nm_per_rad / (g * g), fr)
 
     # ------------------------------------------------------------ fast path
     def step_voltage(self, v_cmd: float, dt: float) -> None:
@@ -261,17 +272,14 @@ class EpsRack:
         v = max(-p.v_bus, min(p.v_bus, v))
         r_ll, l_ll, k = 2.0 * p.r_phase, 2.0 * p.l_phase, p.ke_line
         decay = math.exp(-h * r_ll / l_ll)
-        inv_j, tc_pos, tc_neg, ts, ws, b, lim, kc = self._mech_consts()
-        stribeck = p.stribeck
+        c = self._consts
         s = self.state
-        th, w, i, stuck = s.theta_m, s.omega_m, s.i_line, s.stuck
-        exp = math.exp
+        th, w, ths, ws, i, stuck = s.theta_m, s.omega_m, s.theta_s, s.omega_s, s.i_line, s.stuck
         for _ in range(n):
             i_ss = (v - k * w) / r_ll
             i = i_ss + (i - i_ss) * decay
-            tm = k * i - kc * th
-            th, w, stuck = _mech_substep(th, w, stuck, tm, h, inv_j, tc_pos, tc_neg, ts, ws, b, lim, stribeck, exp)
-        s.theta_m, s.omega_m, s.i_line, s.stuck = th, w, i, stuck
+            th, w, ths, ws, stuck = _mech_advance(th, w, ths, ws, stuck, k * i, h, c)
+        s.theta_m, s.omega_m, s.theta_s, s.omega_s, s.i_line, s.stuck = th, w, ths, ws, i, stuck
         self.torque_m = k * i
         self.t += dt
 
@@ -298,13 +306,11 @@ class EpsRack:
         r, l, ke = p.r_phase, p.l_phase, p.ke_phase
         den = 1.0 + h * r / l
         hl = h / l
-        inv_j, tc_pos, tc_neg, ts, ws, b, lim, kc = self._mech_consts()
+        c = self._consts
         pp = p.pole_pairs
         off = p.theta_e_offset_deg * DEG
-        stribeck = p.stribeck
-        exp = math.exp
         s = self.state
-        th, w, stuck = s.theta_m, s.omega_m, s.stuck
+        th, w, ths, ws, stuck = s.theta_m, s.omega_m, s.theta_s, s.omega_s, s.stuck
         ia, ib, ic = s.i_abc
         tm = 0.0
         last = None
@@ -322,14 +328,26 @@ class EpsRack:
             kw = ke * w
             ia, ib, ic = _phase_currents(st, v_pwm, vb, (ia, ib, ic), (kw * fa, kw * fb, kw * fc), den, hl)
             tm = ke * (fa * ia + fb * ib + fc * ic)
-            th, w, stuck = _mech_substep(th, w, stuck, tm - kc * th, h, inv_j, tc_pos, tc_neg, ts, ws, b, lim,
-                                         stribeck, exp)
+            th, w, ths, ws, stuck = _mech_advance(th, w, ths, ws, stuck, tm, h, c)
             # keep the state current for a commutation callback that reads the encoder
             s.theta_m, s.omega_m = th, w
-        s.theta_m, s.omega_m, s.stuck = th, w, stuck
+        s.theta_m, s.omega_m, s.theta_s, s.omega_s, s.stuck = th, w, ths, ws, stuck
         s.i_abc = [ia, ib, ic]
         self.torque_m = tm
         self.t += n * h
+
+
+def _mech_advance(th, w, ths, ws, stuck, tm, h, c):
+    """One mechanical sub-step under motor torque ``tm``: rigid, or motor and rack coupled by the belt."""
+    compliant, g, inv_jm, kb, cb, kc, fr = c
+    if not compliant:
+        th, w, stuck = _mech_substep(th, w, stuck, tm - kc * th, h, *fr)
+        return th, w, th / g, w / g, stuck
+    tb = kb * (th / g - ths) + cb * (w / g - ws)  # belt torque at the steering axis
+    w = w + h * inv_jm * (tm - tb / g)
+    th = th + h * w
+    ths, ws, stuck = _mech_substep(ths, ws, stuck, tb - kc * ths, h, *fr)
+    return th, w, ths, ws, stuck
 
 
 def _mech_substep(th, w, stuck, tm, h, inv_j, tc_pos, tc_neg, ts, ws, b, lim, stribeck, exp):

@@ -116,7 +116,7 @@ def test_encoder_quantisation_and_quadrature():
         c = rack.encoder_count
         assert c == math.floor(th / (2 * math.pi) * 4096)
         assert rack.measured_angle_deg == pytest.approx(c * p.deg_per_count)
-        assert abs(rack.measured_angle_deg - rack.steering_angle_deg) <= p.deg_per_count
+        assert abs(rack.measured_angle_deg - th / (26 * DEG)) <= p.deg_per_count
         seen.append((c, rack.encoder_abi))
     # one count changes exactly one of A, B (Gray code); index only on count % cpr == 0
     for (c0, (a0, b0, _)), (c1, (a1, b1, i1)) in zip(seen, seen[1:]):
