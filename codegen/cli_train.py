@@ -52,6 +52,8 @@ def register(sub) -> None:
     c.add_argument("--wn", type=float, default=90.0, help="reference model natural frequency (rad/s)")
     c.add_argument("--robust", action="store_true",
                    help="refmodel objective also on perturbed plants (extra delay, inertia +20%%, friction -20%%)")
+    c.add_argument("--init", type=Path, default=None,
+                   help="start the refmodel training from this controller model file (default: the imitation)")
     c.add_argument("--no-eval", action="store_true", help="skip the closed-loop evaluation")
     c.add_argument("--quiet", action="store_true", help="no progress bars")
     c.set_defaults(func=cmd_controller)
@@ -162,7 +164,14 @@ def cmd_controller(args) -> int:
     if args.method in ("refmodel", "both"):
         t0 = time.monotonic()
         with Progress(args.refmodel_iter, "refmodel LM", enabled=not args.quiet) as p:
-            ref = ct.train_refmodel(imi.model, wn=args.wn, max_iter=args.refmodel_iter,
+            start = imi.model
+            if args.init is not None:
+                from models.training.model_io import load_narx
+
+                start = load_narx(args.init)
+                if start.regressors != ct.REGRESSORS or start.net.n_hidden != ct.HIDDEN:
+                    raise InputError(str(args.init), "inputs", "expected a 6-10-1 controller with the inputs of 000 eq. (14)")
+            ref = ct.train_refmodel(start, wn=args.wn, max_iter=args.refmodel_iter,
                                     variants=ct.ROBUST_VARIANTS if args.robust else (), progress=p)
         path = args.out_dir / "eps_controller_6-10-1_refmodel.json"
         ref.model.save(path)

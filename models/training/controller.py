@@ -110,19 +110,20 @@ def reference_model(r: np.ndarray, wn: float, delay: int = 1) -> np.ndarray:
     return out
 
 
-def training_scenarios() -> list[np.ndarray]:
-    return [step(10.0, 0.8), step(-10.0, 0.8), sine(1.0, 10.0, 1.0)]
+def training_scenarios(step_s: float = 2.0) -> list[np.ndarray]:
+    """Steps of +/-10 deg as long as the evaluation's (the SSE window is its last 0.25 s), a 1 Hz sine."""
+    return [step(10.0, step_s), step(-10.0, step_s), sine(1.0, 10.0, 1.0)]
 
 
 def train_refmodel(init: NarxModel, *, wn: float = 90.0, rho: float = 0.02, max_iter: int = 30,
-                   fd_step: float = 1e-4, late_weight: float = 3.0,
+                   fd_step: float = 1e-3, late_weight: float = 5.0, step_s: float = 2.0,
                    variants: tuple[Perturbation, ...] = (), progress=None) -> ControllerResult:
     """Closed-loop LM of the controller's weights through the simulated rack.
 
     ``late_weight`` multiplies the step errors after 0.3 s (steady state);
     ``variants`` adds perturbed plants (robust training) to the nominal one.
     """
-    scen = training_scenarios()
+    scen = training_scenarios(step_s)
     refs = [reference_model(r, wn) for r in scen]
     weights = []
     for r in scen:
@@ -139,7 +140,7 @@ def train_refmodel(init: NarxModel, *, wn: float = 90.0, rho: float = 0.02, max_
         for cfg in plants:
             for r, yr, w in zip(scen, refs, weights):
                 rec = run_loop(ctrl, r, cfg)
-                out.append(w * (rec["y_meas"] - yr))
+                out.append(w * (rec["y"] - yr))   # true angle: smooth in the weights
                 out.append(np.sqrt(rho) * np.diff(rec["u"]))
         return np.concatenate(out)
 
