@@ -7,7 +7,6 @@ docs/six-step.md has the table, the sector origin and the duty rounding.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ..errors import InputError
-from ..reference.six_step import FLOAT, LOW, OUT_FIELDS, PWM, SixStepReference
+from ..reference.six_step import LOW, OUT_FIELDS, PWM, SixStepReference
 from . import build_and_run, check_size, first_mismatch, fixed_header, render_template
 
 NAME = "six_step"

@@ -34,6 +34,10 @@ def verify(src: Path, checks: list, n: int, seed: int = 3) -> dict:
     return run_checks(checks, src, n, seed)
 
 
+def verify_on(src: Path, checks: list, n: int, target, seed: int = 3) -> dict:
+    return run_checks(checks, src, n, seed, target=target)
+
+
 def strict_compile(src: Path, sources: list[str], tmp: Path) -> None:
     for cc in ("gcc", "clang"):
         if shutil.which(cc) is None:

@@ -10,8 +10,7 @@ import pytest
 from codegen import fixed
 from codegen.checks import encoder as enc
 from codegen.errors import InputError
-from codegen.reference.encoder import (OP_COUNTER, OP_INDEX, OP_LEVELS, OP_SETPOS, OP_SPEED,
-                                       EncoderReference)
+from codegen.reference.encoder import OP_COUNTER, EncoderReference
 
 from .motor_util import FLOAT_SYMS, m0_undefined, patch, strict_compile, strip_comments, verify, write
 

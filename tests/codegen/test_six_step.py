@@ -13,7 +13,7 @@ from codegen.errors import InputError
 from codegen.reference.six_step import (FLOAT, LOW, OUT_BRAKE, OUT_COAST, OUT_DT_GUARD, OUT_FAULT, OUT_LIMIT,
                                         PWM, SixStepReference)
 
-from .motor_util import FLOAT_SYMS, m0_undefined, patch, strict_compile, strip_comments, verify, write
+from .motor_util import m0_undefined, patch, strict_compile, strip_comments, verify, verify_on, write
 
 RACK = six.SixStepParams(counts_per_rev=4096, pwm_period=4200, dead_time=84)
 INV = six.SixStepParams(counts_per_rev=4000, pwm_period=1800, dead_time=20, mode="high_side",
@@ -200,3 +200,20 @@ def test_strict_builds_and_no_float(tmp_path):
         assert not und, und                       # no libcalls at all: no division, no float
         code = strip_comments((src / "six_step.c").read_text())
         assert not re.search(r"\b(float|double|malloc|free)\b|/", code)
+
+
+def test_blocks_bit_exact_under_qemu_m4(tmp_path):
+    """The same runners, unchanged, on the Cortex-M4 under QEMU semihosting (encoder, six_step, hall)."""
+    from codegen.checks import encoder, hall
+    from codegen.targets import QemuM4Target
+    from codegen.targets.qemu_m4 import missing_tools
+    if missing_tools():
+        pytest.skip(f"missing {', '.join(missing_tools())}")
+    ep, hp = encoder.EncoderParams(counts_per_rev=4096, pole_pairs=4), hall.HallParams()
+    files = dict(encoder.render(ep))
+    files.update(hall.render(hp, INV))
+    src = write(tmp_path / "src", files)
+    s = verify_on(src, [encoder.EncoderCheck(ep), six.SixStepCheck(INV), hall.HallCheck(hp, INV)], 3000,
+                  QemuM4Target(timeout=120))
+    for name, b in s["blocks"].items():
+        assert b["vectors"] == 3000 and b["mismatches"] == 0, (name, b["first_mismatch"])
