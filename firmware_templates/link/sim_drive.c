@@ -1,0 +1,285 @@
+/*
+ * sim_drive.c - the simulated target: the generated composed drive (annfw_drive.c and its
+ * blocks) behind the annfw link layer, built for the host (hil/drive_target.py builds it).
+ *
+ * PIL: each PIL_STEP is one drive event, exactly the record of the verify drive runner
+ * (firmware_templates/runners/drive_runner.c.j2), 8 int32 words = 32 bytes:
+ *   u8 type (0 fast step, 1 control step), u8 app (bit0 set reference, bit1 arm value,
+ *   bit2 set arm, bit3 brake value, bit4 set brake, bit5 watchdog feed), u16 counter,
+ *   u16 index capture, u8 hal (bit0 index valid, bit1 current valid, bit2 absolute angle
+ *   valid), u8 0, u32 faults, i32 current mA, i16 absolute angle, i16 0, i32 reference,
+ *   u32 t_edge, u32 t_now.
+ * The HAL functions return those inputs; the application calls happen before the step.
+ * PIL_RESULT: 4 int32 words = the runner's 16-byte output record of that event.
+ * MODE_SET(PIL) starts from annfw_drive_init.
+ *
+ * The link runs on stdin/stdout (a pty or pipes: hil/simtarget.py); its clock is real time.
+ * annfw_identity.h (generated next to this file) holds the identity constants.
+ */
+#define _POSIX_C_SOURCE 200809L
+#include <errno.h>
+#include <poll.h>
+#include <stdint.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "annfw_drive.h"
+#include "annfw_hal.h"
+#include "annfw_identity.h"
+#include "annfw_link.h"
+
+/* ---------------------------------------------------------------- HAL from the PIL record */
+
+typedef struct {
+    uint16_t counter, cap, abs_u;
+    uint8_t hal;
+    uint32_t faults, te, tn, cur_u;
+    six_step_out_t out;
+} sim_hal_t;
+
+static sim_hal_t *hal_now(void)
+{
+    static sim_hal_t h; /* the HAL functions take no context: one simulated board per process */
+    return &h;
+}
+
+static int16_t s16(uint16_t u) { return (int16_t)(u >= 0x8000u ? (int32_t)u - 0x10000 : (int32_t)u); }
+static int32_t s32(uint32_t u) { return u <= 0x7FFFFFFFu ? (int32_t)u : -(int32_t)(~u) - 1; }
+
+uint16_t annfw_hal_encoder_counter(void) { return hal_now()->counter; }
+int annfw_hal_encoder_index(uint16_t *captured)
+{
+    *captured = hal_now()->cap;
+    return (hal_now()->hal & 1u) != 0u;
+}
+void annfw_hal_encoder_times(uint32_t *t_edge, uint32_t *t_now)
+{
+    *t_edge = hal_now()->te;
+    *t_now = hal_now()->tn;
+}
+uint32_t annfw_hal_faults(void) { return hal_now()->faults; }
+void annfw_hal_set_phases(const six_step_out_t *out) { hal_now()->out = *out; }
+int annfw_hal_current_ma(int32_t *milliamps)
+{
+    *milliamps = s32(hal_now()->cur_u);
+    return (hal_now()->hal & 2u) != 0u;
+}
+int annfw_hal_absolute_angle(int16_t *steer_q)
+{
+    *steer_q = s16(hal_now()->abs_u);
+    return (hal_now()->hal & 4u) != 0u;
+}
+
+/* ---------------------------------------------------------------- application seam */
+
+typedef struct {
+    annfw_drive_t drive;
+    annfw_link_identity_t id;
+    annfw_link_iofmt_t fmts[12];
+    uint8_t mode;
+} sim_app_t;
+
+static uint32_t w32(int32_t v)
+{
+    return (uint32_t)v;
+}
+
+static const annfw_link_identity_t *app_identity(void *ctx)
+{
+    return &((sim_app_t *)ctx)->id;
+}
+
+static uint8_t app_set_mode(void *ctx, uint8_t mode)
+{
+    sim_app_t *a = (sim_app_t *)ctx;
+    if (mode == ANNFW_MODE_STREAM) {
+        return ANNFW_ERR_REJECTED; /* stream mode needs the plant on the target side: later */
+    }
+    if (mode == ANNFW_MODE_PIL) {
+        annfw_drive_init(&a->drive);
+    }
+    a->mode = mode;
+    return ANNFW_OK;
+}
+
+static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t n_in, int32_t *out,
+                            uint8_t *n_out)
+{
+    sim_app_t *a = (sim_app_t *)ctx;
+    annfw_drive_t *d = &a->drive;
+    sim_hal_t *h = hal_now();
+    uint32_t w[8];
+    uint8_t o[16];
+    uint8_t app;
+    uint8_t i;
+    (void)step;
+    if (n_in != 8u) {
+        return ANNFW_ERR_BAD_LENGTH;
+    }
+    for (i = 0; i < 8u; i++) {
+        w[i] = w32(in[i]);
+    }
+    app = (uint8_t)((w[0] >> 8) & 0xFFu);
+    h->counter = (uint16_t)(w[0] >> 16);
+    h->cap = (uint16_t)(w[1] & 0xFFFFu);
+    h->hal = (uint8_t)((w[1] >> 16) & 0xFFu);
+    h->faults = w[2];
+    h->cur_u = w[3];
+    h->abs_u = (uint16_t)(w[4] & 0xFFFFu);
+    h->te = w[6];
+    h->tn = w[7];
+    if (app & 1u) annfw_set_reference(d, s32(w[5]));
+    if (app & 4u) annfw_arm(d, (app & 2u) != 0u);
+    if (app & 16u) annfw_brake(d, (app & 8u) != 0u);
+    if (app & 32u) annfw_watchdog_feed(d);
+    memset(o, 0, sizeof o);
+    if ((w[0] & 0xFFu) == 0u) {
+        uint32_t e;
+        annfw_commutation_step(d);
+        o[0] = (uint8_t)(h->out.cmp[0] & 0xFFu); o[1] = (uint8_t)(h->out.cmp[0] >> 8);
+        o[2] = (uint8_t)(h->out.cmp[1] & 0xFFu); o[3] = (uint8_t)(h->out.cmp[1] >> 8);
+        o[4] = (uint8_t)(h->out.cmp[2] & 0xFFu); o[5] = (uint8_t)(h->out.cmp[2] >> 8);
+        o[6] = (uint8_t)(h->out.duty & 0xFFu); o[7] = (uint8_t)(h->out.duty >> 8);
+        o[8] = h->out.states;
+        o[9] = h->out.pins;
+        o[10] = h->out.sector;
+        o[11] = h->out.flags;
+        e = ((uint32_t)d->elec_fast + d->corr) % (uint32_t)ANNFW_ID_CPR;
+        o[12] = (uint8_t)(e & 0xFFu); o[13] = (uint8_t)(e >> 8);
+        o[14] = (uint8_t)(d->cmd_age & 0xFFu); o[15] = (uint8_t)(d->cmd_age >> 8);
+    } else {
+        uint32_t c, pos;
+        uint16_t st, cl;
+        annfw_control_step(d);
+        c = d->cmd;
+        pos = (uint32_t)encoder_position(&d->enc);
+        st = (uint16_t)encoder_steer_angle(&d->enc);
+        cl = (uint16_t)d->cl;
+        o[0] = (uint8_t)(c & 0xFFu); o[1] = (uint8_t)((c >> 8) & 0xFFu);
+        o[2] = (uint8_t)((c >> 16) & 0xFFu); o[3] = (uint8_t)(c >> 24);
+        o[4] = d->state;
+        o[5] = d->fault;
+        o[6] = (uint8_t)(d->corr & 0xFFu); o[7] = (uint8_t)(d->corr >> 8);
+        o[8] = (uint8_t)(pos & 0xFFu); o[9] = (uint8_t)((pos >> 8) & 0xFFu);
+        o[10] = (uint8_t)((pos >> 16) & 0xFFu); o[11] = (uint8_t)(pos >> 24);
+        o[12] = (uint8_t)(st & 0xFFu); o[13] = (uint8_t)(st >> 8);
+        o[14] = (uint8_t)(cl & 0xFFu); o[15] = (uint8_t)(cl >> 8);
+    }
+    for (i = 0; i < 4u; i++) {
+        uint32_t v = (uint32_t)o[4u * i] | ((uint32_t)o[4u * i + 1u] << 8) |
+                     ((uint32_t)o[4u * i + 2u] << 16) | ((uint32_t)o[4u * i + 3u] << 24);
+        out[i] = s32(v);
+    }
+    *n_out = 4;
+    return ANNFW_OK;
+}
+
+static uint8_t app_param_get(void *ctx, uint8_t id, int32_t *value)
+{
+    sim_app_t *a = (sim_app_t *)ctx;
+    switch (id) {
+    case 0: *value = (int32_t)annfw_drive_state(&a->drive); return ANNFW_OK;
+    case 1: *value = (int32_t)annfw_drive_fault(&a->drive); return ANNFW_OK;
+    case 2: *value = (int32_t)a->drive.reference; return ANNFW_OK;
+    default: return ANNFW_ERR_BAD_PARAM;
+    }
+}
+
+static uint8_t app_param_set(void *ctx, uint8_t id, int32_t value, int32_t *applied)
+{
+    sim_app_t *a = (sim_app_t *)ctx;
+    if (id == 2u) {
+        annfw_set_reference(&a->drive, value);
+        *applied = value;
+        return ANNFW_OK;
+    }
+    *applied = 0;
+    return ANNFW_ERR_BAD_PARAM;
+}
+
+static uint16_t app_faults(void *ctx)
+{
+    return (uint16_t)annfw_drive_fault(&((sim_app_t *)ctx)->drive);
+}
+
+static void app_watchdog(void *ctx)
+{
+    annfw_watchdog_expire(&((sim_app_t *)ctx)->drive);
+}
+
+/* ---------------------------------------------------------------- host main (stdio link) */
+
+static void hal_uart_write(void *ctx, const uint8_t *data, uint16_t len)
+{
+    size_t n = len;
+    (void)ctx;
+    while (n > 0u) {
+        ssize_t w = write(1, data, n);
+        if (w < 0) {
+            if (errno == EINTR) continue;
+            return;
+        }
+        data += (size_t)w;
+        n -= (size_t)w;
+    }
+}
+
+static uint64_t now_ms(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (uint64_t)ts.tv_sec * 1000u + (uint64_t)ts.tv_nsec / 1000000u;
+}
+
+int main(void)
+{
+    static sim_app_t app;
+    static annfw_link_t link;
+    static const uint8_t model_sha[32] = ANNFW_ID_MODEL_SHA256;
+    static const uint8_t board_sha[32] = ANNFW_ID_BOARD_SHA256;
+    annfw_link_hal_t hal = {hal_uart_write, NULL, NULL};
+    annfw_link_app_t cb = {app_identity, app_set_mode, app_pil_step, NULL, app_param_get,
+                           app_param_set, app_faults, app_watchdog, NULL};
+    uint8_t buf[512];
+    uint64_t last;
+    uint8_t i;
+    memset(&app, 0, sizeof app);
+    annfw_drive_init(&app.drive);
+    for (i = 0; i < 8u; i++) {
+        app.fmts[i] = ANNFW_IOFMT(0, 2, 0);   /* the PIL record words */
+    }
+    for (i = 8; i < 12u; i++) {
+        app.fmts[i] = ANNFW_IOFMT(0, 2, 0);   /* the output record words */
+    }
+    app.id.fw_version = ANNFW_ID_FW_VERSION;
+    app.id.model_sha256 = model_sha;
+    app.id.board_sha256 = board_sha;
+    app.id.n_inputs = 8;
+    app.id.n_outputs = 4;
+    app.id.formats = app.fmts;
+    cb.ctx = &app;
+    annfw_link_init(&link, &hal, &cb, 0, ANNFW_PORT_UART);
+    annfw_link_announce(&link);
+    last = now_ms();
+    for (;;) {
+        struct pollfd p;
+        uint64_t t;
+        p.fd = 0;
+        p.events = POLLIN;
+        p.revents = 0;
+        if (poll(&p, 1, 5) > 0 && (p.revents & (POLLIN | POLLHUP | POLLERR))) {
+            ssize_t n = read(0, buf, sizeof buf);
+            if (n <= 0) {
+                if (n < 0 && errno == EINTR) continue;
+                return 0;
+            }
+            annfw_link_rx_bytes(&link, buf, (size_t)n);
+        }
+        t = now_ms();
+        if (t != last) {
+            annfw_link_tick(&link, (uint32_t)(t - last));
+            last = t;
+        }
+    }
+}

@@ -1,0 +1,54 @@
+"""PIL against the simulated target that runs the generated composed drive (C), closed loop."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
+from hil.link import ExpectedIdentity, LinkSession
+from hil.simtarget import SimTarget
+from hil.transport import SerialMessageTransport, SerialTransport
+
+ROOT = Path(__file__).resolve().parents[2]
+BOARD = ROOT / "models" / "eps_rack.toml"
+
+
+@pytest.fixture(scope="module")
+def sim_drive(tmp_path_factory) -> Path:
+    return build_sim_drive(BOARD, tmp_path_factory.mktemp("sim_drive"))
+
+
+def _pil(exe: Path, steps: int, scenario: str = "step:10"):
+    with SimTarget([str(exe)], "pty") as st:
+        s = LinkSession(SerialMessageTransport(SerialTransport(st.endpoint)))
+        try:
+            ident = s.handshake(ExpectedIdentity(bytes(32), board_identity(BOARD)))
+            assert (len(ident.inputs), len(ident.outputs)) == (8, 4)
+            return run_drive_pil(s, BOARD, steps, scenario), s.summary()
+        finally:
+            s.close()
+
+
+def test_closed_loop_pil_is_bit_exact(sim_drive) -> None:
+    res, link = _pil(sim_drive, 300)
+    assert res.events == 300 * 5
+    assert res.mismatches == 0, res.first_mismatch
+    assert link["crc_errors"] == 0 and link["timeouts"] == 0
+    assert 3 in res.state  # the supervisor reached RUN (aligned, homed) through the link
+
+
+def test_patched_constant_in_generated_c_is_caught(tmp_path) -> None:
+    def patch(src: Path) -> None:
+        f = src / "annfw_drive.c"
+        text = f.read_text()
+        assert "#define ALIGN_U          4096" in text
+        f.write_text(text.replace("#define ALIGN_U          4096", "#define ALIGN_U          4097"))
+
+    exe = build_sim_drive(BOARD, tmp_path, patch=patch)
+    res, _ = _pil(exe, 60)
+    assert res.mismatches > 0
+    fm = res.first_mismatch
+    assert fm is not None and fm["event"] in ("control_step", "commutation_step")
+    assert fm["target"] != fm["reference"]
