@@ -48,7 +48,7 @@ def test_reference_model_step():
 
 
 def test_refmodel_iteration_lowers_the_closed_loop_cost(imitation):
-    res = ct.train_refmodel(imitation.model, max_iter=1)
+    res = ct.train_refmodel(imitation.model, max_iter=1, step_s=0.3)
     assert res.info["cost_end"] < res.info["cost_start"]
 
 
