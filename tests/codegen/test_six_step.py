@@ -174,10 +174,10 @@ def test_c_bit_exact(tmp_path, params):
 def test_verify_catches_swapped_table_entry(tmp_path):
     k = RACK.constants()
     row = [int(v) for v in k.table[0]]
-    old = "{ " + ", ".join(map(str, row)) + " }"
+    old = ", ".join(map(str, row)) + ",   /* positive"
     row[2], row[3] = row[3], row[2]
     src = write(tmp_path / "src", six.render(RACK))
-    patch(src, "six_step.c", old, "{ " + ", ".join(map(str, row)) + " }")
+    patch(src, "six_step.c", old, ", ".join(map(str, row)) + ",   /* positive")
     assert verify(src, [six.SixStepCheck(RACK)], 10000)["blocks"]["six_step"]["mismatches"] > 0
 
 
