@@ -1,9 +1,11 @@
 """``annfw hil``: link sessions with a board or a simulated target (docs/hil-protocol.md).
 
-Until the composed firmware lands, ``--sim`` needs ``--target-cmd`` (a host
-build that speaks the link on stdin/stdout), and PIL comparisons need
-``--reference MODULE:FACTORY``; the rest (handshake and identity check, PIL and
-stream runners, faults, recordings, the DBC) works against any annfw target.
+``--sim`` alone generates the composed drive of ``--board``, builds it for the
+host with the link layer, and runs a closed-loop PIL session with the rack
+through it (every output compared with the Python reference).  ``--sim
+--target-cmd CMD`` runs any other host build that speaks the link on
+stdin/stdout (PIL comparisons then take ``--reference MODULE:FACTORY``).
+``--serial`` / ``--can`` talk to a board.
 """
 
 from __future__ import annotations
@@ -56,14 +58,12 @@ def cmd_hil(args: argparse.Namespace) -> int:
             return 0
     if sum(bool(x) for x in (args.serial, args.can, args.sim)) != 1:
         raise InputError(None, "link", "give exactly one of --serial URL, --can INTERFACE:CHANNEL, --sim")
+    if args.sim and not args.target_cmd:
+        return cmd_drive_sim(args)
     sim: Any = None
     rec: Recording | None = None
     try:
         if args.sim:
-            if not args.target_cmd:
-                raise InputError(None, "--target-cmd",
-                                 "the simulated target needs a host build of the firmware "
-                                 "(the composed firmware's host build is not in this tree yet)")
             cmd = shlex.split(args.target_cmd)
             can_cmd = cmd if "can" in cmd else cmd + ["can"]
             if args.transport == "serial":
@@ -154,6 +154,88 @@ def cmd_hil(args: argparse.Namespace) -> int:
     return 1 if summary.get("mismatches") else 0
 
 
+def cmd_drive_sim(args: argparse.Namespace) -> int:
+    """``--sim`` without ``--target-cmd``: the composed drive of ``--board``, generated
+    and built for the host, over a pty, in closed loop with the rack (PIL)."""
+    import math
+    import tempfile
+
+    from codegen.cli_codegen import load_board_and_model
+    from codegen.errors import InputError
+
+    from .drive_target import board_identity, build_sim_drive, drive_metrics, run_drive_pil, scenario_reference
+    from .link import ExpectedIdentity, LinkError, LinkSession
+    from .recording import Recording
+    from .simtarget import SimTarget
+    from .transport import FaultySerial, SerialMessageTransport, SerialTransport
+
+    if args.mode != "pil":
+        raise InputError(None, "--mode", "the simulated drive runs PIL sessions (stream mode: a later step)")
+    if args.transport != "serial":
+        raise InputError(None, "--transport", "the simulated drive speaks serial only for now")
+    board_path = args.board or DEFAULT_BOARD
+    board = load_board_and_model(board_path, args.model, warn=False)
+    ref, sc = scenario_reference(args.scenario, board.loop_hz, args.settle)
+    with tempfile.TemporaryDirectory(prefix="annfw-sim-") as d:
+        exe = build_sim_drive(board_path, d, args.model)
+        rec = Recording(args.record, meta={**_meta(args), "scenario": args.scenario}) if args.record else None
+        with SimTarget([str(exe)], "pty") as st:
+            bt: Any = SerialTransport(st.endpoint, args.baud)
+            if args.fault_rate:
+                bt = FaultySerial(bt, args.fault_rate, args.seed)
+            s = LinkSession(SerialMessageTransport(bt), timeout=args.timeout, retries=args.retries)
+            try:
+                s.handshake(ExpectedIdentity(bytes(32), board_identity(board_path)), force=args.force)
+                res = run_drive_pil(s, board_path, ref, recording=rec)
+            except LinkError as exc:
+                print(f"annfw hil: {exc}", file=sys.stderr)
+                if args.json:
+                    print(json.dumps({"error": str(exc), **s.summary()}))
+                return 1
+            finally:
+                s.close()
+                if rec is not None:
+                    rec.close(stats=s.summary())
+    metrics = {k: (None if isinstance(v, float) and math.isnan(v) else v)
+               for k, v in drive_metrics(res, sc, board.loop_hz, args.settle).items()}
+    summary: dict[str, Any] = {"scenario": args.scenario, **metrics, **res.as_dict(), **s.summary()}
+    if args.fault_rate:
+        summary["faults_injected"] = bt.rx_faults.counts.total + bt.tx_faults.counts.total
+    if args.plot:
+        _plot(res, board.loop_hz, args.plot, f"PIL {board.name} {args.scenario}")
+    if args.json:
+        print(json.dumps(summary, default=str))
+    else:
+        for k, v in summary.items():
+            print(f"{k}: {v}")
+    return 1 if res.mismatches else 0
+
+
+def _plot(res: Any, loop_hz: float, path: str, title: str) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("annfw hil: --plot needs matplotlib", file=sys.stderr)
+        return
+    import numpy as np
+
+    t = np.arange(len(res.ref_deg)) / loop_hz
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ax.plot(t, res.ref_deg, label="reference")
+    ax.plot(t, res.steer_deg, label="steering angle (rack, driven by the target)")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("angle [deg]")
+    ax.set_title(title)
+    ax.grid(True)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def _meta(args: argparse.Namespace) -> dict[str, Any]:
     return {"mode": args.mode, "board": args.board, "model": args.model,
             "fault_rate": args.fault_rate, "seed": args.seed}
@@ -177,7 +259,12 @@ def register(sub: Any) -> None:
     p.add_argument("--model", default=None, help="model file to check the identity against")
     p.add_argument("--force", action="store_true", help="run even if the identity does not match")
     p.add_argument("--mode", choices=["probe", "pil", "stream"], default="probe")
-    p.add_argument("--steps", type=int, default=1000, help="PIL steps")
+    p.add_argument("--steps", type=int, default=1000, help="PIL steps (with --target-cmd)")
+    p.add_argument("--scenario", default="step:+10",
+                   help="simulated drive: step:A, sine:FREQ:AMP or csv:FILE, as in annfw sim")
+    p.add_argument("--settle", type=float, default=1.0,
+                   help="simulated drive: seconds at 0 deg before the scenario (alignment, homing)")
+    p.add_argument("--plot", metavar="FILE", help="simulated drive: plot reference and steering angle")
     p.add_argument("--seconds", type=float, default=5.0, help="stream duration")
     p.add_argument("--signals", type=int, default=4, help="signals per step/telemetry (baud check, CSV columns)")
     p.add_argument("--reference", metavar="MODULE:FACTORY", help="Python reference for PIL comparison")

@@ -94,23 +94,38 @@ class DrivePilResult:
         return d
 
 
-def scenario_reference(spec: str, steps: int, loop_hz: float) -> np.ndarray:
-    """Reference in degrees per control step: ``step:A``, ``sine:F:A``, ``hold:A``."""
-    t = np.arange(steps) / loop_hz
-    kind, *args = spec.split(":")
-    if kind == "step":
-        return np.where(t >= 0.25, float(args[0]), 0.0)
-    if kind == "sine":
-        f, a = float(args[0]), float(args[1])
-        return a * np.sin(2 * np.pi * f * t)
-    if kind == "hold":
-        return np.full(steps, float(args[0]))
-    raise ValueError(f"unknown scenario {spec!r}")
+def scenario_reference(spec: str, loop_hz: float, settle_s: float = 1.0) -> tuple[np.ndarray, Any]:
+    """Reference (deg per control step) for an ``annfw sim`` scenario (``step:A``,
+    ``sine:F:A``, ``csv:FILE``), preceded by ``settle_s`` at 0 deg while the drive
+    aligns, homes and settles.  Returns (reference, scenario)."""
+    from models.closed_loop import parse_scenario
+
+    sc = parse_scenario(spec)
+    n_settle = int(round(settle_s * loop_hz))
+    n = int(round(sc.default_duration * loop_hz))
+    t = np.arange(n) / loop_hz
+    return np.concatenate([np.zeros(n_settle), sc.reference(t)]), sc
 
 
-def run_drive_pil(session: Any, board_path: str | Path, steps: int, scenario: str = "step:10",
-                  k_fast: int = 4, seed: int = 0, recording: Any = None) -> DrivePilResult:
-    """Closed-loop PIL of the composed drive through ``session`` (a LinkSession)."""
+def drive_metrics(res: "DrivePilResult", scenario: Any, loop_hz: float, settle_s: float) -> dict[str, float]:
+    """The ``annfw sim`` metrics of the scenario part of a drive PIL run."""
+    from models.metrics import sine_metrics, step_metrics
+
+    k = int(round(settle_s * loop_hz))
+    r = np.asarray(res.ref_deg[k:])
+    y = np.asarray(res.steer_deg[k:])
+    t = np.arange(len(r)) / loop_hz
+    if len(r) < 2:
+        return {}
+    return step_metrics(t, r, y) if scenario.kind == "step" else sine_metrics(t, r, y)
+
+
+def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: int = 4, seed: int = 0,
+                  recording: Any = None) -> DrivePilResult:
+    """Closed-loop PIL of the composed drive through ``session`` (a LinkSession).
+
+    ``ref_deg``: the steering reference per control step (its length is the
+    number of control steps); ``k_fast`` commutation steps per control step."""
     import time
 
     from codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, REC, RackPlant, _pack_fast
@@ -126,7 +141,8 @@ def run_drive_pil(session: Any, board_path: str | Path, steps: int, scenario: st
     rng = np.random.default_rng(seed)
     plant = RackPlant(fw, rng, 1, 1.0 / b.loop_hz / k_fast)
     af = 2.0 ** p.angle_frac
-    ref_deg = scenario_reference(scenario, steps, b.loop_hz)
+    ref_deg = np.asarray(ref_deg, dtype=float)
+    steps = len(ref_deg)
     ref_q = np.round(ref_deg * af).astype(np.int64)
     hal_bits = 2 | 4  # current sense and absolute angle present
     one = np.ones(1, dtype=bool)

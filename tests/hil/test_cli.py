@@ -71,3 +71,21 @@ def test_pil_over_socketcand(c_target, capsys) -> None:
                "--json"])
     out = _json(capsys)
     assert rc == 0 and out["steps"] == 200 and out["mismatches"] == 0
+
+
+def test_sim_drive_pil_closed_loop(capsys, tmp_path) -> None:
+    """--sim alone: the generated composed drive of the board, in closed loop with the rack."""
+    plot = tmp_path / "pil.png"
+    rc = main(["hil", "--sim", "--mode", "pil", "--scenario", "step:+5", "--settle", "0.5",
+               "--record", str(tmp_path), "--json", "--plot", str(plot)])
+    out = _json(capsys)
+    assert rc == 0, out
+    assert out["mismatches"] == 0 and out["steps"] == 1000 and out["events"] == 5000
+    assert KEYS <= set(out) and "rms_error_deg" in out and "rise_time_s" in out
+    rows = (tmp_path / "session.csv").read_text().splitlines()
+    assert rows[0].startswith("step,ref [deg],steer [deg]") and len(rows) == 1001
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return
+    assert plot.stat().st_size > 0

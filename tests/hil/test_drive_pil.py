@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
@@ -20,13 +21,14 @@ def sim_drive(tmp_path_factory) -> Path:
     return build_sim_drive(BOARD, tmp_path_factory.mktemp("sim_drive"))
 
 
-def _pil(exe: Path, steps: int, scenario: str = "step:10"):
+def _pil(exe: Path, steps: int):
     with SimTarget([str(exe)], "pty") as st:
         s = LinkSession(SerialMessageTransport(SerialTransport(st.endpoint)))
         try:
             ident = s.handshake(ExpectedIdentity(bytes(32), board_identity(BOARD)))
             assert (len(ident.inputs), len(ident.outputs)) == (8, 4)
-            return run_drive_pil(s, BOARD, steps, scenario), s.summary()
+            ref = np.where(np.arange(steps) >= 150, 10.0, 0.0)
+            return run_drive_pil(s, BOARD, ref), s.summary()
         finally:
             s.close()
 
