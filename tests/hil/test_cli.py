@@ -62,7 +62,7 @@ def test_probe_and_bad_arguments(c_target, capsys) -> None:
     out = _json(capsys)
     assert out["identity"]["fw_version"] == "test-1.0" and out["status"]["mode"] == 0
     assert main(["hil", "--mode", "pil"]) == 2  # no link given
-    assert main(["hil", "--sim", "--mode", "pil"]) == 2  # no target command yet
+    assert main(["hil", "--sim", "--mode", "stream"]) == 2  # the simulated drive: PIL only for now
 
 
 def test_pil_over_socketcand(c_target, capsys) -> None:
