@@ -65,3 +65,30 @@ def m0_undefined(src: Path, sources: list[str], tmp: Path) -> set[str]:
 def strip_comments(text: str) -> str:
     """C text without its comments (to look for forbidden words in code only)."""
     return re.sub(r"/\*.*?\*/|//[^\n]*", "", text, flags=re.S)
+
+
+class SanitizedHostTarget:
+    """Host target that builds runners with UBSan (every signed overflow, bad shift, ... aborts)."""
+
+    name = "host-ubsan"
+
+    def build_runner(self, sources, include_dirs, work, exe_name):
+        from codegen import build
+        return build.compile_exe(sources, include_dirs, Path(work) / exe_name,
+                                 extra_flags=["-fsanitize=undefined", "-fno-sanitize-recover=all"])
+
+    def run(self, exe, stdin):
+        from codegen import build
+        return build.run_exe(exe, stdin)
+
+
+def ubsan_available(tmp: Path) -> bool:
+    from codegen import build
+    c = tmp / "ubsan_probe.c"
+    c.write_text("int main(void) { return 0; }\n")
+    try:
+        r = subprocess.run([build.host_cc(), "-fsanitize=undefined", str(c), "-o", str(tmp / "ubsan_probe")],
+                           capture_output=True)
+    except Exception:
+        return False
+    return r.returncode == 0

@@ -301,3 +301,14 @@ def test_strict_builds_and_no_float(tmp_path):
         assert und <= {"__aeabi_uidiv", "__aeabi_idiv", "__aeabi_lmul"}, und
         code = strip_comments((src / "encoder.c").read_text())
         assert not re.search(r"\b(float|double|malloc|free)\b", code)
+
+
+def test_no_undefined_behaviour_under_ubsan(tmp_path):
+    """The wrap-heavy vectors (counter wraps, +/-2^31, fuzz) under UBSan: no overflow, no bad shift."""
+    from .motor_util import SanitizedHostTarget, ubsan_available, verify_on
+    if not ubsan_available(tmp_path):
+        pytest.skip("no UBSan on the host compiler")
+    for i, params in enumerate([RACK, ODD]):
+        src = write(tmp_path / f"src{i}", enc.render(params))
+        b = verify_on(src, [enc.EncoderCheck(params)], 10000, SanitizedHostTarget())["blocks"]["encoder"]
+        assert b["mismatches"] == 0

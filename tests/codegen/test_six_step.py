@@ -217,3 +217,15 @@ def test_blocks_bit_exact_under_qemu_m4(tmp_path):
                   QemuM4Target(timeout=120))
     for name, b in s["blocks"].items():
         assert b["vectors"] == 3000 and b["mismatches"] == 0, (name, b["first_mismatch"])
+
+
+def test_no_undefined_behaviour_under_ubsan(tmp_path):
+    from codegen.checks import hall
+    from .motor_util import SanitizedHostTarget, ubsan_available
+    if not ubsan_available(tmp_path):
+        pytest.skip("no UBSan on the host compiler")
+    files = dict(hall.render(hall.HallParams(), RACK))
+    src = write(tmp_path / "src", files)
+    s = verify_on(src, [six.SixStepCheck(RACK), hall.HallCheck(hall.HallParams(), RACK)], 10000,
+                  SanitizedHostTarget())
+    assert all(b["mismatches"] == 0 for b in s["blocks"].values())
