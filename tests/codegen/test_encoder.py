@@ -6,6 +6,8 @@ import re
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from codegen import fixed
 from codegen.checks import encoder as enc
@@ -28,6 +30,18 @@ def test_mulmod_exhaustive(a, c):
     r, s = fixed.mulmod_params(a, c, m_max)
     assert m_max * r < 2**32 and a * m_max < 2**32
     m = np.arange(m_max + 1)
+    assert np.array_equal(fixed.mulmod(m, a, c, r, s), (a * m) % c)
+
+
+@settings(max_examples=300, deadline=None)
+@given(c=st.integers(1, 65536), a=st.integers(1, 4096), data=st.data())
+def test_mulmod_property(c, a, data):
+    m_max = data.draw(st.integers(1, min(2**16, (2**32 - 1) // a)))
+    try:
+        r, s = fixed.mulmod_params(a, c, m_max)
+    except ValueError:
+        return                       # no shift fits: the plan rejects such parameters
+    m = np.array(data.draw(st.lists(st.integers(0, m_max), min_size=1, max_size=50)) + [0, m_max])
     assert np.array_equal(fixed.mulmod(m, a, c, r, s), (a * m) % c)
 
 
