@@ -39,6 +39,8 @@ def register(sub) -> None:
     i.add_argument("--model", type=Path, default=MODELS / "eps_identifier_sim.json",
                    help="where the best identifier is written")
     i.add_argument("--starts", type=int, default=4, help="random starts of the best identifier")
+    i.add_argument("--hidden", type=int, default=5, help="hidden neurons of the best identifier (paper: 5)")
+    i.add_argument("--bias", action="store_true", help="give the best identifier biases (paper: none)")
     i.add_argument("--no-grid", action="store_true", help="skip the grid")
     i.add_argument("--no-best", action="store_true", help="skip the best identifier")
     i.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -110,7 +112,7 @@ def cmd_identifier(args) -> int:
     if not args.no_best:
         t0 = time.monotonic()
         with Progress(args.starts, "identifier LM+NOE", enabled=not args.quiet) as p:
-            res = train_identifier(recs, starts=args.starts, progress=p)
+            res = train_identifier(recs, starts=args.starts, hidden=args.hidden, bias=args.bias, progress=p)
         res.model.save(args.model)
         best_fits = res.fits
         summary["best"] = {"model": str(args.model), "fits": res.fits, "seconds": time.monotonic() - t0}

@@ -82,8 +82,9 @@ def train_identifier(records: Mapping[str, Record], *, hidden: int = 5, starts: 
     assert best is not None
     model = NarxModel(
         "eps_identifier", best[1], ranges, list(REGRESSORS), "y", records["train"].sample_time_s,
-        description=("5-5-1 tanh NARX identifier of the simulated EPS rack under its PID loop "
-                     "(reference r -> angle y), structure of 001 eq. (12)-(13), no biases. "
+        description=(f"5-{hidden}-1 tanh NARX identifier of the simulated EPS rack under its PID loop "
+                     "(reference r -> angle y), structure of 001 eq. (12)-(13)"
+                     f"{' with biases' if bias else ', no biases'}. "
                      "Trained by annfw: Levenberg-Marquardt on the one-step error, then LM on the "
                      "free-run (output-error) error; scaling ranges from the training record."),
         metadata={"training": "annfw train identifier --best: " + "; ".join(log),
