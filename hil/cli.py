@@ -29,7 +29,10 @@ def _kv(items: list[str] | None) -> dict[str, Any]:
             from codegen.errors import InputError
 
             raise InputError(None, "--can-opt", f"expected KEY=VALUE, got {it!r}")
-        out[k] = int(v) if v.lstrip("-").isdigit() else v
+        if v.lower() in ("true", "false"):
+            out[k] = v.lower() == "true"
+        else:
+            out[k] = int(v) if v.lstrip("-").isdigit() else v
     return out
 
 
@@ -76,7 +79,9 @@ def cmd_hil(args: argparse.Namespace) -> int:
                 sim = SimTarget(can_cmd, "socketcand")
                 host, _, port = sim.start().partition(":")
                 args.can = "socketcand:can0"
-                args.can_opt = (args.can_opt or []) + [f"host={host}", f"port={port}"]
+                # tcp_tune: TCP_NODELAY on python-can's client socket (else Nagle + delayed ACK
+                # hold every multi-frame message ~40 ms)
+                args.can_opt = (args.can_opt or []) + [f"host={host}", f"port={port}", "tcp_tune=true"]
             else:
                 sim = SimTarget(can_cmd, "slcan")
                 args.can = f"slcan:{sim.start()}"
@@ -164,28 +169,51 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
     from codegen.errors import InputError
 
     from .drive_target import board_identity, build_sim_drive, drive_metrics, run_drive_pil, scenario_reference
-    from .link import ExpectedIdentity, LinkError, LinkSession
+    from .link import ExpectedIdentity, LinkError, LinkSession, sha256_file
     from .recording import Recording
-    from .simtarget import SimTarget
-    from .transport import FaultySerial, SerialMessageTransport, SerialTransport
+    from .simtarget import SimTarget, VirtualCanTarget
+    from .transport import (CanMessageTransport, CanTransport, FaultyCan, FaultySerial,
+                            SerialMessageTransport, SerialTransport)
 
     if args.mode != "pil":
         raise InputError(None, "--mode", "the simulated drive runs PIL sessions (stream mode: a later step)")
-    if args.transport != "serial":
-        raise InputError(None, "--transport", "the simulated drive speaks serial only for now")
     board_path = args.board or DEFAULT_BOARD
     board = load_board_and_model(board_path, args.model, warn=False)
     ref, sc = scenario_reference(args.scenario, board.loop_hz, args.settle)
+    is_can = args.transport == "can"
     with tempfile.TemporaryDirectory(prefix="annfw-sim-") as d:
         exe = build_sim_drive(board_path, d, args.model)
-        rec = Recording(args.record, meta={**_meta(args), "scenario": args.scenario}) if args.record else None
-        with SimTarget([str(exe)], "pty") as st:
-            bt: Any = SerialTransport(st.endpoint, args.baud)
-            if args.fault_rate:
-                bt = FaultySerial(bt, args.fault_rate, args.seed)
-            s = LinkSession(SerialMessageTransport(bt), timeout=args.timeout, retries=args.retries)
+        rec = Recording(args.record, meta={**_meta(args), "scenario": args.scenario},
+                        can_log=is_can) if args.record else None
+        if not is_can:
+            sim: Any = SimTarget([str(exe)], "pty")
+        elif args.can_mode == "virtual":
+            sim = VirtualCanTarget([str(exe), "can"], channel="annfw-hil-drive")
+        else:
+            sim = SimTarget([str(exe), "can"], args.can_mode)
+        endpoint = sim.start()
+        try:
+            if not is_can:
+                bt: Any = SerialTransport(endpoint, args.baud)
+                if args.fault_rate:
+                    bt = FaultySerial(bt, args.fault_rate, args.seed)
+                transport: Any = SerialMessageTransport(bt)
+            else:
+                if args.can_mode == "virtual":
+                    ft: Any = CanTransport("virtual", endpoint, log=rec)
+                elif args.can_mode == "slcan":
+                    ft = CanTransport("slcan", endpoint, args.bitrate or 1_000_000, log=rec)
+                else:
+                    host, _, port = endpoint.partition(":")
+                    ft = CanTransport("socketcand", "can0", log=rec, host=host, port=int(port), tcp_tune=True)
+                if args.fault_rate:
+                    ft = FaultyCan(ft, args.fault_rate, args.seed)
+                bt = ft
+                transport = CanMessageTransport(ft, args.node)
+            s = LinkSession(transport, timeout=args.timeout, retries=args.retries)
             try:
-                s.handshake(ExpectedIdentity(bytes(32), board_identity(board_path)), force=args.force)
+                model_sha = sha256_file(args.model) if args.model else bytes(32)
+                s.handshake(ExpectedIdentity(model_sha, board_identity(board_path)), force=args.force)
                 res = run_drive_pil(s, board_path, ref, recording=rec)
             except LinkError as exc:
                 print(f"annfw hil: {exc}", file=sys.stderr)
@@ -196,6 +224,8 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
                 s.close()
                 if rec is not None:
                     rec.close(stats=s.summary())
+        finally:
+            sim.stop()
     metrics = {k: (None if isinstance(v, float) and math.isnan(v) else v)
                for k, v in drive_metrics(res, sc, board.loop_hz, args.settle).items()}
     summary: dict[str, Any] = {"scenario": args.scenario, **metrics, **res.as_dict(), **s.summary()}

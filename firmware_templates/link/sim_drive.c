@@ -14,6 +14,8 @@
  * MODE_SET(PIL) starts from annfw_drive_init.
  *
  * The link runs on stdin/stdout (a pty or pipes: hil/simtarget.py); its clock is real time.
+ * `sim_drive can`: CAN frames instead, one "ID DLC HEX" line each way (hil/slcan_emu.py's
+ * SubprocessBackend puts an slcan or socketcand adapter emulator in front).
  * annfw_identity.h (generated next to this file) holds the identity constants.
  */
 #define _POSIX_C_SOURCE 200809L
@@ -225,6 +227,69 @@ static void hal_uart_write(void *ctx, const uint8_t *data, uint16_t len)
     }
 }
 
+static int hal_can_send(void *ctx, uint16_t id, const uint8_t *data, uint8_t dlc)
+{
+    static const char hex[] = "0123456789ABCDEF";
+    char line[32];
+    size_t n = 0;
+    uint8_t i;
+    (void)ctx;
+    line[n++] = hex[(id >> 8) & 0xFu];
+    line[n++] = hex[(id >> 4) & 0xFu];
+    line[n++] = hex[id & 0xFu];
+    line[n++] = ' ';
+    line[n++] = (char)('0' + (dlc > 8u ? 8u : dlc));
+    line[n++] = ' ';
+    for (i = 0; i < dlc && i < 8u; i++) {
+        line[n++] = hex[data[i] >> 4];
+        line[n++] = hex[data[i] & 0xFu];
+    }
+    line[n++] = '\n';
+    hal_uart_write(NULL, (const uint8_t *)line, (uint16_t)n);
+    return 0;
+}
+
+static int hexval(char c)
+{
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+/* One "ID DLC HEX" line to the link; malformed lines are dropped. */
+static void can_line(annfw_link_t *l, const char *s, size_t n)
+{
+    uint32_t id = 0;
+    uint8_t d[8];
+    size_t i = 0;
+    unsigned dlc;
+    unsigned k;
+    while (i < n && hexval(s[i]) >= 0 && i < 3u) {
+        id = (id << 4) | (uint32_t)hexval(s[i]);
+        i++;
+    }
+    if (i == 0u || i >= n || s[i] != ' ') return;
+    i++;
+    if (i >= n || s[i] < '0' || s[i] > '8') return;
+    dlc = (unsigned)(s[i] - '0');
+    i++;
+    if (dlc > 0u) {
+        if (i >= n || s[i] != ' ') return;
+        i++;
+    }
+    for (k = 0; k < dlc; k++) {
+        int hi, lo;
+        if (i + 2u > n) return;
+        hi = hexval(s[i]);
+        lo = hexval(s[i + 1u]);
+        if (hi < 0 || lo < 0) return;
+        d[k] = (uint8_t)(hi * 16 + lo);
+        i += 2u;
+    }
+    annfw_link_rx_can(l, id, 0, d, (uint8_t)dlc);
+}
+
 static uint64_t now_ms(void)
 {
     struct timespec ts;
@@ -232,13 +297,16 @@ static uint64_t now_ms(void)
     return (uint64_t)ts.tv_sec * 1000u + (uint64_t)ts.tv_nsec / 1000000u;
 }
 
-int main(void)
+int main(int argc, char **argv)
 {
+    const int can = argc > 1 && strcmp(argv[1], "can") == 0;
+    static char line[64];
+    size_t line_len = 0;
     static sim_app_t app;
     static annfw_link_t link;
     static const uint8_t model_sha[32] = ANNFW_ID_MODEL_SHA256;
     static const uint8_t board_sha[32] = ANNFW_ID_BOARD_SHA256;
-    annfw_link_hal_t hal = {hal_uart_write, NULL, NULL};
+    annfw_link_hal_t hal = {hal_uart_write, hal_can_send, NULL};
     annfw_link_app_t cb = {app_identity, app_set_mode, app_pil_step, NULL, app_param_get,
                            app_param_set, app_faults, app_watchdog, NULL};
     uint8_t buf[512];
@@ -259,7 +327,7 @@ int main(void)
     app.id.n_outputs = 4;
     app.id.formats = app.fmts;
     cb.ctx = &app;
-    annfw_link_init(&link, &hal, &cb, 0, ANNFW_PORT_UART);
+    annfw_link_init(&link, &hal, &cb, 0, can ? ANNFW_PORT_CAN : ANNFW_PORT_UART);
     annfw_link_announce(&link);
     last = now_ms();
     for (;;) {
@@ -274,7 +342,20 @@ int main(void)
                 if (n < 0 && errno == EINTR) continue;
                 return 0;
             }
-            annfw_link_rx_bytes(&link, buf, (size_t)n);
+            if (!can) {
+                annfw_link_rx_bytes(&link, buf, (size_t)n);
+            } else {
+                ssize_t j;
+                for (j = 0; j < n; j++) {
+                    char c = (char)buf[j];
+                    if (c == '\n') {
+                        can_line(&link, line, line_len);
+                        line_len = 0;
+                    } else if (line_len < sizeof line) {
+                        line[line_len++] = c;
+                    }
+                }
+            }
         }
         t = now_ms();
         if (t != last) {

@@ -89,3 +89,16 @@ def test_sim_drive_pil_closed_loop(capsys, tmp_path) -> None:
     except ImportError:
         return
     assert plot.stat().st_size > 0
+
+
+def test_sim_drive_pil_over_slcan_across_processes(capsys, tmp_path) -> None:
+    ref = tmp_path / "ref.csv"
+    ref.write_text("time_s,r_deg\n0,0\n0.1,3\n0.3,3\n")
+    rc = main(["hil", "--sim", "--transport", "can", "--can-mode", "slcan", "--mode", "pil",
+               "--scenario", f"csv:{ref}", "--settle", "0.1", "--fault-rate", "0.002", "--seed", "4",
+               "--timeout", "0.05", "--retries", "8", "--record", str(tmp_path), "--json"])
+    out = _json(capsys)
+    assert rc == 0, out
+    assert out["steps"] == 160 and out["mismatches"] == 0 and out["undetected"] == 0
+    assert out["faults_injected"] > 0
+    assert (tmp_path / "session.asc").stat().st_size > 0
