@@ -23,9 +23,66 @@ def _plans(model_paths: list[str]) -> dict:
     return plans
 
 
+def _board_checks(args) -> list:
+    """Every block's verify check of the board's firmware (as ``annfw verify --board``)."""
+    from .cli_codegen import load_board_and_model
+    from .firmware import firmware_checks, plan_firmware
+
+    if args.model and len(args.model) > 1:
+        raise InputError(None, "MODEL", "expected at most one model with --board")
+    board = load_board_and_model(args.board, args.model[0] if args.model else None)
+    return firmware_checks(plan_firmware(board))
+
+
+def _checks(args) -> list:
+    if getattr(args, "board", None):
+        return _board_checks(args)
+    from .verify import MlpCheck
+
+    plans = _plans(args.model)
+    if not plans:
+        raise InputError(None, "MODEL", "expected a model file, or --board BOARD")
+    return [MlpCheck(p) for p in plans.values()]
+
+
+class _Built(Exception):
+    """Raised by _BuildOnlyTarget.run: the runner is built, the check stops there."""
+
+
+class _BuildOnlyTarget:
+    name = "qemu-m4"
+
+    def __init__(self, out: Path, float_abi: str, opt: str):
+        self.out, self.float_abi, self.opt = out, float_abi, opt
+        self.elfs: list[Path] = []
+
+    def build_runner(self, sources, include_dirs, work, exe_name):
+        from .targets import qemu_m4
+
+        # the runner source lives in the check's temporary directory: keep a copy next to the ELF
+        d = self.out / exe_name
+        d.mkdir(parents=True, exist_ok=True)
+        kept = []
+        for src in sources:
+            src = Path(src)
+            if Path(work) in src.parents:
+                dst = d / src.name
+                dst.write_bytes(src.read_bytes())
+                kept.append(dst)
+            else:
+                kept.append(src)
+        incs = [Path(i) if Path(i) != Path(work) else d for i in include_dirs]
+        elf = qemu_m4.build_elf(kept, incs, d, self.float_abi, self.opt, name=exe_name)
+        self.elfs.append(elf)
+        return elf
+
+    def run(self, exe, stdin):
+        raise _Built(exe)
+
+
 def cmd_build(args) -> int:
     from .targets import qemu_m4
-    from .verify import MlpCheck, read_manifest
+    from .verify import read_manifest
 
     manifest = read_manifest(Path(args.source))
     out = Path(args.output)
@@ -41,14 +98,17 @@ def cmd_build(args) -> int:
         elfs.append(qemu_m4.build_elf([*manifest.sources(), *extra], [manifest.dir, *map(Path, args.include or [])],
                                       out, args.float_abi, args.opt, name=args.name or extra[0].stem))
     else:
-        plans = _plans(args.model)
-        if not plans:
-            raise InputError(None, "MODEL", "expected a model file (to build its verify runner), or --main FILE.c")
-        for plan in plans.values():
-            check = MlpCheck(plan)
-            runner = check.runner_source(out)
-            elfs.append(qemu_m4.build_elf([runner, *manifest.sources()], [manifest.dir, out], out / plan.name,
-                                          args.float_abi, args.opt, name=f"{plan.name}_runner"))
+        import tempfile
+
+        checks = _checks(args)
+        target = _BuildOnlyTarget(out, args.float_abi, args.opt)
+        with tempfile.TemporaryDirectory(prefix="annfw-build-") as tmp:
+            for i, check in enumerate(checks):
+                try:
+                    check.check(target, manifest, Path(tmp), 1, i)
+                except _Built:
+                    pass
+        elfs = target.elfs
     for elf in elfs:
         sz = qemu_m4.elf_sizes(elf)
         print(f"wrote {elf}  (flash {sz['flash']} B, static RAM {sz['ram']} B)",
@@ -62,9 +122,8 @@ def cmd_build(args) -> int:
 def cmd_bench(args) -> int:
     from .targets import bench
 
-    plans = _plans(args.model)
-    summary = bench.bench_sources(args.source, plans, calls=args.calls, seed=args.seed,
-                                  float_abi=args.float_abi, opt=args.opt)
+    summary = bench.bench_checks(_checks(args), args.source, args.calls, args.seed,
+                                 float_abi=args.float_abi, opt=args.opt)
     if args.json:
         bench.print_bench(summary, sys.stderr)
         print(bench.dumps_last_line(summary))
@@ -77,6 +136,9 @@ def cmd_bench(args) -> int:
 
 def _common(p) -> None:
     p.add_argument("--target", choices=TARGETS, default="qemu-m4", help="target (default qemu-m4)")
+    p.add_argument("--board", metavar="BOARD",
+                   help="board file: every block of the firmware (as annfw verify --board); MODEL then "
+                        "replaces the board's ANN controller")
     p.add_argument("--source", metavar="DIR", required=True, help="directory with annfw-manifest.json and the C files")
     p.add_argument("--float-abi", choices=("soft", "hard"), default="soft",
                    help="-mfloat-abi (default soft; the control path needs no FPU either way)")
@@ -87,7 +149,7 @@ def register(sub) -> None:
     b = sub.add_parser(
         "build", help="build generated C into a Cortex-M4 ELF with arm-none-eabi-gcc",
         description="Build the sources of DIR's manifest for the Cortex-M4 (mps2-an386 under QEMU) with "
-                    "arm-none-eabi-gcc and strict flags: with MODEL, the verify runner of that model; with "
+                    "arm-none-eabi-gcc and strict flags: with MODEL or --board, the verify runner of every block; with "
                     "--main, your own main (a runner or firmware). --run FILE|- runs the first ELF in QEMU with "
                     "FILE as its stdin and copies its stdout. Exit 3 if the build or run fails.")
     b.add_argument("model", metavar="MODEL", nargs="*", help="model file(s) whose verify runner to build")

@@ -339,3 +339,19 @@ def test_counts_agree_with_qemu_icount(tmp_path):
     overhead = per_iter[0] - counts[0]  # the loop around the call
     for est, c in zip(per_iter[1:], counts[1:]):
         assert abs(est - overhead - c) < 0.1, (per_iter, counts)
+
+
+def test_bench_cost_function_and_state_type(tmp_path):
+    from codegen.targets import bench
+
+    st = icount.CallStats("x", [5, 7])
+    calls = {"annfw_control_step": st, "annfw_drive_state": icount.CallStats("y", [1] * 100),
+             "pid_step": st}
+    assert bench._cost_function("control_step", calls, None) == "annfw_control_step"
+    assert bench._cost_function("pid", calls, None) == "pid_step"
+    assert bench._cost_function("pid", calls, "annfw_drive_state") == "annfw_drive_state"
+    assert bench._cost_function("other", {"a": st, "b": icount.CallStats("b", [1, 1])}, None) == "a"
+    (tmp_path / "blk.h").write_text("#include <stdint.h>\ntypedef struct { int32_t a[3]; uint8_t b; } blk_t;\n"
+                                    "int16_t blk_go(const blk_t *s, int16_t x);\n")
+    assert bench._state_type("blk_go", tmp_path, ["blk.h"]) == "blk_t"
+    assert bench._sizeof("blk_t", tmp_path, ["blk.h"], "soft") == 16
