@@ -212,7 +212,7 @@ def test_bench_cli_json_on_generated_mlp(tmp_path, capsys):
     assert b["flash_bytes"] >= b["own_flash_bytes"] > 0 and b["ram_bytes"] >= b["state_bytes"] > 0
     assert 0 <= b["stack_bytes"] < 1024
     assert main(["build", str(model), "--source", str(tmp_path / "gen"), "-o", str(tmp_path / "elf")]) == 0
-    assert (tmp_path / "elf" / "eps_identifier" / "eps_identifier_runner.elf").is_file()
+    assert (tmp_path / "elf" / "eps_identifier_runner" / "eps_identifier_runner.elf").is_file()
 
 
 RUNNER = r"""
