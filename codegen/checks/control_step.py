@@ -189,25 +189,33 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
     ref = np.round(_reference_profile(rng, n, steps, b.loop_hz, lim) * af).astype(np.int64)
     ev_per = k_fast + 1
     ne = steps * ev_per
-    # scenario per sequence (times in control steps, fault pulses in events)
+    # scenario per sequence (times in control steps, fault pulses in events): every batch of 8
+    # sequences has each of these once, on top of random current sense, brake and missed feeds
+    kind = (np.arange(n) + rng.integers(0, 8)) % 8
     arm_at = rng.integers(0, 12, n)
-    wd_stop = np.where(rng.random(n) < 0.12, rng.integers(steps // 4, steps, n), steps + 1)
-    disarm_at = np.where(rng.random(n) < 0.25, rng.integers(steps // 3, steps, n), steps + 1)
-    rearm_at = disarm_at + rng.integers(1, 60, n)
-    fault_at = np.where(rng.random(n) < 0.12, rng.integers(0, ne, n), -(10**9))
+    late = rng.integers(max(1, steps // 3), max(2, steps), n)
+    wd_stop = np.where(kind == 1, late, steps + 1)
+    fault_at = np.where(kind == 2, late * ev_per + rng.integers(0, ev_per, n), -(10**9))
     fault_len = rng.integers(1, 3 * ev_per, n)
+    disarm_at = np.where(kind == 3, late, steps + 1)
+    rearm_at = disarm_at + rng.integers(1, 60, n)
+    spikes = kind == 4
+    cur_sense = (rng.random(n) < 0.7) | spikes
+    abs_ok = (kind != 5) | (rng.random(n) < 0.5)
+    push = kind == 6           # the reference held beyond a steering limit: the soft end stops act
+    ref = np.where(push[:, None], np.round(np.where(rng.random((n, 1)) < 0.5, -1, 1) * lim * 1.1 * af),
+                   ref).astype(np.int64)
+    pause_at = np.where(stress & (kind == 7), late, steps + 1)
+    pause_len = rng.integers(p.fast_timeout // k_fast + 2, 2 * p.fast_timeout // k_fast + 4, n)
+    glitch = np.full(n, stress) & (kind == 0)
     brake_on = rng.random(n) < 0.3
-    cur_sense = rng.random(n) < 0.7
-    spikes = rng.random(n) < 0.2
-    abs_ok = rng.random(n) < 0.95
-    pause_at = np.where(stress & (rng.random(n) < 0.3), rng.integers(steps // 4, steps, n), steps + 1)
-    pause_len = rng.integers(1, 2 * p.fast_timeout // k_fast + 4, n)
-    glitch = np.full(n, stress) & (rng.random(n) < 0.1)
 
     rec = np.zeros((n, ne), dtype=REC)
     want = np.zeros((n, ne, 16), dtype=np.uint8)
     steer_tr = np.zeros((n, steps))
     state_tr = np.zeros((n, steps), dtype=np.int64)
+    cnt_tr = np.zeros((n, steps), dtype=np.int64)
+    cnt_seen = plant.cnt.copy()               # the true count when the fast step last read the counter
     last_out = {"states": np.zeros(n, dtype=np.int64), "duty": np.zeros(n, dtype=np.int64)}
     pend = np.zeros(n, dtype=bool)
     pend_cap = np.zeros(n, dtype=np.int64)
@@ -262,10 +270,12 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
                 want[cm, e] = rw[cm].view(np.uint8).reshape(-1, 16)
                 steer_tr[:, kc] = plant.steer_deg()
                 state_tr[:, kc] = st["state"]
+                cnt_tr[:, kc] = cnt_seen
             if fm.any():
                 hal_f = {"counter": counter, "idx_valid": idx, "idx_cap": pend_cap, "faults": faults,
                          "t_edge": plant.t_edge, "t_now": plant.t_ticks}
                 out = fast.step(st, hal_f, fm)
+                cnt_seen = np.where(fm, plant.cnt, cnt_seen)
                 fo = _pack_fast(out, n)
                 fo["cmd_age"] = st["cmd_age"]
                 want[fm, e] = fo[fm].view(np.uint8).reshape(-1, 16)
@@ -279,7 +289,7 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
                 agree += sel & (np.sign(plant.torque) == np.sign(u_now))
                 pend_cap = np.where(cross, cap, pend_cap)
                 pend = pend | cross
-    real = {"steer_deg": steer_tr, "ref_deg": ref / af, "state": state_tr, "torque_agree": agree,
+    real = {"steer_deg": steer_tr, "ref_deg": ref / af, "state": state_tr, "count": cnt_tr, "torque_agree": agree,
             "torque_driven": driven}
     return DriveVectors("closed_loop_stress" if stress else "closed_loop", rec, want, real)
 
@@ -334,6 +344,8 @@ class ControlStepCheck:
     k_fast = 4
     stress = False
     count_type = 1
+    seq_ctrl = 2000       # control steps per sequence (5 s at 400 Hz)
+    fixed_sets: list | None = None   # reuse these vectors instead of generating (tests)
 
     def __init__(self, fw):
         self.fw = fw
@@ -341,12 +353,12 @@ class ControlStepCheck:
 
     def vectors(self, n: int, seed: int) -> list[DriveVectors]:
         steps = n if self.count_type == 1 else max(1, -(-n // self.k_fast))
-        return drive_vectors(self.fw, steps, seed, self.k_fast, stress=self.stress)
+        return drive_vectors(self.fw, steps, seed, self.k_fast, seq_ctrl=self.seq_ctrl, stress=self.stress)
 
     def check(self, target, manifest, work: Path, n: int, seed: int, progress=None) -> BlockResult:
         t0 = time.perf_counter()
         res = BlockResult(self.name)
-        sets = self.vectors(n, seed)
+        sets = self.fixed_sets if self.fixed_sets is not None else self.vectors(n, seed)
         self.last_sets = sets
         src = Path(work) / "drive_runner.c"
         src.write_text(render_template("runners/drive_runner.c.j2", runner_ctx(self.fw)))

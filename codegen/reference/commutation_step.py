@@ -47,13 +47,16 @@ class CommutationStepReference:
         w = lambda key, v: st.__setitem__(key, np.where(m, v, st[key]))  # noqa: E731
         es = st["enc"]
         E.update_counter(es, hal["counter"], m)
-        # the homing index pulse (homed 0 -> 1) moves the angle within the revolution; the electrical
-        # angle stays continuous (the alignment measured it), later corrections are real fixes
+        # the homing index pulse (homed 0 -> 1) moves the count and the angle within the revolution; the
+        # electrical angle (the alignment measured it) and the position (homing set it) stay continuous;
+        # later in-window corrections are real fixes
         im = m & (np.asarray(hal["idx_valid"]) != 0)
         was = (es["flags"] & 4) != 0
         e0 = E.elec_angle(es)
+        p0 = E.position(es)
         E.index_capture(es, hal["idx_cap"], im)
         homed = im & ~was & ((es["flags"] & 4) != 0)
+        E.set_position(es, p0, homed)   # ... and the steering position too (homing presets it)
         jc = st["idx_corr"] + e0 - E.elec_angle(es)
         jc = np.where(jc < 0, jc + p.cpr, np.where(jc >= p.cpr, jc - p.cpr, jc))
         w("idx_corr", np.where(homed, jc, st["idx_corr"]))

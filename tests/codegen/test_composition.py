@@ -1,0 +1,278 @@
+"""The composed firmware of a board: generate/verify --board, the control and commutation steps
+bit-exact over closed-loop runs, what they do (outputs off until armed, watchdog, soft end stops,
+current limit, alignment, homing), the one-LSB catch, and the build rules."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen.checks.commutation_step import CommutationStepCheck
+from codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, ControlStepCheck, drive_vectors
+from codegen.cli_codegen import generate_board
+from codegen.firmware import drive_reference, plan_firmware
+from codegen.reference.control_step import ALIGN, DISARMED, F_WATCHDOG, FAULT, M_COAST, RUN
+from codegen.verify import run_checks
+from models.board import load_board
+from tests.codegen.test_board import SHIPPED_BOARD, ann_board, board_text, controller_doc, write_board
+from tests.conftest import annfw
+
+BLOCKS = {"encoder", "six_step", "hall", "pid", "control_step", "commutation_step"}
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow", "-Werror"]
+
+
+@pytest.fixture(scope="module")
+def shipped(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fw")
+    generate_board(str(SHIPPED_BOARD), str(d))
+    return d, plan_firmware(load_board(SHIPPED_BOARD))
+
+
+def short(check, seq=300):
+    check.seq_ctrl = seq
+    return check
+
+
+def drive_checks(fw, seq=300):
+    return [short(ControlStepCheck(fw), seq), short(CommutationStepCheck(fw), seq)]
+
+
+def control_records(sets):
+    """(control-event outputs, their inputs) of all sequences, flattened."""
+    outs, recs = [], []
+    for v in sets:
+        m = v.rec["type"] == 1
+        outs.append(v.want[m].copy().view(OUT_CTRL).reshape(-1))
+        recs.append(v.rec[m])
+    return np.concatenate(outs), np.concatenate(recs)
+
+
+def s16(x):
+    x = np.asarray(x, dtype=np.int64) & 0xFFFF
+    return np.where(x >= 0x8000, x - 0x10000, x)
+
+
+def test_generate_and_verify_board_cli(tmp_path):
+    res = annfw("generate", "--board", SHIPPED_BOARD, "-o", tmp_path)
+    assert res.returncode == 0, res.stderr
+    man = json.loads((tmp_path / "annfw-manifest.json").read_text())
+    b = load_board(SHIPPED_BOARD)
+    assert man["inputs"]["board"]["sha256"] == b.sha256 and "model" not in man["inputs"]
+    assert {x["name"] for x in man["blocks"]} == BLOCKS
+    names = {f["path"] for f in man["files"]}
+    assert {"annfw_drive.c", "annfw_drive.h", "annfw_hal.h", "encoder.c", "six_step.c", "hall.c", "pid.c"} <= names
+    assert b.sha256 in (tmp_path / "annfw_drive.h").read_text()
+    res = annfw("verify", "--board", SHIPPED_BOARD, "--source", tmp_path, "--vectors", "400", "--json")
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(res.stdout.splitlines()[-1])
+    assert set(doc["blocks"]) == BLOCKS and doc["mismatches"] == 0
+    assert all(blk["vectors"] >= 400 for blk in doc["blocks"].values())
+    # the MODEL-only path is unchanged: no board, just the ANN
+    assert annfw("verify", "--source", tmp_path).returncode == 2
+
+
+def test_ann_controller_board_bit_exact(tmp_path):
+    """A 6-10-1 of random weights (r, u, y at lags 1 and 2) as the board's controller, and as MODEL."""
+    bp = ann_board(tmp_path, controller_doc(np.random.default_rng(11)))
+    board = load_board(bp)
+    fw = plan_firmware(board)
+    src = tmp_path / "src"
+    generate_board(str(bp), str(src))
+    man = json.loads((src / "annfw-manifest.json").read_text())
+    assert man["inputs"]["model"]["sha256"] == board.controller.model.sha256
+    assert {x["name"] for x in man["blocks"]} == BLOCKS - {"pid"} | {"ann_ctrl"}
+    from codegen.verify import MlpCheck
+    s = run_checks([MlpCheck(fw.mlp), *drive_checks(fw, 250)], src, 1500, 4)
+    assert s["mismatches"] == 0, s["first_mismatch"]
+    assert set(s["blocks"]) == {"ann_ctrl", "control_step", "commutation_step"}
+    # MODEL on the command line replaces the board's PID, under the same rules
+    (tmp_path / "m.json").write_text(json.dumps(controller_doc(np.random.default_rng(12), name="other")))
+    res = annfw("generate", tmp_path / "m.json", "--board", SHIPPED_BOARD, "-o", tmp_path / "o2")
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "o2" / "other.c").is_file() and not (tmp_path / "o2" / "pid.c").exists()
+    (tmp_path / "slow.json").write_text(json.dumps(controller_doc(ts=0.01)))
+    res = annfw("generate", tmp_path / "slow.json", "--board", SHIPPED_BOARD, "-o", tmp_path / "o3")
+    assert res.returncode == 2 and "sample_time_s" in res.stderr
+
+
+@pytest.fixture(scope="module")
+def loop(shipped):
+    """The shipped firmware verified once over closed-loop runs: 8 sequences of 300 control steps each
+    (every scenario of codegen.checks.control_step once), for the control and the commutation step."""
+    src, fw = shipped
+    cc, fc = drive_checks(fw, 300)
+    s1 = run_checks([cc], src, 8 * 300, 7)
+    s2 = run_checks([fc], src, 8 * 300 * fc.k_fast, 8)
+    return s1, s2, cc.last_sets, fc.last_sets
+
+
+def test_closed_loop_bit_exact_and_right(shipped, loop):
+    _, fw = shipped
+    s1, s2, sets, _ = loop
+    assert s1["mismatches"] == 0, s1["first_mismatch"]
+    assert s2["mismatches"] == 0, s2["first_mismatch"]
+    # bit-exact is not the same as right: after alignment the torque has the command's sign
+    agree = sum(int(v.real["torque_agree"].sum()) for v in sets)
+    driven = sum(int(v.real["torque_driven"].sum()) for v in sets)
+    assert driven > 1000 and agree / driven > 0.9, (agree, driven)
+    reached = np.concatenate([(v.real["state"] == RUN).any(axis=1) for v in sets])
+    assert reached.mean() > 0.5
+    out, rec = control_records(sets)
+    u = s16(out["cmd"])
+    mode = (out["cmd"] >> 16) & 0xF
+    # outputs off unless armed and healthy
+    off = (out["state"] == DISARMED) | (out["state"] == FAULT)
+    assert np.all(u[off] == 0) and np.all(mode[out["state"] == FAULT] == M_COAST)
+    assert (out["state"] == FAULT).any() and (out["fault"] & F_WATCHDOG).any()
+    # soft end stops: near and beyond the limits the command that drives further in is ramped down
+    p = fw.drive
+    run = out["state"] == RUN
+    steer = out["steer"].astype(np.int64)
+    cap_hi = np.clip((p.lim_hi - steer) * p.soft_k / 2**16, 0, p.u_hi) + 1
+    cap_lo = -np.clip((steer - p.lim_lo) * p.soft_k / 2**16, 0, -p.u_lo) - 1
+    assert np.all(u[run] <= cap_hi[run]) and np.all(u[run] >= cap_lo[run])
+    band = run & ((steer > p.lim_hi - p.band) | (steer < p.lim_lo + p.band))
+    assert band.sum() > 20
+    # homed on the absolute angle: the firmware's position is the plant's count (0.58 count of quantisation)
+    for v in sets:
+        for q in range(v.shape[0]):
+            ctrl = v.want[q][v.rec["type"][q] == 1].copy().view(OUT_CTRL).reshape(-1)
+            r = ctrl["state"] == RUN
+            assert np.all(np.abs(ctrl["pos"][r].astype(np.int64) - v.real["count"][q][r]) <= 1)
+
+
+def test_fast_step_coasts_when_disarmed_or_stale(shipped, loop):
+    _, fw = shipped
+    sets = loop[3]
+    stale_seen = 0
+    for v in sets:
+        n, ne = v.shape
+        typ = v.rec["type"]
+        for q in range(n):
+            ctrl_idx = np.nonzero(typ[q] == 1)[0]
+            fast = v.want[q][typ[q] == 0].copy().view(OUT_FAST).reshape(-1)
+            stale = fast["cmd_age"].astype(np.int64) > fw.drive.fast_timeout
+            stale_seen += int(stale.sum())
+            assert np.all(fast["states"][stale] == 0)   # all switches off
+            ctrl = v.want[q][ctrl_idx].copy().view(OUT_CTRL).reshape(-1)
+            # every fast event after a DISARMED or FAULT control step floats everything (or brakes)
+            state_at = np.full(ne, -1)
+            state_at[ctrl_idx] = ctrl["state"]
+            last = np.maximum.accumulate(np.where(state_at >= 0, np.arange(ne), -1))
+            prev = np.where(last >= 0, state_at[np.maximum(last, 0)], DISARMED)[typ[q] == 0]
+            off = np.isin(prev, [DISARMED, FAULT])
+            assert off.any()
+            assert np.all(np.isin(fast["states"][off], [0, 0b101010])), q
+    assert stale_seen > 0
+
+
+def test_watchdog_faults_without_feeding(shipped):
+    _, fw = shipped
+    drv, fast = drive_reference(fw)
+    st = drv.init_state(2)
+    hal = {"faults": np.zeros(2), "cur_valid": np.zeros(2), "cur_ma": np.zeros(2), "abs_valid": np.ones(2),
+           "abs_angle": np.zeros(2)}
+    drv.arm(st, np.ones(2))
+    for k in range(60):
+        drv.watchdog_feed(st, np.array([True, False]))
+        drv.control_step(st, hal)
+    assert st["state"][0] == ALIGN and st["state"][1] == FAULT and st["fault"][1] & F_WATCHDOG
+    assert ((st["cmd"][1] >> 16) & 0xF) == M_COAST and (st["cmd"][1] & 0xFFFF) == 0
+    drv.arm(st, np.zeros(2))
+    drv.control_step(st, hal)
+    assert np.all(st["state"] == DISARMED) and np.all(st["fault"] == 0)
+
+
+def test_current_limit_folds_back(shipped, loop):
+    _, fw = shipped
+    out, _ = control_records(loop[2])
+    u = s16(out["cmd"])
+    cl = out["cl"].astype(np.int64)
+    run = out["state"] == RUN
+    uabs = max(fw.drive.u_hi, -fw.drive.u_lo)
+    assert (cl[run] > 0).any()
+    assert np.all(np.abs(u[run]) <= uabs - cl[run])
+
+
+@pytest.mark.parametrize("homing", ["end_stop"])
+def test_homing_finds_the_steering_zero(tmp_path, homing):
+    text = board_text(homing=f'homing = "{homing}"')
+    fw = plan_firmware(load_board(write_board(tmp_path, text)))
+    sets = drive_vectors(fw, 8 * 500, 3, k_fast=4, seq_ctrl=500)
+    checked = 0
+    for v in sets:
+        st, y = v.real["state"], v.real["steer_deg"]
+        typ = v.rec["type"]
+        for q in range(v.shape[0]):
+            ctrl = v.want[q][typ[q] == 1].copy().view(OUT_CTRL).reshape(-1)
+            run = ctrl["state"] == RUN
+            if run.any():
+                # the firmware's position is the plant's true count (0 = steering zero): to the
+                # quantisation of the absolute angle (0.58 count), or the stall window of the search
+                err = np.abs(ctrl["pos"][run].astype(np.int64) - v.real["count"][q][run])
+                assert err.max() <= (1 if homing == "absolute" else fw.drive.home_still + 2), (homing, q, err.max())
+                checked += 1
+    assert checked >= 2
+    src = tmp_path / "src"
+    generate_board(str(write_board(tmp_path, text)), str(src))
+    c = short(ControlStepCheck(fw))
+    c.fixed_sets = sets
+    s = run_checks([c], src, 0, 9)
+    assert s["mismatches"] == 0, s["first_mismatch"]
+
+
+@pytest.mark.parametrize("block,pattern", [
+    ("control_step", r"#define WATCHDOG_STEPS\s+(\d+)u"),     # one step of the watchdog
+    ("control_step", r"#define ALIGN_TARGET\s+(\d+)"),        # one count of the alignment target
+    ("control_step", r"#define CL_K\s+INT64_C\((\d+)\)"),    # one LSB of the current-limit gain
+    ("commutation_step", r"#define FAST_TIMEOUT\s+(\d+)u"),   # one step of the stale-command timeout
+    ("commutation_step", r"#define ALIGN_SECTOR0\s+(\d+)u"),  # one entry: the first alignment vector
+])
+def test_verify_catches_a_patched_constant(tmp_path, shipped, loop, block, pattern):
+    src, fw = shipped
+    d = tmp_path / "p"
+    shutil.copytree(src, d)
+    f = d / "annfw_drive.c"
+    text = f.read_text()
+    m = re.search(pattern, text)
+    assert m
+    new = text[:m.start(1)] + str(int(m.group(1)) + 1) + text[m.end(1):]
+    f.write_text(new)
+    check = {"control_step": ControlStepCheck, "commutation_step": CommutationStepCheck}[block](fw)
+    check.fixed_sets = loop[2] if block == "control_step" else loop[3]
+    s = run_checks([check], d, 0, 2)
+    assert s["blocks"][block]["mismatches"] > 0
+
+
+def test_strict_warning_free_and_cortex_m0_integer_only(tmp_path, shipped, have_arm_gcc):
+    src, _ = shipped
+    ann = tmp_path / "ann"
+    generate_board(str(ann_board(tmp_path, controller_doc(np.random.default_rng(3)))), str(ann))
+    for d in (src, ann):
+        for c in sorted(d.glob("*.c")):
+            for cc in ("gcc", "clang"):
+                if shutil.which(cc):
+                    subprocess.run([cc, *STRICT, "-O2", "-c", str(c), "-o", str(tmp_path / "x.o"), f"-I{d}"],
+                                   check=True)
+            o = tmp_path / f"{c.stem}.o"
+            subprocess.run([have_arm_gcc, "-mcpu=cortex-m0", "-mthumb", "-mfloat-abi=soft", *STRICT, "-O2", "-c",
+                            str(c), "-o", str(o), f"-I{d}"], check=True)
+            undef = subprocess.run(["arm-none-eabi-nm", "-u", str(o)], capture_output=True, text=True,
+                                   check=True).stdout.split()
+            libcalls = {s for s in undef if s.startswith("__aeabi")}
+            assert not any(re.match(r"__aeabi_[fd]|__aeabi_d2|__aeabi_f2", s) for s in libcalls), (c.name, libcalls)
+            if c.name in ("annfw_drive.c", "pid.c"):
+                assert libcalls <= {"__aeabi_lmul"}, (c.name, libcalls)   # no division, no float
+                body = re.sub(r"/\*.*?\*/", "", c.read_text(), flags=re.S)
+                assert not re.search(r"\b(float|double|malloc)\b", body)
+        # no mutable globals: every instance's state is in its struct
+        o = tmp_path / "drive.o"
+        subprocess.run(["gcc", "-std=c99", "-O2", "-c", str(d / "annfw_drive.c"), "-o", str(o), f"-I{d}"], check=True)
+        nm = subprocess.run(["nm", str(o)], capture_output=True, text=True, check=True).stdout
+        assert not re.search(r" [bBdDcC] ", nm), nm
