@@ -4,9 +4,9 @@ Eq. (1) of 000_3e97e16e7bdeaa94.txt, ``u = K1 e + K2 int(e) dt + K3 de/dt``,
 sampled at the board's loop rate, with the algorithm of models/pid_float.py:
 
 * the integral by backward Euler, ``I += K2 Ts e``; anti-windup by
-  *clamping* (conditional integration: the step is skipped while the output is
-  saturated and the error drives it further in; ``I`` is clamped to the
-  limits) or by *back-calculation* (``I += K2 Ts e + Kb Ts (u_sat - u_try)``,
+  *clamping* (conditional integration: when the step would drive the output
+  past a limit, ``I`` only grows to where ``P + I + D`` meets the limit and is
+  never pulled back by it; ``I`` is clamped to the limits) or by *back-calculation* (``I += K2 Ts e + Kb Ts (u_sat - u_try)``,
   then clamped);
 * the derivative on the measurement through a first-order low-pass,
   ``D += b (-K3 fs (y - y_prev) - D)``, ``b = Ts / (tau_d + Ts)``;
@@ -195,8 +195,9 @@ class PidReference:
         i_new = st["i"] + _term(p.ki, e)
         u_try = pt + i_new + d
         if p.anti_windup == "clamping":
-            freeze = ((u_try > a_hi) & (e > 0)) | ((u_try < a_lo) & (e < 0))
-            i_new = np.where(freeze, st["i"], i_new)
+            up = (u_try > a_hi) & (e > 0)
+            dn = ~up & (u_try < a_lo) & (e < 0)
+            i_new = np.where(up, np.maximum(st["i"], a_hi - pt - d), np.where(dn, np.minimum(st["i"], a_lo - pt - d), i_new))
         else:
             over = fixed.clamp(fixed.clamp(u_try, a_lo, a_hi) - u_try, -2 * p.acc_abs, 2 * p.acc_abs)
             i_new = i_new + fixed.rshift_round(over * p.kb, FILT_BITS)
@@ -253,8 +254,10 @@ class PidFloat64:
         i_new = self.i + p.k[1] * ts * e
         u_try = pt + i_new + self.d
         if p.anti_windup == "clamping":
-            freeze = ((u_try > hi) & (e > 0)) | ((u_try < lo) & (e < 0))
-            i_new = np.where(freeze, self.i, i_new)
+            up = (u_try > hi) & (e > 0)
+            dn = ~up & (u_try < lo) & (e < 0)
+            i_new = np.where(up, np.maximum(self.i, hi - pt - self.d),
+                             np.where(dn, np.minimum(self.i, lo - pt - self.d), i_new))
         else:
             i_new = i_new + min(p.kb_real * ts, 1.0) * (np.clip(u_try, lo, hi) - u_try)
         self.i = np.clip(i_new, p.u_lo * uf, p.u_hi * uf)

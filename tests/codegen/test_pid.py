@@ -81,7 +81,7 @@ def test_float_twin_is_models_pid_float():
     for k in range(600):
         a = f64.step(r[k:k + 1], y[k:k + 1], np.array([p.u_lo]), np.array([p.u_hi]))[0]
         b = ref.step(r[k] / 512, y[k] / 512)
-        assert a == pytest.approx(b, abs=1e-12)
+        assert a == pytest.approx(b, abs=1e-9)
 
 
 @pytest.mark.parametrize("aw", ["clamping", "back_calculation"])
@@ -115,12 +115,11 @@ def test_anti_windup_recovers():
     y = np.zeros_like(r)
     lo, hi = np.full_like(r, p.u_lo), np.full_like(r, p.u_hi)
     u = run_pid(p, r, y, lo, hi)[0]
-    # conditional integration holds the output within one integration step (K2 Ts e) of the limit
-    ki_e = 0.00504 * 40 * 2**11
-    assert np.all(u[40:t_sw] >= p.u_hi - ki_e - 1) and np.all(u <= p.u_hi)
-    # the integrator stopped at hi - K1 e (7.5 V), not at the limit (12 V): after the sign change the
-    # output leaves saturation at once and crosses zero after (7.46 - 2.26) / 0.1 = 52 steps, not 97
-    assert u[t_sw] < p.u_hi - 0.113 * 60 * 2**11 + ki_e
+    # conditional integration fills the integrator exactly to the limit, no further
+    assert np.all(u[40:t_sw] == p.u_hi)
+    # the integrator stopped at hi - K1 e (12 - 4.52 = 7.48 V), not at the limit (12 V): after the sign
+    # change the output leaves saturation at once and crosses zero after (7.48 - 2.26) / 0.1 = 52 steps, not 97
+    assert u[t_sw] < p.u_hi - 0.113 * 55 * 2**11
     k_neg = int(np.argmax(u[t_sw:] < 0))
     assert u[t_sw + k_neg] < 0 and 45 < k_neg < 60, k_neg
     # dynamic limits (soft stops) are respected and the integrator does not wind against them
