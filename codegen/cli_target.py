@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-from .errors import BuildError, InputError
+from .errors import InputError
 
 TARGETS = ("qemu-m4",)
 
@@ -73,7 +72,8 @@ class _BuildOnlyTarget:
                 kept.append(src)
         incs = [Path(i) if Path(i) != Path(work) else d for i in include_dirs]
         elf = qemu_m4.build_elf(kept, incs, d, self.float_abi, self.opt, name=exe_name)
-        self.elfs.append(elf)
+        if elf not in self.elfs:  # two checks may share one runner
+            self.elfs.append(elf)
         return elf
 
     def run(self, exe, stdin):
@@ -130,7 +130,9 @@ def cmd_bench(args) -> int:
     else:
         bench.print_bench(summary, sys.stdout)
     if summary["mismatches"]:
-        raise BuildError(f"{summary['mismatches']} outputs differ from the Python reference on the M4 (unicorn)")
+        print(f"annfw: {summary['mismatches']} outputs differ from the Python reference on the M4 (unicorn)",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -171,7 +173,8 @@ def register(sub) -> None:
                     "the guest instructions of every call of its step function in unicorn over recorded inputs "
                     "(the verify vector sets). Instructions, not cycles: see docs/cortex-m.md. With --json the last "
                     'line is {"target": ..., "blocks": {NAME: {"flash_bytes", "ram_bytes", "instructions_mean", '
-                    '"instructions_max", ...}}, ...}.')
+                    '"instructions_max", ...}}, ...}. Exit 0; 1 if an output differs from the Python reference; '
+                    "2: bad input; 3: a build or run fails.")
     p.add_argument("model", metavar="MODEL", nargs="*", help="model file(s) of the MLP blocks in DIR")
     _common(p)
     p.add_argument("--calls", metavar="N", type=int, default=2000, help="calls per block (default 2000)")
