@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-TARGET_NAMES = ("host", "qemu-m4")
+TARGET_NAMES = ("host", "qemu-m4", "qemu-m4-hard")
 
 
 class QemuM4Target:
@@ -19,6 +19,7 @@ class QemuM4Target:
     name = "qemu-m4"
 
     def __init__(self, float_abi: str = "soft", opt: str = "-O2", timeout: float = 600.0):
+        self.name = "qemu-m4" if float_abi == "soft" else f"qemu-m4-{float_abi}"
         self.float_abi = float_abi
         self.opt = opt
         self.timeout = timeout
@@ -36,13 +37,16 @@ class QemuM4Target:
 
 
 def get_target(name: str = "host", **options):
-    """The verify target called ``name`` ("host" or "qemu-m4")."""
+    """The verify target called ``name``: "host", "qemu-m4" (soft-float ABI) or
+    "qemu-m4-hard" (-mfloat-abi=hard; the blocks never use the FPU, so both must agree)."""
     if name in (None, "host"):
         from ..verify import HostTarget
 
         return HostTarget()
     if name == "qemu-m4":
         return QemuM4Target(**options)
+    if name == "qemu-m4-hard":
+        return QemuM4Target(**{"float_abi": "hard", **options})
     from ..errors import InputError
 
     raise InputError(None, "--target", f"expected one of {', '.join(TARGET_NAMES)}, got {name!r}")

@@ -304,7 +304,7 @@ def test_verify_mlp_on_m4(tmp_path):
     plan = plan_model(load_model(str(model_path)))
     for fa in ("soft", "hard"):
         s = run_checks([MlpCheck(plan)], tmp_path / "gen", 2000, 3, target=get_target("qemu-m4", float_abi=fa))
-        assert s["target"] == "qemu-m4"
+        assert s["target"] == ("qemu-m4" if fa == "soft" else "qemu-m4-hard")
         assert s["vectors"] >= 2000 and s["mismatches"] == 0
 
 
