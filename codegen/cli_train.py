@@ -50,10 +50,11 @@ def register(sub) -> None:
     c.add_argument("--method", choices=("imitation", "refmodel", "both"), default="both")
     c.add_argument("--out-dir", type=Path, default=MODELS, help="where the model files go")
     c.add_argument("--report-dir", type=Path, default=REPORT_DIR, help="where figures go")
-    c.add_argument("--refmodel-iter", type=int, default=40, help="LM iterations of the refmodel training")
+    c.add_argument("--refmodel-iter", type=int, default=30, help="LM iterations of the refmodel training")
     c.add_argument("--wn", type=float, default=90.0, help="reference model natural frequency (rad/s)")
-    c.add_argument("--robust", action="store_true",
-                   help="refmodel objective also on perturbed plants (extra delay, inertia +20%%, friction -20%%)")
+    c.add_argument("--robust-iter", type=int, default=12,
+                   help="LM iterations of a second refmodel stage whose objective adds perturbed plants "
+                        "(extra delay, inertia +20%%, friction -20%%); 0 skips it")
     c.add_argument("--init", type=Path, default=None,
                    help="start the refmodel training from this controller model file (default: the imitation)")
     c.add_argument("--no-eval", action="store_true", help="skip the closed-loop evaluation")
@@ -173,13 +174,24 @@ def cmd_controller(args) -> int:
                 start = load_narx(args.init)
                 if start.regressors != ct.REGRESSORS or start.net.n_hidden != ct.HIDDEN:
                     raise InputError(str(args.init), "inputs", "expected a 6-10-1 controller with the inputs of 000 eq. (14)")
-            ref = ct.train_refmodel(start, wn=args.wn, max_iter=args.refmodel_iter,
-                                    variants=ct.ROBUST_VARIANTS if args.robust else (), progress=p)
+            ref = ct.train_refmodel(start, wn=args.wn, max_iter=args.refmodel_iter, progress=p)
+        print(f"refmodel (nominal plant): LM {ref.info['lm_iterations']} it ({ref.info['lm_stop']}), "
+              f"{time.monotonic() - t0:.1f} s, cost {ref.info['cost_start']:.4g} -> {ref.info['cost_end']:.4g}")
+        if args.robust_iter > 0:
+            t0 = time.monotonic()
+            stage1 = ref.info
+            with Progress(args.robust_iter, "refmodel LM, robust", enabled=not args.quiet) as p:
+                ref = ct.train_refmodel(ref.model, wn=args.wn, max_iter=args.robust_iter,
+                                        variants=ct.ROBUST_VARIANTS, progress=p)
+            ref.model.metadata["nominal_stage"] = stage1
+            ref.model.metadata["training"] = ("annfw train controller --method refmodel: LM on the nominal "
+                                              "plant, then LM with the robust variants")
+            print(f"refmodel (nominal + 3 perturbed plants): LM {ref.info['lm_iterations']} it "
+                  f"({ref.info['lm_stop']}), {time.monotonic() - t0:.1f} s, "
+                  f"cost {ref.info['cost_start']:.4g} -> {ref.info['cost_end']:.4g}")
         path = args.out_dir / "eps_controller_6-10-1_refmodel.json"
         ref.model.save(path)
         models["ANN refmodel"] = (ref.model, path)
-        print(f"refmodel: LM {ref.info['lm_iterations']} it ({ref.info['lm_stop']}), "
-              f"{time.monotonic() - t0:.1f} s, cost {ref.info['cost_start']:.4g} -> {ref.info['cost_end']:.4g}")
     for name, (_, path) in models.items():
         print(f"{name} -> {path}")
     if not args.no_eval:
