@@ -123,7 +123,11 @@ class Reassembler:
     """
 
     node: int | None = None
-    dedupe: bool = True  # False on a target: retries must reach the dispatcher
+    # Drop repeats and late messages per identifier.  Only sound when one
+    # identifier carries one contiguous sequence (tests, a telemetry-only
+    # stream): the link's seq is shared by all identifiers of a sender, so the
+    # host transport leaves this off and its session deduplicates instead.
+    dedupe: bool = True
     stats: ReassemblyStats = field(default_factory=ReassemblyStats)
     _partial: dict[int, _Partial] = field(default_factory=dict)
     _last_seq: dict[int, int] = field(default_factory=dict)

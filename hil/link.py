@@ -81,6 +81,7 @@ class LinkCounters:
     resets: int = 0
     nacks: int = 0
     stale: int = 0
+    duplicates: int = 0
     undetected: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -143,13 +144,23 @@ class LinkSession:
         self.counters.framing_errors = s.framing_errors
         self.counters.undetected = s.undetected
 
+    def _widen(self, seq: int) -> int:
+        """The 16-bit unsolicited seq nearest the last one with these low bits."""
+        bits = getattr(self.transport, "seq_bits", 16)
+        if bits >= 16 or self._last_unsolicited is None:
+            return seq
+        mask = (1 << bits) - 1
+        last = self._last_unsolicited
+        d = (seq - last) & mask
+        if d >= (mask + 1) // 2:
+            d -= mask + 1
+        return (last + d) & 0xFFFF
+
     def _unsolicited(self, msg: Message) -> None:
-        """Book-keep a message the target sent on its own; may raise TargetReset."""
-        if self._last_unsolicited is not None:
-            gap = (msg.seq - self._last_unsolicited - 1) & 0xFFFF
-            if gap < 0x8000:
-                self.counters.lost_frames += gap
-        self._last_unsolicited = msg.seq
+        """Book-keep a message the target sent on its own; may raise TargetReset.
+
+        Counts gaps in the target's sequence as lost frames; repeats and late
+        messages (not newer than the last one) are counted and dropped."""
         if msg.type == MsgType.IDENTITY:
             try:
                 ident = Identity.unpack(msg.payload)
@@ -166,7 +177,15 @@ class LinkSession:
                 if self.on_reset is not None:
                     self.on_reset(ident)
                 raise TargetReset(ident)
-        self._inbox.append(msg)
+        seq = self._widen(msg.seq)
+        if self._last_unsolicited is not None:
+            d = (seq - self._last_unsolicited) & 0xFFFF
+            if d == 0 or d >= 0x8000:
+                self.counters.duplicates += 1
+                return
+            self.counters.lost_frames += d - 1
+        self._last_unsolicited = seq
+        self._inbox.append(Message(msg.type, seq, msg.payload))
 
     def _route(self, r: Message) -> None:
         """A message that is not the awaited response: unsolicited or stale."""

@@ -239,7 +239,7 @@ class FaultyCan(FrameTransport):
         self.rx_faults = CanFaultInjector(rate if "r" in directions else 0.0, seed, max_delay)
         self.tx_faults = CanFaultInjector(rate if "w" in directions else 0.0, seed + 1, max_delay)
         self.ground_truth = GroundTruth()
-        self._truth = can_layout.Reassembler()
+        self._truth = can_layout.Reassembler(dedupe=False)
         self._pending: list[tuple[float, CanFrame]] = []
         self._tx_pending: list[tuple[float, CanFrame]] = []
 
@@ -276,7 +276,7 @@ class FaultyCan(FrameTransport):
             if f is not None:
                 m = self._truth.feed(f.arbitration_id, f.data, f.is_extended_id)
                 if m is not None:
-                    self.ground_truth.expect([m])
+                    self.ground_truth.expect([Message(m.type, m.seq & 0xFF, m.payload)])
                 t = time.monotonic()
                 for delay, g in self.rx_faults.apply(f):
                     self._pending.append((t + delay, g))
@@ -303,9 +303,13 @@ class TransportStats:
 
 
 class MessageTransport(ABC):
-    """Send and receive whole link messages, whatever carries them."""
+    """Send and receive whole link messages, whatever carries them.
+
+    ``seq_bits``: how many bits of the seq the carrier delivers (16 on serial,
+    8 on CAN); the session widens received seqs to 16 bits."""
 
     stats: TransportStats
+    seq_bits: int = 16
 
     @abstractmethod
     def send(self, msg: Message) -> None: ...
@@ -363,10 +367,12 @@ class SerialMessageTransport(MessageTransport):
 class CanMessageTransport(MessageTransport):
     """annfw CAN layout over a :class:`FrameTransport` (host side, node ``node``)."""
 
+    seq_bits = 8
+
     def __init__(self, io: FrameTransport, node: int = 0) -> None:
         self.io = io
         self.node = node
-        self.reassembler = can_layout.Reassembler(node=node)
+        self.reassembler = can_layout.Reassembler(node=node, dedupe=False)
         self.stats = TransportStats()
 
     def send(self, msg: Message) -> None:
@@ -389,6 +395,8 @@ class CanMessageTransport(MessageTransport):
                 self.stats.duplicates = s.duplicates + s.late
                 self.stats.lost_segments = s.lost_segments
                 if m is not None:
+                    # CAN carries 8 bits of seq: the session widens them
+                    m = Message(m.type, m.seq & 0xFF, m.payload)
                     self.check_truth(m, getattr(self.io, "ground_truth", None))
                     self.stats.frames_received += 1
                     return m

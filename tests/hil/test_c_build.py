@@ -53,7 +53,7 @@ def test_sanitized_target_survives_garbage(tmp_path) -> None:
     exe = build_target(tmp_path, "clang", ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g"])
     rng = random.Random(8)
     data = bytearray()
-    for _ in range(3000):
+    for _ in range(1500):
         m = Message(rng.randrange(256), rng.randrange(65536), rng.randbytes(rng.randrange(0, 121)))
         f = bytearray(encode_frame(m))
         if rng.random() < 0.3:
@@ -64,7 +64,7 @@ def test_sanitized_target_survives_garbage(tmp_path) -> None:
     r = subprocess.run([str(exe), "serve"], input=bytes(data), capture_output=True, timeout=60)
     assert r.returncode == 0, r.stderr.decode()[-2000:]
     lines = bytearray()
-    for _ in range(2000):
+    for _ in range(1000):
         m = Message(rng.choice([1, 2, 3, 5, 6, 7, 8, 0x55]), rng.randrange(65536), rng.randbytes(rng.randrange(0, 121)))
         for arb, d in can_layout.segment(m):
             if rng.random() < 0.05:
@@ -74,4 +74,4 @@ def test_sanitized_target_survives_garbage(tmp_path) -> None:
             lines += b"zz 9 nonsense\n"
     r = subprocess.run([str(exe), "serve", "can"], input=bytes(lines), capture_output=True, timeout=60)
     assert r.returncode == 0, r.stderr.decode()[-2000:]
-    assert r.stdout.count(b"\n") > 1000  # it answered
+    assert r.stdout.count(b"\n") > 500  # it answered

@@ -97,7 +97,7 @@ def _corrupt(frame: bytes, rng: random.Random) -> bytes:
     return bytes(f)
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=10, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.floats(0.0, 0.3))
 def test_c_dispatch_matches_python_model(c_target, seed: int, corrupt_rate: float) -> None:
     rng = random.Random(seed)

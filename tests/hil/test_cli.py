@@ -76,14 +76,16 @@ def test_pil_over_socketcand(c_target, capsys) -> None:
 def test_sim_drive_pil_closed_loop(capsys, tmp_path) -> None:
     """--sim alone: the generated composed drive of the board, in closed loop with the rack."""
     plot = tmp_path / "pil.png"
-    rc = main(["hil", "--sim", "--mode", "pil", "--scenario", "step:+5", "--settle", "0.5",
+    ref = tmp_path / "ref.csv"
+    ref.write_text("time_s,r_deg\n0,0\n0.05,5\n0.3,5\n")
+    rc = main(["hil", "--sim", "--mode", "pil", "--scenario", f"csv:{ref}", "--settle", "0.2",
                "--record", str(tmp_path), "--json", "--plot", str(plot)])
     out = _json(capsys)
     assert rc == 0, out
-    assert out["mismatches"] == 0 and out["steps"] == 1000 and out["events"] == 5000
-    assert KEYS <= set(out) and "rms_error_deg" in out and "rise_time_s" in out
+    assert out["mismatches"] == 0 and out["steps"] == 200 and out["events"] == 1000
+    assert KEYS <= set(out) and "rms_error_deg" in out and "lag_s" in out
     rows = (tmp_path / "session.csv").read_text().splitlines()
-    assert rows[0].startswith("step,ref [deg],steer [deg]") and len(rows) == 1001
+    assert rows[0].startswith("step,ref [deg],steer [deg]") and len(rows) == 201
     try:
         import matplotlib  # noqa: F401
     except ImportError:
@@ -93,12 +95,12 @@ def test_sim_drive_pil_closed_loop(capsys, tmp_path) -> None:
 
 def test_sim_drive_pil_over_slcan_across_processes(capsys, tmp_path) -> None:
     ref = tmp_path / "ref.csv"
-    ref.write_text("time_s,r_deg\n0,0\n0.1,3\n0.3,3\n")
+    ref.write_text("time_s,r_deg\n0,0\n0.05,3\n0.15,3\n")
     rc = main(["hil", "--sim", "--transport", "can", "--can-mode", "slcan", "--mode", "pil",
                "--scenario", f"csv:{ref}", "--settle", "0.1", "--fault-rate", "0.002", "--seed", "4",
                "--timeout", "0.05", "--retries", "8", "--record", str(tmp_path), "--json"])
     out = _json(capsys)
     assert rc == 0, out
-    assert out["steps"] == 160 and out["mismatches"] == 0 and out["undetected"] == 0
+    assert out["steps"] == 100 and out["mismatches"] == 0 and out["undetected"] == 0
     assert out["faults_injected"] > 0
     assert (tmp_path / "session.asc").stat().st_size > 0

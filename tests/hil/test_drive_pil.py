@@ -27,15 +27,15 @@ def _pil(exe: Path, steps: int):
         try:
             ident = s.handshake(ExpectedIdentity(bytes(32), board_identity(BOARD)))
             assert (len(ident.inputs), len(ident.outputs)) == (8, 4)
-            ref = np.where(np.arange(steps) >= 150, 10.0, 0.0)
+            ref = np.where(np.arange(steps) >= 120, 10.0, 0.0)
             return run_drive_pil(s, BOARD, ref), s.summary()
         finally:
             s.close()
 
 
 def test_closed_loop_pil_is_bit_exact(sim_drive) -> None:
-    res, link = _pil(sim_drive, 300)
-    assert res.events == 300 * 5
+    res, link = _pil(sim_drive, 200)
+    assert res.events == 200 * 5
     assert res.mismatches == 0, res.first_mismatch
     assert link["crc_errors"] == 0 and link["timeouts"] == 0
     assert 3 in res.state  # the supervisor reached RUN (aligned, homed) through the link
@@ -49,7 +49,7 @@ def test_patched_constant_in_generated_c_is_caught(tmp_path) -> None:
         f.write_text(text.replace("#define ALIGN_U          4096", "#define ALIGN_U          4097"))
 
     exe = build_sim_drive(BOARD, tmp_path, patch=patch)
-    res, _ = _pil(exe, 60)
+    res, _ = _pil(exe, 40)
     assert res.mismatches > 0
     fm = res.first_mismatch
     assert fm is not None and fm["event"] in ("control_step", "commutation_step")

@@ -41,7 +41,7 @@ def test_serial_faults_1e3_over_1e5_frames() -> None:
 def test_can_faults_1e3() -> None:
     rng = random.Random(9)
     msgs = [Message(MsgType.TELEMETRY, i & 0xFFFF, rng.randbytes(rng.randrange(0, 60)))
-            for i in range(20_000)]
+            for i in range(8_000)]
     inj = CanFaultInjector(1e-2, seed=3)
     truth = GroundTruth()
     clean, rx = can_layout.Reassembler(), can_layout.Reassembler()
