@@ -15,11 +15,12 @@ starting from the imitation network, minimise over the weights
 
     sum_scenarios sum_k (y(k) - y_ref(k))^2 + rho sum_k (u(k) - u(k-1))^2
 
-where y is the simulated rack's angle under the network and y_ref the reference
-passed through a critically damped 2nd-order model (``wn``) plus the
-controller's one-sample input delay.  Scenarios: steps of +10 and -10 deg and
-a 1 Hz +/-10 deg sine.  The Jacobian is by forward differences through the
-simulator (one closed-loop run per weight).
+where y is the simulated rack's (true) angle under the network and y_ref the
+reference passed through a critically damped 2nd-order model (``wn``) plus
+the controller's one-sample input delay.  Scenarios: 2 s steps of +10 and
+-10 deg (errors after 0.3 s weighted ``late_weight``) and a 1 Hz +/-10 deg
+sine, optionally on perturbed plants too (``variants``).  The Jacobian is by
+forward differences through the simulator (one closed-loop run per weight).
 """
 
 from __future__ import annotations
@@ -29,12 +30,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .lm import levenberg_marquardt, train_mlp_lm
 from ..closed_loop import ROBUSTNESS_CASES, Perturbation, run_scenario
+from ..fit import regressor_matrix
+from .lm import levenberg_marquardt, train_mlp_lm
 from .loop import TS, U_MAX, AnnController, PidController, run_loop
 from .mlp import Mlp, init_nguyen_widrow
 from .model_io import NarxModel, Range
-from ..fit import regressor_matrix
 
 REGRESSORS = [("r", 1), ("r", 2), ("u", 1), ("u", 2), ("y", 1), ("y", 2)]
 RANGES = {"r": Range(-46.0, 46.0, "deg"), "y": Range(-46.0, 46.0, "deg"), "u": Range(-U_MAX, U_MAX, "V")}
