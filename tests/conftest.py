@@ -23,12 +23,12 @@ def annfw(*args: str, cwd: Path | None = None, env: dict | None = None) -> subpr
 
 def random_model_doc(rng: np.random.Generator, name: str = "rnd", hidden: list[int] | None = None,
                      acts: list[str] | None = None, bias: bool = True, scale: float = 1.0,
-                     ranges: dict[str, tuple[float, float]] | None = None, lags=(0, 1, 2)) -> dict:
+                     ranges: dict[str, tuple[float, float]] | None = None, lags=(0, 1, 2), out_lags=(1, 2)) -> dict:
     """A random annfw-mlp/1 document: inputs u at the given lags and y at lags 1..2, output y."""
     hidden = hidden if hidden is not None else [int(rng.integers(1, 11))]
     acts = acts or ["tanh"] * len(hidden) + ["linear"]
     ranges = ranges or {"u": (-10.0, 10.0), "y": (-46.0, 46.0)}
-    inputs = [{"signal": "u", "lag": l} for l in lags] + [{"signal": "y", "lag": 1}, {"signal": "y", "lag": 2}]
+    inputs = [{"signal": "u", "lag": l} for l in lags] + [{"signal": "y", "lag": l} for l in out_lags]
     sizes = [len(inputs), *hidden, 1]
     layers = []
     for i in range(len(sizes) - 1):

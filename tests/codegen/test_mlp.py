@@ -56,6 +56,7 @@ RANDOM_CASES = [
     dict(hidden=[6], ranges={"u": (1000.0, 1000.5), "y": (-0.001, 0.002)}),
     dict(hidden=[6], ranges={"u": (-1e6, 3e6), "y": (0.0, 60000.0)}, scale=2.0),
     dict(hidden=[8], acts=["linear", "tanh"], ranges={"u": (-3.0, -1.0), "y": (5.0, 7.0)}),
+    dict(hidden=[5], lags=(0,), out_lags=()),  # no delay lines at all: a static map
     dict(hidden=[4], scale=1e-5),  # shift counts beyond 30 bits: int64 path, no undefined C shifts
     dict(hidden=[10], lags=(1, 2), ranges={"u": (-12.0, 12.0), "y": (-46.0, 46.0)}),  # the controller's shape
 ]
@@ -284,4 +285,4 @@ def test_bit_exact_on_cortex_m4_including_the_asm_kernel(tmp_path, float_abi):
     assert "annfw_m4_tanh_pairs3" in (tmp_path / "src" / "ctl.c").read_text()
     plan = plan_model(load_model(p))
     s = run_checks([MlpCheck(plan)], tmp_path / "src", 3000, 5, target=QemuM4Target(float_abi=float_abi))
-    assert s["target"] == "qemu-m4" and s["vectors"] == 3000 and s["mismatches"] == 0
+    assert s["target"].startswith("qemu-m4") and s["vectors"] == 3000 and s["mismatches"] == 0
