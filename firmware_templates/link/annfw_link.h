@@ -68,6 +68,7 @@ enum {
     ANNFW_MSG_PARAM_VALUE = 0x85,
     ANNFW_MSG_STATUS = 0x87,
     ANNFW_MSG_HEARTBEAT_ACK = 0x88,
+    ANNFW_MSG_STATUS_EVENT = 0x89, /* unsolicited STATUS, e.g. watchdog expiry */
     ANNFW_MSG_NACK = 0xFF
 };
 

@@ -172,3 +172,20 @@ def test_socketcand_emulator_with_python_can_client() -> None:
             bus.shutdown()
     finally:
         srv.stop()
+
+
+def test_rarely_used_identifier_is_not_taken_for_a_late_frame(c_target) -> None:
+    """The seq is shared by all identifiers: a MODE_ACK 250 requests after the previous
+    one has a low seq byte just below it, which a per-identifier window took for late."""
+    with VirtualCanTarget([str(c_target), "serve", "can"], channel="annfw-seq-window") as vt:
+        s = LinkSession(CanMessageTransport(CanTransport("virtual", vt.channel)), timeout=0.5)
+        try:
+            s.handshake()
+            s.set_watchdog(5000)
+            s.set_mode(Mode.STREAM)          # MODE_ACK with seq 3
+            while s._seq < 252:
+                s.heartbeat(s._seq)
+            s.set_mode(Mode.IDLE)            # seq 253: low byte 0xFD, 6 "behind" 0x03
+            assert s.counters.timeouts == 0
+        finally:
+            s.close()
