@@ -108,7 +108,8 @@ def cmd_identifier(args) -> int:
     args.out_dir.mkdir(parents=True, exist_ok=True)
     summary: dict = {}
     base = reports.baselines(recs)
-    summary["baselines"] = {k: {t: v[t] for t in ds.TEST_RECORDS} for k, v in base.items()}
+    summary["baselines"] = {k: {"params": v["params"], **{t: v[t] for t in ds.TEST_RECORDS}}
+                            for k, v in base.items()}
     best_fits = None
     if not args.no_best:
         t0 = time.monotonic()
@@ -116,6 +117,7 @@ def cmd_identifier(args) -> int:
             res = train_identifier(recs, starts=args.starts, hidden=args.hidden, bias=args.bias, progress=p)
         res.model.save(args.model)
         best_fits = res.fits
+        reports.plot_identifier(args.out_dir / "identifier_free_run.png", res.model, recs, base["TFE"]["_model"])
         summary["best"] = {"model": str(args.model), "fits": res.fits, "seconds": time.monotonic() - t0}
     if not args.no_grid:
         rng = ds.scaling_ranges(recs["train"])

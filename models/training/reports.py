@@ -25,7 +25,7 @@ def baselines(records: Mapping[str, Record]) -> dict[str, dict]:
     tf = fit_tfe(train.r, train.y, train.sample_time_s)
     reg = arx_regressors(2, 3, 0)
     arx = fit_arx(train.signals(), reg)
-    out: dict[str, dict] = {"TFE": {"params": {"wn_rad_s": tf.wn, "zeta": tf.zeta}},
+    out: dict[str, dict] = {"TFE": {"params": {"wn_rad_s": tf.wn, "zeta": tf.zeta}, "_model": tf},
                             "ARX": {"params": {"theta": arx.theta.tolist(), "regressors": reg}}}
     for name in TEST_RECORDS:
         rec = records[name]
@@ -141,4 +141,34 @@ def plot_controller(path: Path, records: Mapping[str, Mapping[str, dict]]) -> No
     np.atleast_1d(axes)[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_identifier(path: Path, model, records: Mapping[str, Record], base_tfe=None) -> None:
+    """Measured vs free-run angle of the identifier (and the TFE) on the test records."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .noe import simulate
+
+    fig, axes = plt.subplots(len(TEST_RECORDS), 1, figsize=(12, 8))
+    for ax, name in zip(axes, TEST_RECORDS):
+        rec = records[name]
+        s = model.scaled_signals(rec.signals())
+        sim = model.ranges[model.output].unscale(simulate(model.net, s, model.regressors, model.output)[0])
+        ax.plot(rec.t, rec.r, "k:", lw=0.8, label="r")
+        ax.plot(rec.t, rec.y, lw=1.2, label="y measured")
+        ax.plot(rec.t, sim, "--", lw=1, label=f"identifier free run ({fit_percent(rec.y, sim):.2f} %)")
+        if base_tfe is not None:
+            ts = base_tfe.simulate(rec.r, rec.y[0])
+            ax.plot(rec.t, ts, lw=0.8, alpha=0.7, label=f"TFE ({fit_percent(rec.y, ts):.2f} %)")
+        ax.set_title(name)
+        ax.set_ylabel("deg")
+        ax.legend(fontsize=7, loc="upper right")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
     plt.close(fig)
