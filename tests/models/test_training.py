@@ -191,3 +191,21 @@ def test_model_file_roundtrip_through_loader(tmp_path):
     x = rng.uniform(-30, 30, (10, 5))
     np.testing.assert_allclose(back(x), m(x))
     assert back.regressors == m.regressors and back.sample_time_s == 0.032
+
+
+def test_grid_csv_and_plot(tmp_path, data):
+    import csv as _csv
+
+    from models.training import reports
+
+    tr, te = data
+    tests = {"sine": te, "square": te, "triangle": te}
+    rows, _ = gr.run_grid(tr, tests, iterations=(1,), orders=(2,), hidden=(3, 5), rates=(0.1, 0.01))
+    nan = float("nan")
+    base = {k: {t: {"free_run": 50.0, "one_step": nan} for t in tests} for k in ("TFE", "ARX")}
+    reports.write_grid_csv(tmp_path / "g.csv", rows, base)
+    reports.plot_grid(tmp_path / "g.png", rows, base)
+    table = list(_csv.reader(open(tmp_path / "g.csv")))
+    assert table[0][:5] == ["no", "iterations", "order", "hidden", "lr"]
+    assert len(table) == 1 + 4 + 2 and table[-2][0] == "TFE" and table[-2][-3:] == ["87.6", "92.1", "87.3"]
+    assert (tmp_path / "g.png").stat().st_size > 10_000
