@@ -197,3 +197,54 @@ def drive_reference(fw: Firmware):
     if fw.mlp is not None:
         d.roles = (fw.board.controller.roles.reference, fw.board.controller.roles.measured)
     return d, CommutationStepReference(d)
+
+
+class DriveModel:
+    """One drive instance of the bit-exact reference, with scalar inputs and outputs (PIL, HIL).
+
+    ``control_step`` and ``commutation_step`` take the HAL readings of that step and return what the
+    C returns (the same fields as the drive runner's output records)::
+
+        m = DriveModel(plan_firmware(load_board("models/eps_rack.toml")))
+        m.arm(True); m.set_reference(10 * 512); m.watchdog_feed()
+        out = m.commutation_step(counter=123, faults=0)            # six_step outputs, elec, cmd_age
+        out = m.control_step(faults=0, current_ma=None, abs_angle=0)  # cmd, state, fault, corr, pos, steer, cl
+    """
+
+    def __init__(self, fw: Firmware):
+        self.fw = fw
+        self.drive, self.fast = drive_reference(fw)
+        self.st = self.drive.init_state(1)
+
+    @staticmethod
+    def _a(v) -> np.ndarray:
+        return np.array([int(v)], dtype=np.int64)
+
+    def set_reference(self, steer_q: int) -> None:
+        self.drive.set_reference(self.st, self._a(steer_q))
+
+    def arm(self, on: bool) -> None:
+        self.drive.arm(self.st, self._a(bool(on)))
+
+    def brake(self, on: bool) -> None:
+        self.drive.brake(self.st, self._a(bool(on)))
+
+    def watchdog_feed(self) -> None:
+        self.drive.watchdog_feed(self.st)
+
+    def control_step(self, faults: int = 0, current_ma: int | None = None, abs_angle: int | None = None) -> dict:
+        a = self._a
+        hal = {"faults": a(faults), "cur_valid": a(current_ma is not None), "cur_ma": a(current_ma or 0),
+               "abs_valid": a(abs_angle is not None), "abs_angle": a(abs_angle or 0)}
+        self.drive.control_step(self.st, hal)
+        return {k: int(v[0]) for k, v in self.drive.control_outputs(self.st).items()}
+
+    def commutation_step(self, counter: int, faults: int = 0, index_capture: int | None = None,
+                         t_edge: int = 0, t_now: int = 0) -> dict:
+        a = self._a
+        hal = {"counter": a(counter), "idx_valid": a(index_capture is not None), "idx_cap": a(index_capture or 0),
+               "faults": a(faults), "t_edge": a(t_edge), "t_now": a(t_now)}
+        out = self.fast.step(self.st, hal)
+        res = {k: int(np.asarray(v).reshape(-1)[0]) for k, v in out.items()}
+        res["cmd_age"] = int(self.st["cmd_age"][0])
+        return res

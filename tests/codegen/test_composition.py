@@ -276,3 +276,33 @@ def test_strict_warning_free_and_cortex_m0_integer_only(tmp_path, shipped, have_
         subprocess.run(["gcc", "-std=c99", "-O2", "-c", str(d / "annfw_drive.c"), "-o", str(o), f"-I{d}"], check=True)
         nm = subprocess.run(["nm", str(o)], capture_output=True, text=True, check=True).stdout
         assert not re.search(r" [bBdDcC] ", nm), nm
+
+
+def test_scalar_drive_model_replays_the_vectors(shipped, loop):
+    """codegen.firmware.DriveModel (one instance, scalar in/out, for PIL) gives the vectors' outputs."""
+    from codegen.firmware import DriveModel
+    _, fw = shipped
+    v = loop[2][0]
+    m = DriveModel(fw)
+    ne = 600
+    for k in range(ne):
+        r = v.rec[0, k]
+        app = int(r["app"])
+        if app & 1:
+            m.set_reference(int(r["ref"]))
+        if app & 4:
+            m.arm(bool(app & 2))
+        if app & 16:
+            m.brake(bool(app & 8))
+        if app & 32:
+            m.watchdog_feed()
+        hal = int(r["hal"])
+        if r["type"] == 1:
+            o = m.control_step(int(r["faults"]), int(r["cur"]) if hal & 2 else None, int(r["abs"]) if hal & 4 else None)
+            want = v.want[0, k].copy().view(OUT_CTRL)[0]
+            assert all(o[f] == int(want[f]) for f in CTRL_FIELDS), (k, o, want)
+        else:
+            o = m.commutation_step(int(r["counter"]), int(r["faults"]), int(r["cap"]) if hal & 1 else None,
+                                   int(r["te"]), int(r["tn"]))
+            want = v.want[0, k].copy().view(OUT_FAST)[0]
+            assert all(o[f] == int(want[f]) for f in OUT_FAST.names), (k, o, want)
