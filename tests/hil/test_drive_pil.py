@@ -54,3 +54,18 @@ def test_patched_constant_in_generated_c_is_caught(tmp_path) -> None:
     fm = res.first_mismatch
     assert fm is not None and fm["event"] in ("control_step", "commutation_step")
     assert fm["target"] != fm["reference"]
+
+
+@pytest.mark.parametrize("cc", ["gcc", "clang"])
+def test_sim_drive_source_is_strict_c99(sim_drive, cc, tmp_path) -> None:
+    import shutil
+    import subprocess
+
+    from .conftest import LINK_DIR, STRICT
+
+    if shutil.which(cc) is None:
+        pytest.skip(f"{cc} not installed")
+    r = subprocess.run([cc, *STRICT, f"-I{sim_drive.parent / 'src'}", f"-I{LINK_DIR}", "-c",
+                        str(LINK_DIR / "sim_drive.c"), "-o", str(tmp_path / "sd.o")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
