@@ -81,6 +81,7 @@ class DrivePilResult:
     events: int = 0
     mismatches: int = 0
     first_mismatch: dict[str, Any] | None = None
+    resyncs: int = 0
     steer_deg: list[float] = field(default_factory=list)
     ref_deg: list[float] = field(default_factory=list)
     state: list[int] = field(default_factory=list)
@@ -88,7 +89,7 @@ class DrivePilResult:
 
     def as_dict(self) -> dict[str, Any]:
         d = {"steps": self.control_steps, "events": self.events, "mismatches": self.mismatches,
-             "seconds": round(self.seconds, 3)}
+             "resyncs": self.resyncs, "seconds": round(self.seconds, 3)}
         if self.first_mismatch is not None:
             d["first_mismatch"] = self.first_mismatch
         return d
@@ -121,18 +122,25 @@ def drive_metrics(res: "DrivePilResult", scenario: Any, loop_hz: float, settle_s
 
 
 def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: int = 4, seed: int = 0,
-                  recording: Any = None) -> DrivePilResult:
+                  recording: Any = None, hook: Callable[[int], None] | None = None,
+                  max_resyncs: int = 5) -> DrivePilResult:
     """Closed-loop PIL of the composed drive through ``session`` (a LinkSession).
 
     ``ref_deg``: the steering reference per control step (its length is the
-    number of control steps); ``k_fast`` commutation steps per control step."""
+    number of control steps); ``k_fast`` commutation steps per control step.
+    A target reset (or a drop to idle) mid-session is resynchronised: the
+    control period it hit is dropped, the session re-handshakes and re-enters
+    PIL (the target's drive starts from init), the reference drive restarts
+    from init too, the rack carries on, and the gap is marked in the
+    recording.  ``hook(step)`` runs before each control period (tests)."""
     import time
 
     from codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, REC, RackPlant, _pack_fast
     from codegen.cli_codegen import load_board_and_model
     from codegen.firmware import drive_reference, plan_firmware
 
-    from .protocol import Mode
+    from .link import LinkNack, TargetReset
+    from .protocol import Mode, Result
 
     fw = plan_firmware(load_board_and_model(str(board_path), warn=False))
     b, p = fw.board, fw.drive
@@ -157,6 +165,9 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
     t0 = time.monotonic()
     ev = 0
     for kc in range(steps):
+        if hook is not None:
+            hook(kc)
+        lost_period = False
         for j in range(k_fast + 1):
             ctrl = j == k_fast
             r = np.zeros(1, dtype=REC)
@@ -177,7 +188,24 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
             r["hal"] = hal_bits | np.where(idx, 1, 0)
             r["te"], r["tn"] = plant.t_edge, plant.t_ticks
             words = tuple(int(x) for x in r.view("<i4"))
-            got = session.pil_step(ev, words).values
+            try:
+                got = session.pil_step(ev, words).values
+            except (TargetReset, LinkNack) as exc:
+                if isinstance(exc, LinkNack) and exc.code != Result.WRONG_MODE:
+                    raise
+                if res.resyncs >= max_resyncs:
+                    raise
+                res.resyncs += 1
+                session.handshake(attempts=5)
+                session.set_watchdog(5000)
+                session.set_mode(Mode.PIL)
+                st = drv.init_state(1)
+                pend = np.zeros(1, dtype=bool)
+                if recording is not None:
+                    recording.mark_gap("reset" if isinstance(exc, TargetReset) else "idle", step=kc)
+                lost_period = True
+                ev += 1
+                break
             got_b = np.array(got, dtype="<i4").view(np.uint8)
             if ctrl:
                 drv.control_step(st, {"faults": np.zeros(1, dtype=np.int64), "cur_valid": one,
@@ -213,6 +241,8 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
                 pend_cap = np.where(cross, cap, pend_cap)
                 pend = pend | cross
             ev += 1
+        if lost_period:
+            continue
         steer = float(plant.steer_deg()[0])
         res.steer_deg.append(steer)
         res.ref_deg.append(float(ref_deg[kc]))

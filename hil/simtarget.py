@@ -48,14 +48,15 @@ class SimTarget:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._fds: list[int] = []
+        self._master = -1
 
     def start(self) -> str:
         if self.transport == "pty":
             master, slave = os.openpty()
             tty.setraw(slave)
             self.proc = subprocess.Popen(self.cmd, stdin=master, stdout=master, close_fds=True)
-            os.close(master)
-            self._fds.append(slave)  # keep the slave open so the pty never hangs up
+            self._master = master      # kept: restart() hands it to the next process
+            self._fds += [slave, master]  # the slave stays open so the pty never hangs up
             self.endpoint = os.ttyname(slave)
         elif self.transport == "tcp":
             self.proc = subprocess.Popen(self.cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -80,6 +81,15 @@ class SimTarget:
             self.endpoint = self._slcan.url
             self.proc = self._slcan.backend.proc  # type: ignore[attr-defined]
         return self.endpoint
+
+    def restart(self) -> None:
+        """Kill the target process and start it again on the same pty: a target
+        reset as the harness sees it (the link stays open, a new boot announce)."""
+        if self.transport != "pty" or self.proc is None:
+            raise NotImplementedError("restart() is implemented for the pty transport")
+        self.proc.kill()
+        self.proc.wait(timeout=5)
+        self.proc = subprocess.Popen(self.cmd, stdin=self._master, stdout=self._master, close_fds=True)
 
     def _tcp_bridge(self, srv: socket.socket) -> None:
         assert self.proc is not None and self.proc.stdin and self.proc.stdout

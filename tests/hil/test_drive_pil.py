@@ -69,3 +69,24 @@ def test_sim_drive_source_is_strict_c99(sim_drive, cc, tmp_path) -> None:
                         str(LINK_DIR / "sim_drive.c"), "-o", str(tmp_path / "sd.o")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
+
+
+def test_target_reset_mid_session_is_resynchronised(sim_drive, tmp_path) -> None:
+    from hil.recording import Recording, read_csv
+
+    with SimTarget([str(sim_drive)], "pty") as st:
+        s = LinkSession(SerialMessageTransport(SerialTransport(st.endpoint)))
+        rec = Recording(tmp_path)
+        try:
+            s.handshake()
+            ref = np.where(np.arange(160) >= 100, 5.0, 0.0)
+            res = run_drive_pil(s, BOARD, ref, recording=rec,
+                                hook=lambda k: st.restart() if k == 60 else None)
+        finally:
+            s.close()
+            rec.close(stats=s.summary())
+    assert res.resyncs == 1 and s.counters.resets + s.counters.timeouts >= 1
+    assert res.mismatches == 0, res.first_mismatch  # the reference restarted with the target
+    header, rows = read_csv(tmp_path / "session.csv")
+    assert [r[-1] for r in rows].count("reset") + [r[-1] for r in rows].count("idle") == 1
+    assert len(rows) == 159  # the period the reset hit is the gap
