@@ -2,12 +2,15 @@
 
 Method (``method="lm+noe"``, the default):
 
-1. several starts from Nguyen-Widrow-scaled random weights (seeded);
-2. Levenberg-Marquardt on the one-step-ahead (series-parallel) error of the
-   training record, with early stopping on the validation record;
-3. Levenberg-Marquardt on the free-run (output-error, NOE) error of the
-   training record (:mod:`.noe`), early-stopped on the validation record's
-   free-run error;
+1. starts: one "linear" start that makes the network the least-squares ARX
+   model with the same regressors (neuron 1 in its linear region:
+   ``W1[0] = eps theta``, ``W2[0] = 1/eps``; the other neurons small), and
+   ``starts - 1`` Nguyen-Widrow random starts (seeded);
+2. random starts: Levenberg-Marquardt on the one-step-ahead (series-parallel)
+   error of the training record, early-stopped on the validation record;
+3. every start: Levenberg-Marquardt on the free-run (output-error, NOE) error
+   of the training record (:mod:`.noe`), early-stopped on the validation
+   record's free-run error;
 4. the start with the best validation free-run fit is kept.
 
 The structure is the paper's (eq. (12)-(13) of 001: inputs r(z), r(z-1),
@@ -24,6 +27,7 @@ import numpy as np
 
 from ..datasets import Record, TEST_RECORDS, scaled, scaling_ranges
 from ..fit import fit_percent, regressor_matrix
+from .linear import fit_arx
 from .lm import train_mlp_lm
 from .mlp import Mlp, init_nguyen_widrow
 from .model_io import NarxModel
@@ -52,6 +56,19 @@ def evaluate(model: NarxModel, records: Mapping[str, Record]) -> dict[str, dict[
     return out
 
 
+def linear_start(train: Mapping[str, np.ndarray], hidden: int, *, bias: bool,
+                 rng: np.random.Generator, eps: float = 0.1) -> Mlp:
+    """A network equal (to O(eps^2)) to the least-squares ARX model on the scaled record."""
+    theta = fit_arx(train, REGRESSORS, "y").theta
+    w1 = rng.uniform(-0.1, 0.1, (hidden, len(REGRESSORS)))
+    w2 = rng.uniform(-0.01, 0.01, hidden)
+    w1[0] = eps * theta
+    w2[0] = 1.0 / eps
+    if bias:
+        return Mlp(w1, w2, np.zeros(hidden), 0.0)
+    return Mlp(w1, w2)
+
+
 def train_identifier(records: Mapping[str, Record], *, hidden: int = 5, starts: int = 4,
                      seed: int = 7, lm_iter: int = 200, noe_iter: int = 150,
                      bias: bool = False, progress=None) -> IdentifierResult:
@@ -67,14 +84,19 @@ def train_identifier(records: Mapping[str, Record], *, hidden: int = 5, starts: 
     log = []
     for k in range(starts):
         rng = np.random.default_rng([seed, k])
-        net = init_nguyen_widrow(len(REGRESSORS), hidden, bias=bias, rng=rng)
-        net, r1 = train_mlp_lm(net, x_tr, y_tr, x_val=x_va, y_val=y_va, max_iter=lm_iter)
+        if k == 0:
+            net = linear_start(tr, hidden, bias=bias, rng=rng)
+            r1 = None
+        else:
+            net = init_nguyen_widrow(len(REGRESSORS), hidden, bias=bias, rng=rng)
+            net, r1 = train_mlp_lm(net, x_tr, y_tr, x_val=x_va, y_val=y_va, max_iter=lm_iter)
         net, r2 = train_noe(net, [tr], REGRESSORS, "y", val_records=[va], max_iter=noe_iter,
                             max_fail=10)
         sim, _ = simulate(net, va, REGRESSORS, "y")
         f = fit_percent(va["y"], sim)
-        log.append(f"start {k}: LM one-step {r1.iterations} it ({r1.stop}), "
-                   f"NOE {r2.iterations} it ({r2.stop}), validation free-run fit {f:.3f} %")
+        first = "ARX start" if r1 is None else f"random start, LM one-step {r1.iterations} it ({r1.stop})"
+        log.append(f"start {k}: {first}, NOE {r2.iterations} it ({r2.stop}), "
+                   f"validation free-run fit {f:.3f} %")
         if best is None or f > best[0]:
             best = (f, net)
         if progress is not None:
