@@ -291,3 +291,45 @@ def run_scenario(
         commutation=ideal_commutation(p) if six_step else None,
     )
     return res, sc.metrics(res)
+
+
+# -------------------------------------------------------------- calibration
+# 000_3e97e16e7bdeaa94.txt, Table 3 (PID on the real rack, +-10 deg steps) and Sec. II-B.
+PAPER_TABLE3 = {
+    "step:+10": {"rise_time_s": 0.155, "settling_time_s": 0.307, "steady_state_error_pct": 2.1, "overshoot_pct": 3.6},
+    "step:-10": {"rise_time_s": 0.155, "settling_time_s": 0.310, "steady_state_error_pct": 1.2, "overshoot_pct": 3.3},
+}
+PAPER_SINE_LAG_S = 0.0425  # 0.5 Hz, +-10 deg (Fig. 4(b))
+STEP_KEYS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_pct")
+
+
+def calibration_figures(params: EpsRackParams | None = None,
+                        controller_factory: Callable[[], Controller] | None = None) -> dict[str, dict[str, float]]:
+    """Table 3 figures (each direction and their average) and the 0.5 Hz sine lag on the rack."""
+    if controller_factory is None:
+        from .pid_float import PidFloat
+
+        controller_factory = PidFloat
+    out: dict[str, dict[str, float]] = {}
+    for sc in PAPER_TABLE3:
+        out[sc] = run_scenario(sc, controller_factory(), params=params)[1]
+    out["average"] = {k: (out["step:+10"][k] + out["step:-10"][k]) / 2 for k in STEP_KEYS}
+    out["sine:0.5:10"] = run_scenario("sine:0.5:10", controller_factory(), params=params)[1]
+    return out
+
+
+def _print_calibration() -> None:  # pragma: no cover - a report for docs/plants.md
+    figs = calibration_figures()
+    paper_avg = {k: (PAPER_TABLE3["step:+10"][k] + PAPER_TABLE3["step:-10"][k]) / 2 for k in STEP_KEYS}
+    print(f"{'':10}" + "".join(f"{k:>24}" for k in STEP_KEYS))
+    for name in ("step:+10", "step:-10", "average"):
+        paper = PAPER_TABLE3.get(name, paper_avg)
+        print(f"{name:10}" + "".join(f"{figs[name][k]:>12.4g} ({paper[k]:>7.4g})" for k in STEP_KEYS))
+    dev = {k: 100 * (figs["average"][k] - paper_avg[k]) / paper_avg[k] for k in STEP_KEYS}
+    print(f"{'dev. %':10}" + "".join(f"{dev[k]:>+24.1f}" for k in STEP_KEYS))
+    s = figs["sine:0.5:10"]
+    print(f"sine 0.5 Hz +-10 deg: lag {s['lag_s']:.4f} s (paper {PAPER_SINE_LAG_S}), rms error {s['rms_error_deg']:.3f} deg")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    _print_calibration()

@@ -36,10 +36,10 @@ Two ways to drive it
 
 Integration
 -----------
-The electrical time constant is ``L/R`` = 1 ms and the electromechanical one
-``J R_ll / (K_t K_e)`` about 4 ms; the 400 Hz loop period is 2.5 ms, so the
-plant must be integrated well inside a control period.  The fast path uses
-10 kHz (25 sub-steps per control period, 10 per L/R): the current is
+The electrical time constant is ``L/R`` = 1.1 ms, the 400 Hz loop period
+2.5 ms, so the current must be integrated well inside a control period (and
+stick/slip events located to a fraction of it).  The fast path uses
+10 kHz (25 sub-steps per control period, 11 per L/R): the current is
 advanced by the exact exponential of its RL circuit with the speed frozen
 over the sub-step, then the mechanics by semi-implicit Euler with a
 Karnopp stick/slip friction model.  The phase path uses 20 kHz, one
@@ -52,7 +52,10 @@ Friction (at the steering axis, N m)::
 
 with ``T_c`` direction dependent (``coulomb_pos_nm``, ``coulomb_neg_nm``);
 while stuck it holds up to the breakaway torque (``T_s``, or ``T_c`` with the
-Stribeck term switched off).  End stops at +-46 deg are hard and inelastic.
+Stribeck term switched off).  A centring torque (tie rods and tyres,
+saturating like a tyre's aligning moment) pulls the rack to 0 deg.  End stops
+at +-46 deg are hard and inelastic.  Optionally (``belt_nm_per_rad > 0``) the
+motor and the rack are two masses coupled by the belt's compliance.
 """
 
 from __future__ import annotations
@@ -83,26 +86,29 @@ class EpsRackParams:
     v_limit: float = 12.0  # V, largest |average line voltage| the drive applies
     # --- motor (600 W, 8 poles, 2000 rpm; R, L, k_e assumed for that class) --
     pole_pairs: int = 4
-    r_phase: float = 0.025  # ohm per phase (line-to-line 0.05)
-    l_phase: float = 25e-6  # H per phase (L/R = 1 ms)
-    ke_phase: float = 0.02865  # V s/rad per phase, flat top: 12 V at 2000 rpm line-to-line
+    r_phase: float = 0.023  # ohm per phase (line-to-line 0.046)
+    l_phase: float = 25e-6  # H per phase (L/R = 1.1 ms)
+    ke_phase: float = 0.0222  # V s/rad per phase (flat top); 600 W out at 1950 rpm on 12 V
     j_motor: float = 1.5e-4  # kg m^2, rotor
     # --- gear and rack (26:1 motor to wheel, 000 Sec. II-A) ------------------
     gear: float = 26.0
-    j_rack: float = 0.05  # kg m^2 at the steering axis (rack, pinion, belt pulley)
+    j_rack: float = 2.06  # kg m^2 at the steering axis (rack, pinion, pulley, tie rods, wheels)
     # --- friction at the steering axis --------------------------------------
-    coulomb_pos_nm: float = 20.0  # N m, Coulomb level while turning clockwise (+)
-    coulomb_neg_nm: float = 20.0  # N m, Coulomb level while turning counter-clockwise (-)
-    static_nm: float = 30.0  # N m, Stribeck peak (breakaway) torque
-    stribeck_rad_s: float = 0.05  # rad/s at the steering axis, Stribeck velocity
-    viscous_nms: float = 2.0  # N m s/rad at the steering axis
+    coulomb_pos_nm: float = 2.65  # N m, Coulomb level while turning clockwise (+)
+    coulomb_neg_nm: float = 2.65  # N m, Coulomb level while turning counter-clockwise (-)
+    static_nm: float = 5.44  # N m, Stribeck peak (breakaway) torque
+    stribeck_rad_s: float = 0.25  # rad/s at the steering axis, Stribeck velocity
+    viscous_nms: float = 0.61  # N m s/rad at the steering axis
     stribeck: bool = True  # False: no Stribeck term, breakaway = Coulomb
     # --- centring (tie rods and tyres, or the testbed's load) ----------------
-    centring_nm_per_rad: float = 0.0  # N m/rad at the steering axis, restoring torque
+    centring_nm_per_rad: float = 464.0  # N m/rad at the steering axis, restoring torque about 0 deg
+    centring_max_nm: float = 150.0  # N m, saturation: T = T_max tanh(K theta / T_max) (tyre aligning torque)
     # --- drive-train compliance (HTD belt, gears, column) between the motor
     # (where the encoder sits) and the rack; 0 = rigid ------------------------
     belt_nm_per_rad: float = 0.0  # N m/rad at the steering axis
     belt_damping_nms: float = 0.0  # N m s/rad at the steering axis
+    motor_coulomb_nm: float = 0.0  # N m at the motor shaft (bearings, helical gear), compliant model only
+    motor_static_nm: float = 0.0  # N m at the motor shaft, breakaway (Stribeck peak)
     # --- end stops (000 Sec. II-A: +-46 deg) ---------------------------------
     stop_deg: float = 46.0
     end_stops: bool = True
@@ -190,7 +196,8 @@ class RackState:
     omega_m: float = 0.0
     theta_s: float = 0.0  # rack (steering) angle, rad; theta_m / gear when rigid
     omega_s: float = 0.0
-    stuck: bool = True
+    stuck: bool = True  # rack side (or the single mass when rigid)
+    motor_stuck: bool = True  # motor side, compliant model only
     i_line: float = 0.0
     i_abc: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
@@ -256,11 +263,14 @@ class EpsRack:
             # two masses at the steering axis: friction on the rack side only
             fr = (1.0 / p.j_rack, p.coulomb_pos_nm, p.coulomb_neg_nm, ts, p.stribeck_rad_s, p.viscous_nms, lim,
                   p.stribeck, math.exp)
-            return (True, g, 1.0 / p.j_motor, p.belt_nm_per_rad, p.belt_damping_nms, p.centring_nm_per_rad, fr)
+            tsm = p.motor_static_nm if p.stribeck else p.motor_coulomb_nm
+            fm = (1.0 / p.j_motor, p.motor_coulomb_nm, p.motor_coulomb_nm, max(tsm, p.motor_coulomb_nm),
+                  p.stribeck_rad_s * g, 0.0, math.inf, p.stribeck, math.exp)
+            return (True, g, fm, p.belt_nm_per_rad, p.belt_damping_nms, p.centring_nm_per_rad, p.centring_max_nm, fr)
         # rigid: one mass at the motor shaft
         fr = (1.0 / p.j_total, p.coulomb_pos_nm / g, p.coulomb_neg_nm / g, ts / g, p.stribeck_rad_s * g,
               p.viscous_nms / (g * g), lim * g, p.stribeck, math.exp)
-        return (False, g, 0.0, 0.0, 0.0, p.centring_nm_per_rad / (g * g), fr)
+        return (False, g, 0.0, 0.0, 0.0, p.centring_nm_per_rad / (g * g), p.centring_max_nm / g, fr)
 
     # ------------------------------------------------------------ fast path
     def step_voltage(self, v_cmd: float, dt: float) -> None:
@@ -274,12 +284,13 @@ class EpsRack:
         decay = math.exp(-h * r_ll / l_ll)
         c = self._consts
         s = self.state
-        th, w, ths, ws, i, stuck = s.theta_m, s.omega_m, s.theta_s, s.omega_s, s.i_line, s.stuck
+        th, w, ths, ws, i, stuck = s.theta_m, s.omega_m, s.theta_s, s.omega_s, s.i_line, (s.stuck, s.motor_stuck)
         for _ in range(n):
             i_ss = (v - k * w) / r_ll
             i = i_ss + (i - i_ss) * decay
             th, w, ths, ws, stuck = _mech_advance(th, w, ths, ws, stuck, k * i, h, c)
-        s.theta_m, s.omega_m, s.theta_s, s.omega_s, s.i_line, s.stuck = th, w, ths, ws, i, stuck
+        s.theta_m, s.omega_m, s.theta_s, s.omega_s, s.i_line = th, w, ths, ws, i
+        s.stuck, s.motor_stuck = stuck
         self.torque_m = k * i
         self.t += dt
 
@@ -310,7 +321,7 @@ class EpsRack:
         pp = p.pole_pairs
         off = p.theta_e_offset_deg * DEG
         s = self.state
-        th, w, ths, ws, stuck = s.theta_m, s.omega_m, s.theta_s, s.omega_s, s.stuck
+        th, w, ths, ws, stuck = s.theta_m, s.omega_m, s.theta_s, s.omega_s, (s.stuck, s.motor_stuck)
         ia, ib, ic = s.i_abc
         tm = 0.0
         last = None
@@ -331,7 +342,8 @@ class EpsRack:
             th, w, ths, ws, stuck = _mech_advance(th, w, ths, ws, stuck, tm, h, c)
             # keep the state current for a commutation callback that reads the encoder
             s.theta_m, s.omega_m = th, w
-        s.theta_m, s.omega_m, s.theta_s, s.omega_s, s.stuck = th, w, ths, ws, stuck
+        s.theta_m, s.omega_m, s.theta_s, s.omega_s = th, w, ths, ws
+        s.stuck, s.motor_stuck = stuck
         s.i_abc = [ia, ib, ic]
         self.torque_m = tm
         self.t += n * h
@@ -339,15 +351,17 @@ class EpsRack:
 
 def _mech_advance(th, w, ths, ws, stuck, tm, h, c):
     """One mechanical sub-step under motor torque ``tm``: rigid, or motor and rack coupled by the belt."""
-    compliant, g, inv_jm, kb, cb, kc, fr = c
+    compliant, g, fm, kb, cb, kc, kmax, fr = c
     if not compliant:
-        th, w, stuck = _mech_substep(th, w, stuck, tm - kc * th, h, *fr)
-        return th, w, th / g, w / g, stuck
+        tc = kc * th if kmax == math.inf else kmax * math.tanh(kc * th / kmax)
+        th, w, rs = _mech_substep(th, w, stuck[0], tm - tc, h, *fr)
+        return th, w, th / g, w / g, (rs, False)
+    rack_stuck, motor_stuck = stuck
     tb = kb * (th / g - ths) + cb * (w / g - ws)  # belt torque at the steering axis
-    w = w + h * inv_jm * (tm - tb / g)
-    th = th + h * w
-    ths, ws, stuck = _mech_substep(ths, ws, stuck, tb - kc * ths, h, *fr)
-    return th, w, ths, ws, stuck
+    th, w, motor_stuck = _mech_substep(th, w, motor_stuck, tm - tb / g, h, *fm)
+    tc = kc * ths if kmax == math.inf else kmax * math.tanh(kc * ths / kmax)
+    ths, ws, rack_stuck = _mech_substep(ths, ws, rack_stuck, tb - tc, h, *fr)
+    return th, w, ths, ws, (rack_stuck, motor_stuck)
 
 
 def _mech_substep(th, w, stuck, tm, h, inv_j, tc_pos, tc_neg, ts, ws, b, lim, stribeck, exp):
