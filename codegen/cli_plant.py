@@ -57,14 +57,24 @@ def cmd_linearize(args) -> int:
 
 
 # -------------------------------------------------------------------- sim
-def make_controller(spec: str, use_float: bool):
-    """The controller named on the command line (only the float PID for now)."""
+def make_controller(spec: str | None, use_float: bool, board=None):
+    """The controller named on the command line (default: the board's); only the float PID for now.
+
+    This is where the bit-exact firmware composition plugs in: any object with
+    ``reset()`` and ``step(r_deg, y_meas_deg) -> u_volts``.
+    """
     from models.pid_float import PidFloat
 
+    if spec is None:
+        spec = board.controller.kind if board is not None else "pid"
     if spec == "pid":
         if not use_float:
             print("annfw: note: the bit-exact firmware step is not composed yet; running the float64 PID",
                   file=sys.stderr)
+        if board is not None and board.controller.pid is not None:
+            g, c = board.controller.pid, board.controller
+            return PidFloat(k1=g.k1, k2=g.k2, k3=g.k3, fs=board.loop_hz, u_min=c.output_min, u_max=c.output_max,
+                            tau_d=g.tau_d_s)
         return PidFloat()
     raise InputError(spec, "--controller", "expected 'pid' (ANN controller models are not wired into sim yet)")
 
@@ -76,14 +86,20 @@ def cmd_sim(args) -> int:
     if not (args.encoder_noise >= 0 and math.isfinite(args.encoder_noise)):
         raise InputError(None, "--encoder-noise", f"expected a non-negative number of counts, got {args.encoder_noise}")
     scenario = parse_scenario(args.scenario)
-    controller = make_controller(args.controller, args.float)
-    params = EpsRackParams()
+    board = None
+    if args.board != "none":
+        from models.board import load_board
+
+        board = load_board(args.board or _default_board())
+    controller = make_controller(args.controller, args.float, board)
+    params = EpsRackParams.from_board(board) if board is not None else EpsRackParams()
     if args.no_stribeck or args.no_end_stops:
         from dataclasses import replace
 
         params = replace(params, stribeck=not args.no_stribeck, end_stops=not args.no_end_stops)
     pert = Perturbation("cli", extra_delay=args.extra_delay, encoder_noise_counts=args.encoder_noise)
-    res, m = run_scenario(scenario, controller, params=params, duration=args.duration,
+    fs = board.loop_hz if board is not None else 400.0
+    res, m = run_scenario(scenario, controller, params=params, duration=args.duration, fs=fs,
                           perturbation=pert, seed=args.seed, six_step=args.six_step)
     if args.plot:
         _plot(res, scenario.text, args.plot)
@@ -97,6 +113,14 @@ def cmd_sim(args) -> int:
     else:
         print(json.dumps(_json_safe(m)))
     return 0
+
+
+def _default_board() -> str:
+    from pathlib import Path
+
+    import models
+
+    return str(Path(models.__file__).resolve().parent / "eps_rack.toml")
 
 
 def _plot(res, title: str, path: str) -> None:
@@ -154,7 +178,11 @@ def register(sub) -> None:
                "  sine:FREQ:AMP          AMP is the peak: sine:0.5:10 swings +-10 deg (two periods)\n"
                "  csv:FILE               columns time_s, r_deg; held between rows (the file's span)\n")
     e.add_argument("--scenario", required=True, help="step:ANGLE, sine:FREQ:AMP or csv:FILE")
-    e.add_argument("--controller", default="pid", help="controller: pid (default; 000 eq. (1) gains)")
+    e.add_argument("--board", default=None, metavar="BOARD.toml",
+                   help="board file: poles, encoder, gear, supply, stops and the controller "
+                        "(default models/eps_rack.toml; 'none' for the plant's built-in defaults)")
+    e.add_argument("--controller", default=None,
+                   help="controller: pid (the board's PID; 000 eq. (1) gains in models/eps_rack.toml)")
     e.add_argument("--duration", type=_positive_float, default=None, help="seconds to simulate")
     e.add_argument("--float", action="store_true", help="run the controller in float64 (the only mode for now)")
     e.add_argument("--json", action="store_true", help="print the metrics as one JSON object on the last line")

@@ -114,6 +114,7 @@ class EpsRackParams:
     end_stops: bool = True
     # --- encoder (AS5247U over ABI) -----------------------------------------
     encoder_cpr: int = 4096  # counts per motor revolution (x4 decoded)
+    counter_modulus: int = 65536  # the hardware quadrature counter wraps here (16-bit timer)
     theta_e_offset_deg: float = 0.0  # electrical angle at encoder zero
     # --- integration ----------------------------------------------------------
     fast_rate_hz: float = 10_000.0
@@ -133,6 +134,28 @@ class EpsRackParams:
     def deg_per_count(self) -> float:
         """Steering angle of one encoder count (deg)."""
         return 360.0 / (self.encoder_cpr * self.gear)
+
+    @classmethod
+    def from_board(cls, board, **overrides) -> "EpsRackParams":
+        """The defaults with what a board file (``models.board.Board``) fixes: poles, encoder, gear, supply, stops.
+
+        The mechanical stop is the board's steering limit plus its
+        ``home_stop_offset_deg``; the electrical zero is the board's
+        alignment offset (``theta_e = pp * 2 pi (count - offset) / cpr``).
+        """
+        stop = max(-board.steer_min_deg, board.steer_max_deg) + board.home_stop_offset_deg
+        kw = dict(
+            pole_pairs=board.pole_pairs,
+            encoder_cpr=board.counts_per_rev,
+            counter_modulus=board.counter_modulus,
+            gear=board.gear_ratio,
+            v_bus=board.supply_v,
+            v_limit=board.supply_v,
+            stop_deg=stop,
+            theta_e_offset_deg=-360.0 * board.pole_pairs * board.align_offset_counts / board.counts_per_rev,
+        )
+        kw.update(overrides)
+        return replace(cls(), **kw)
 
     def scaled(self, friction: float = 1.0, inertia: float = 1.0) -> "EpsRackParams":
         """A copy with every friction torque and both inertias multiplied (robustness studies)."""
@@ -239,6 +262,11 @@ class EpsRack:
     def encoder_count(self) -> int:
         """Hardware quadrature counter position (counts, unbounded, 0 at theta_m = 0)."""
         return math.floor(self.state.theta_m / TWO_PI * self.p.encoder_cpr)
+
+    @property
+    def encoder_counter(self) -> int:
+        """The hardware counter register: :attr:`encoder_count` modulo ``counter_modulus``."""
+        return self.encoder_count % self.p.counter_modulus
 
     @property
     def encoder_abi(self) -> tuple[int, int, int]:

@@ -234,6 +234,15 @@ def test_cli_sim_sine_and_plot(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_cli_sim_board_none_uses_plant_defaults(capsys):
+    assert main(["sim", "eps", "--scenario", "step:+50", "--board", "none", "--json"]) == 0
+    a = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert main(["sim", "eps", "--scenario", "step:+50", "--json"]) == 0  # board: stop 0.5 deg further out
+    b = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert a["steady_state_error_pct"] == pytest.approx(8.0, abs=0.2)
+    assert b["steady_state_error_pct"] == pytest.approx(7.0, abs=0.2)
+
+
 def test_cli_sim_bad_input_exit_2(tmp_path, capsys):
     assert main(["sim", "eps", "--scenario", "wobble:3"]) == 2
     f = tmp_path / "r.csv"
@@ -242,3 +251,5 @@ def test_cli_sim_bad_input_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert str(f) in err and "r_deg" in err
     assert main(["sim", "eps", "--scenario", "step:+10", "--controller", "nope.json"]) == 2
+    assert main(["sim", "eps", "--scenario", "step:+10", "--board", str(tmp_path / "missing.toml")]) == 2
+    assert main(["sim", "eps", "--scenario", "step:+10", "--encoder-noise", "-1"]) == 2

@@ -222,3 +222,23 @@ def test_scaled_params():
     q = p.scaled(friction=1.2, inertia=0.8)
     assert q.static_nm == pytest.approx(1.2 * p.static_nm) and q.viscous_nms == pytest.approx(1.2 * p.viscous_nms)
     assert q.j_total == pytest.approx(0.8 * p.j_total)
+
+
+def test_params_from_the_board_file():
+    from pathlib import Path
+
+    from models.board import load_board
+
+    board = load_board(Path(__file__).resolve().parents[2] / "models" / "eps_rack.toml")
+    p = EpsRackParams.from_board(board)
+    assert (p.pole_pairs, p.encoder_cpr, p.gear, p.v_bus) == (board.pole_pairs, board.counts_per_rev,
+                                                             board.gear_ratio, board.supply_v)
+    assert p.stop_deg == pytest.approx(46.0 + board.home_stop_offset_deg)
+    assert p.counter_modulus == board.counter_modulus
+    assert EpsRackParams.from_board(board, encoder_cpr=1200).encoder_cpr == 1200
+
+
+def test_hardware_counter_wraps_at_the_modulus():
+    rack = EpsRack(replace(EpsRackParams(), counter_modulus=65536))
+    rack.state.theta_m = -1e-3  # just below zero: count -1
+    assert rack.encoder_count == -1 and rack.encoder_counter == 65535
