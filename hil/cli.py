@@ -168,15 +168,16 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
     from codegen.cli_codegen import load_board_and_model
     from codegen.errors import InputError
 
-    from .drive_target import board_identity, build_sim_drive, drive_metrics, run_drive_pil, scenario_reference
+    from .drive_target import (board_identity, build_sim_drive, drive_metrics, run_drive_pil,
+                               run_drive_stream, scenario_reference)
     from .link import ExpectedIdentity, LinkError, LinkSession, sha256_file
     from .recording import Recording
     from .simtarget import SimTarget, VirtualCanTarget
     from .transport import (CanMessageTransport, CanTransport, FaultyCan, FaultySerial,
                             SerialMessageTransport, SerialTransport)
 
-    if args.mode != "pil":
-        raise InputError(None, "--mode", "the simulated drive runs PIL sessions (stream mode: a later step)")
+    if args.mode not in ("pil", "stream"):
+        raise InputError(None, "--mode", "the simulated drive runs pil or stream sessions")
     board_path = args.board or DEFAULT_BOARD
     board = load_board_and_model(board_path, args.model, warn=False)
     ref, sc = scenario_reference(args.scenario, board.loop_hz, args.settle)
@@ -214,7 +215,16 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
             try:
                 model_sha = sha256_file(args.model) if args.model else bytes(32)
                 s.handshake(ExpectedIdentity(model_sha, board_identity(board_path)), force=args.force)
-                res = run_drive_pil(s, board_path, ref, recording=rec)
+                if args.mode == "pil":
+                    res = run_drive_pil(s, board_path, ref, recording=rec)
+                else:
+                    def reference(t: float) -> float:
+                        k = int(t * board.loop_hz)
+                        return float(ref[min(k, len(ref) - 1)])
+
+                    sres, res = run_drive_stream(s, board_path, reference, len(ref) / board.loop_hz, rec)
+                    stream_info = {k: v for k, v in sres.as_dict().items()
+                                   if k in ("telemetry", "resyncs", "seconds")}
             except LinkError as exc:
                 print(f"annfw hil: {exc}", file=sys.stderr)
                 if args.json:
@@ -228,11 +238,16 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
             sim.stop()
     metrics = {k: (None if isinstance(v, float) and math.isnan(v) else v)
                for k, v in drive_metrics(res, sc, board.loop_hz, args.settle).items()}
-    summary: dict[str, Any] = {"scenario": args.scenario, **metrics, **res.as_dict(), **s.summary()}
+    summary: dict[str, Any] = {"scenario": args.scenario, "mode": args.mode, **metrics}
+    if args.mode == "pil":
+        summary.update(res.as_dict())
+    else:
+        summary.update(stream_info, periods=res.events, steps=res.control_steps, mismatches=0)
+    summary.update(s.summary())
     if args.fault_rate:
         summary["faults_injected"] = bt.rx_faults.counts.total + bt.tx_faults.counts.total
     if args.plot:
-        _plot(res, board.loop_hz, args.plot, f"PIL {board.name} {args.scenario}")
+        _plot(res, board.loop_hz, args.plot, f"{args.mode} {board.name} {args.scenario}")
     if args.json:
         print(json.dumps(summary, default=str))
     else:

@@ -32,6 +32,27 @@ def _c_bytes(digest: bytes) -> str:
     return "{" + ", ".join(f"0x{b:02X}" for b in digest) + "}"
 
 
+def _plant_macros(fw: Any) -> str:
+    """The rack of the stream mode (the drive check's RackPlant, nominal parameters)."""
+    import math
+
+    from codegen.checks.control_step import J_MOTOR, J_RACK, KE_PHASE, R_PHASE
+
+    b = fw.board
+    gear = b.gear_ratio
+    vals = {
+        "CPR": b.counts_per_rev, "POLES": b.pole_pairs, "GEAR": gear, "VBUS": b.supply_v,
+        "PERIOD": b.pwm_period_ticks, "MODULUS": b.counter_modulus, "DIRN": b.direction,
+        "STOP_LO": math.radians(b.steer_min_deg - b.home_stop_offset_deg) * gear,
+        "STOP_HI": math.radians(b.steer_max_deg + b.home_stop_offset_deg) * gear,
+        "CAPTURE_HZ": b.capture_hz, "LOOP_HZ": b.loop_hz, "K_FAST": 4,
+        "J": J_MOTOR + J_RACK / gear**2, "TC": 0.3, "R": R_PHASE, "KE": KE_PHASE,
+        "ANGLE_FRAC": fw.drive.angle_frac, "U_FRAC": fw.drive.u_frac,
+    }
+    return "".join(f"#define ANNFW_SIM_{k} ({float(v)!r})\n" if isinstance(v, float) else
+                   f"#define ANNFW_SIM_{k} ({int(v)})\n" for k, v in vals.items())
+
+
 def build_sim_drive(board_path: str | Path, out_dir: str | Path, model_path: str | None = None,
                     cc: str = "gcc", patch: Callable[[Path], None] | None = None) -> Path:
     """Generate and compile the simulated drive target; returns the executable.
@@ -56,7 +77,8 @@ def build_sim_drive(board_path: str | Path, out_dir: str | Path, model_path: str
         f'#define ANNFW_ID_FW_VERSION "annfw-{__version__}"\n'
         f"#define ANNFW_ID_BOARD_SHA256 {_c_bytes(bytes.fromhex(board.sha256))}\n"
         f"#define ANNFW_ID_MODEL_SHA256 {_c_bytes(model_sha)}\n"
-        f"#define ANNFW_ID_CPR {fw.drive.cpr}u\n")
+        f"#define ANNFW_ID_CPR {fw.drive.cpr}u\n"
+        + _plant_macros(fw))
     if patch is not None:
         patch(src)
     sources = sorted(str(p) for p in src.glob("*.c")) + [str(LINK_DIR / "annfw_link.c"),
@@ -119,6 +141,38 @@ def drive_metrics(res: "DrivePilResult", scenario: Any, loop_hz: float, settle_s
     if len(r) < 2:
         return {}
     return step_metrics(t, r, y) if scenario.kind == "step" else sine_metrics(t, r, y)
+
+
+STREAM_COLUMNS = ("steer_encoder", "u", "state", "fault", "steer_rack", "reference")
+
+
+def run_drive_stream(session: Any, board_path: str | Path, reference: Callable[[float], float],
+                     seconds: float, recording: Any = None) -> tuple[Any, DrivePilResult]:
+    """Stream mode of the simulated drive: it runs its own 400 Hz loop against its
+    rack; the harness sends the reference every period and records telemetry.
+    Returns (SessionResult, trace) where the trace holds the rack angle per frame."""
+    from codegen.cli_codegen import load_board_and_model
+    from codegen.firmware import plan_firmware
+
+    from .session import run_stream
+
+    fw = plan_firmware(load_board_and_model(str(board_path), warn=False))
+    af = 2.0 ** fw.drive.angle_frac
+    trace = DrivePilResult()
+    last_tick: list[int] = []
+
+    def on_tlm(t: float, f: Any) -> None:
+        trace.steer_deg.append(f.values[4] / af)
+        trace.ref_deg.append(f.values[5] / af)
+        trace.state.append(f.values[2])
+        last_tick.append(f.step)
+
+    res = run_stream(session, seconds, lambda t: [int(round(reference(t) * af))], recording,
+                     watchdog_ms=200, on_telemetry=on_tlm, columns=STREAM_COLUMNS)
+    trace.control_steps = len(trace.steer_deg)
+    if last_tick:
+        trace.events = last_tick[-1] - last_tick[0] + 1  # periods the target ran
+    return res, trace
 
 
 def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: int = 4, seed: int = 0,

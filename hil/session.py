@@ -120,8 +120,13 @@ def run_pil(s: LinkSession, steps: int, plant: Plant,
 
 def run_stream(s: LinkSession, seconds: float, setpoint: Callable[[float], Sequence[int]],
                recording: Recording | None = None, watchdog_ms: int = 200,
-               setpoint_period: float = 0.0025) -> SessionResult:
-    """Stream mode: the target runs its own loop; send setpoints, record telemetry."""
+               setpoint_period: float = 0.0025,
+               on_telemetry: Callable[[float, PilStep], None] | None = None,
+               columns: Sequence[str] | None = None) -> SessionResult:
+    """Stream mode: the target runs its own loop; send setpoints, record telemetry.
+
+    ``on_telemetry(t, frame)`` sees every telemetry frame; ``columns`` names its
+    values in the recording (else v0, v1, ...)."""
     res = SessionResult("stream")
     _enter(s, Mode.STREAM, watchdog_ms)
     t0 = time.monotonic()
@@ -143,11 +148,15 @@ def run_stream(s: LinkSession, seconds: float, setpoint: Callable[[float], Seque
         if m.type == MsgType.TELEMETRY:
             t = PilStep.unpack(m.payload)
             res.telemetry += 1
+            now = time.monotonic() - t0
+            if on_telemetry is not None:
+                on_telemetry(now, t)
             if recording is not None:
                 if not recording.has_columns:
-                    recording.set_columns([("tick", ""), ("t", "s")]
-                                          + [(f"v{i}", "raw") for i in range(len(t.values))])
-                recording.row([t.step, round(time.monotonic() - t0, 6), *t.values])
+                    names = list(columns or [])
+                    names += [f"v{i}" for i in range(len(names), len(t.values))]
+                    recording.set_columns([("tick", ""), ("t", "s")] + [(n, "raw") for n in names])
+                recording.row([t.step, round(now, 6), *t.values[:len(t.values)]])
         elif m.type == MsgType.STATUS_EVENT:
             res.resyncs += 1  # watchdog tripped: re-enter the mode
             _enter(s, Mode.STREAM, watchdog_ms)

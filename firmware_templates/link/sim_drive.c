@@ -13,6 +13,14 @@
  * PIL_RESULT: 4 int32 words = the runner's 16-byte output record of that event.
  * MODE_SET(PIL) starts from annfw_drive_init.
  *
+ * Stream: MODE_SET(STREAM) starts from annfw_drive_init and arms; the process then runs the
+ * drive's own 400 Hz loop in real time against a rack model in this process (the drive
+ * check's RackPlant with nominal parameters, ANNFW_SIM_* in annfw_identity.h): per period
+ * ANNFW_SIM_K_FAST commutation steps, each advancing the rack, then one control step.
+ * SETPOINT word 0 is the steering reference (deg * 2^angle_frac); every valid host frame
+ * feeds the drive's watchdog; TELEMETRY every period: tick, encoder steering angle, command
+ * u, supervisor state, fault bits, true rack steering angle (deg * 2^angle_frac), reference.
+ *
  * The link runs on stdin/stdout (a pty or pipes: hil/simtarget.py); its clock is real time.
  * `sim_drive can`: CAN frames instead, one "ID DLC HEX" line each way (hil/slcan_emu.py's
  * SubprocessBackend puts an slcan or socketcand adapter emulator in front).
@@ -20,6 +28,7 @@
  */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
+#include <math.h>
 #include <poll.h>
 #include <stdint.h>
 #include <string.h>
@@ -30,6 +39,8 @@
 #include "annfw_hal.h"
 #include "annfw_identity.h"
 #include "annfw_link.h"
+
+#define SIM_PI 3.14159265358979323846
 
 /* ---------------------------------------------------------------- HAL from the PIL record */
 
@@ -73,6 +84,88 @@ int annfw_hal_absolute_angle(int16_t *steer_q)
     return (hal_now()->hal & 4u) != 0u;
 }
 
+/* ---------------------------------------------------------------- rack model (stream mode) */
+
+typedef struct {
+    double th, w, i;          /* motor angle (rad), speed (rad/s), phase current (A) */
+    double e_off;             /* electrical angle at count 0 (deg) */
+    int64_t cnt, c0;
+    uint32_t t_ticks, t_edge;
+} sim_rack_t;
+
+static int64_t rack_count(const sim_rack_t *r)
+{
+    return (int64_t)floor(r->th / (2.0 * SIM_PI) * (double)ANNFW_SIM_CPR);
+}
+
+static uint16_t rack_counter(const sim_rack_t *r)
+{
+    int64_t c = (ANNFW_SIM_DIRN > 0 ? r->cnt : -r->cnt) + r->c0;
+    int64_t m = c % (int64_t)ANNFW_SIM_MODULUS;
+    return (uint16_t)(m < 0 ? m + ANNFW_SIM_MODULUS : m);
+}
+
+/* k_U(theta) of the ideal trapezoidal machine (codegen/checks/six_step.py backemf_shape). */
+static double backemf(double deg)
+{
+    double t = fmod(deg + 180.0, 360.0);
+    double a;
+    if (t < 0.0) t += 360.0;
+    t -= 180.0;
+    a = fabs(t);
+    if (a <= 30.0) return -t / 30.0;
+    if (a <= 150.0) return t > 0.0 ? -1.0 : 1.0;
+    return (t > 0.0 ? 1.0 : -1.0) * (a - 180.0) / 30.0;
+}
+
+static void rack_init(sim_rack_t *r)
+{
+    memset(r, 0, sizeof *r);
+    r->e_off = 37.0;
+    r->c0 = 1234;
+    r->t_ticks = 1000u;
+    r->t_edge = 1000u;
+    r->cnt = rack_count(r);
+}
+
+static void rack_step(sim_rack_t *r, const six_step_out_t *out, double dt)
+{
+    const double J = ANNFW_SIM_J, r2 = 2.0 * ANNFW_SIM_R;
+    double k[3], kd = 0.0, v, damp, w;
+    int n_hi = 0, n_lo = 0, x;
+    double th_e = r->th * ANNFW_SIM_POLES * 180.0 / SIM_PI + r->e_off;
+    int64_t old = r->cnt;
+    uint32_t ticks = (uint32_t)lround(dt * ANNFW_SIM_CAPTURE_HZ);
+    for (x = 0; x < 3; x++) {
+        unsigned ph = ((unsigned)out->states >> (2 * x)) & 3u;
+        k[x] = backemf(th_e - 120.0 * x);
+        if (ph == 1u) { n_hi++; kd += k[x]; }
+        if (ph == 2u) { n_lo++; kd -= k[x]; }
+    }
+    if (!(n_hi == 1 && n_lo == 1)) kd = 0.0;
+    kd *= ANNFW_SIM_KE;
+    v = (double)out->duty / ANNFW_SIM_PERIOD * ANNFW_SIM_VBUS;
+    damp = kd * kd / r2 + (n_lo == 3 ? (2.0 * ANNFW_SIM_KE) * (2.0 * ANNFW_SIM_KE) / (2.0 * r2) : 0.0);
+    w = (r->w + dt / J * kd * v / r2) / (1.0 + dt / J * damp);
+    w = (w > 0 ? 1.0 : (w < 0 ? -1.0 : 0.0)) * fmax(fabs(w) - ANNFW_SIM_TC * dt / J, 0.0);
+    r->i = (n_hi == 1 && n_lo == 1) ? (v - kd * w) / r2 : 0.0;
+    r->th += w * dt;
+    if (r->th < ANNFW_SIM_STOP_LO || r->th > ANNFW_SIM_STOP_HI) {
+        r->th = fmin(fmax(r->th, ANNFW_SIM_STOP_LO), ANNFW_SIM_STOP_HI);
+        w = 0.0;
+    }
+    r->w = w;
+    r->cnt = rack_count(r);
+    r->t_ticks += ticks;
+    if (r->cnt != old) r->t_edge = r->t_ticks - ticks / 3u;
+}
+
+static int32_t rack_steer_q(const sim_rack_t *r)
+{
+    double q = r->th / ANNFW_SIM_GEAR * 180.0 / SIM_PI * (double)(1L << ANNFW_SIM_ANGLE_FRAC);
+    return (int32_t)lround(fmin(fmax(q, -32768.0), 32767.0));
+}
+
 /* ---------------------------------------------------------------- application seam */
 
 typedef struct {
@@ -80,6 +173,8 @@ typedef struct {
     annfw_link_identity_t id;
     annfw_link_iofmt_t fmts[12];
     uint8_t mode;
+    sim_rack_t rack;
+    int32_t reference;
 } sim_app_t;
 
 static uint32_t w32(int32_t v)
@@ -95,11 +190,15 @@ static const annfw_link_identity_t *app_identity(void *ctx)
 static uint8_t app_set_mode(void *ctx, uint8_t mode)
 {
     sim_app_t *a = (sim_app_t *)ctx;
-    if (mode == ANNFW_MODE_STREAM) {
-        return ANNFW_ERR_REJECTED; /* stream mode needs the plant on the target side: later */
-    }
-    if (mode == ANNFW_MODE_PIL) {
+    if (mode == ANNFW_MODE_PIL || mode == ANNFW_MODE_STREAM) {
         annfw_drive_init(&a->drive);
+    }
+    if (mode == ANNFW_MODE_STREAM) {
+        a->reference = 0;
+        annfw_set_reference(&a->drive, 0);
+        annfw_arm(&a->drive, 1);
+    } else if (a->mode == ANNFW_MODE_STREAM) {
+        annfw_arm(&a->drive, 0);
     }
     a->mode = mode;
     return ANNFW_OK;
@@ -175,6 +274,46 @@ static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t
     }
     *n_out = 4;
     return ANNFW_OK;
+}
+
+static uint8_t app_setpoint(void *ctx, const int32_t *v, uint8_t n)
+{
+    sim_app_t *a = (sim_app_t *)ctx;
+    if (n < 1u) {
+        return ANNFW_ERR_BAD_LENGTH;
+    }
+    a->reference = v[0];
+    annfw_set_reference(&a->drive, v[0]);
+    return ANNFW_OK;
+}
+
+/* One 400 Hz period of stream mode: the fast steps with the rack, then the control step. */
+static void stream_period(sim_app_t *a, annfw_link_t *l, uint32_t tick)
+{
+    sim_hal_t *h = hal_now();
+    annfw_drive_t *d = &a->drive;
+    const double dt = 1.0 / ANNFW_SIM_LOOP_HZ / ANNFW_SIM_K_FAST;
+    int32_t v[7];
+    int j;
+    h->faults = 0;
+    h->hal = 2u | 4u;
+    for (j = 0; j < ANNFW_SIM_K_FAST; j++) {
+        h->counter = rack_counter(&a->rack);
+        h->te = a->rack.t_edge;
+        h->tn = a->rack.t_ticks;
+        annfw_commutation_step(d);
+        rack_step(&a->rack, &h->out, dt);
+    }
+    h->cur_u = (uint32_t)lround(fabs(a->rack.i) * 1000.0);
+    h->abs_u = (uint16_t)(rack_steer_q(&a->rack) & 0xFFFF);
+    annfw_control_step(d);
+    v[0] = (int32_t)encoder_steer_angle(&d->enc);
+    v[1] = (int32_t)(int16_t)(d->cmd & 0xFFFFu);
+    v[2] = (int32_t)annfw_drive_state(d);
+    v[3] = (int32_t)annfw_drive_fault(d);
+    v[4] = rack_steer_q(&a->rack);
+    v[5] = a->reference;
+    (void)annfw_link_send_telemetry(l, tick, v, 6);
 }
 
 static uint8_t app_param_get(void *ctx, uint8_t id, int32_t *value)
@@ -290,6 +429,13 @@ static void can_line(annfw_link_t *l, const char *s, size_t n)
     annfw_link_rx_can(l, id, 0, d, (uint8_t)dlc);
 }
 
+static uint64_t now_us(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
+}
+
 static uint64_t now_ms(void)
 {
     struct timespec ts;
@@ -307,13 +453,17 @@ int main(int argc, char **argv)
     static const uint8_t model_sha[32] = ANNFW_ID_MODEL_SHA256;
     static const uint8_t board_sha[32] = ANNFW_ID_BOARD_SHA256;
     annfw_link_hal_t hal = {hal_uart_write, hal_can_send, NULL};
-    annfw_link_app_t cb = {app_identity, app_set_mode, app_pil_step, NULL, app_param_get,
+    annfw_link_app_t cb = {app_identity, app_set_mode, app_pil_step, app_setpoint, app_param_get,
                            app_param_set, app_faults, app_watchdog, NULL};
     uint8_t buf[512];
     uint64_t last;
+    uint64_t next_period;
+    uint32_t tick = 0;
+    uint32_t seen = 0;
     uint8_t i;
     memset(&app, 0, sizeof app);
     annfw_drive_init(&app.drive);
+    rack_init(&app.rack);
     for (i = 0; i < 8u; i++) {
         app.fmts[i] = ANNFW_IOFMT(0, 2, 0);   /* the PIL record words */
     }
@@ -330,13 +480,14 @@ int main(int argc, char **argv)
     annfw_link_init(&link, &hal, &cb, 0, can ? ANNFW_PORT_CAN : ANNFW_PORT_UART);
     annfw_link_announce(&link);
     last = now_ms();
+    next_period = now_us();
     for (;;) {
         struct pollfd p;
         uint64_t t;
         p.fd = 0;
         p.events = POLLIN;
         p.revents = 0;
-        if (poll(&p, 1, 5) > 0 && (p.revents & (POLLIN | POLLHUP | POLLERR))) {
+        if (poll(&p, 1, 1) > 0 && (p.revents & (POLLIN | POLLHUP | POLLERR))) {
             ssize_t n = read(0, buf, sizeof buf);
             if (n <= 0) {
                 if (n < 0 && errno == EINTR) continue;
@@ -357,10 +508,24 @@ int main(int argc, char **argv)
                 }
             }
         }
+        if (link.cnt.rx_frames != seen) {
+            seen = link.cnt.rx_frames;
+            annfw_watchdog_feed(&app.drive); /* every valid host frame feeds the drive */
+        }
         t = now_ms();
         if (t != last) {
             annfw_link_tick(&link, (uint32_t)(t - last));
             last = t;
+        }
+        if (now_us() >= next_period) {
+            next_period += (uint64_t)(1000000.0 / ANNFW_SIM_LOOP_HZ);
+            if (now_us() > next_period + 50000u) {
+                next_period = now_us(); /* stalled (e.g. stopped): resynchronise */
+            }
+            tick++;
+            if (annfw_link_mode(&link) == ANNFW_MODE_STREAM) {
+                stream_period(&app, &link, tick);
+            }
         }
     }
 }

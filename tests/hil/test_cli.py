@@ -62,7 +62,7 @@ def test_probe_and_bad_arguments(c_target, capsys) -> None:
     out = _json(capsys)
     assert out["identity"]["fw_version"] == "test-1.0" and out["status"]["mode"] == 0
     assert main(["hil", "--mode", "pil"]) == 2  # no link given
-    assert main(["hil", "--sim", "--mode", "stream"]) == 2  # the simulated drive: PIL only for now
+    assert main(["hil", "--sim", "--mode", "probe"]) == 2  # the simulated drive: pil or stream
 
 
 def test_pil_over_socketcand(c_target, capsys) -> None:
@@ -104,3 +104,18 @@ def test_sim_drive_pil_over_slcan_across_processes(capsys, tmp_path) -> None:
     assert out["steps"] == 100 and out["mismatches"] == 0 and out["undetected"] == 0
     assert out["faults_injected"] > 0
     assert (tmp_path / "session.asc").stat().st_size > 0
+
+
+def test_sim_drive_stream_mode(capsys, tmp_path) -> None:
+    """The simulated drive runs its own 400 Hz loop against its rack; the harness streams."""
+    ref = tmp_path / "ref.csv"
+    ref.write_text("time_s,r_deg\n0,0\n0.05,4\n0.3,4\n")
+    rc = main(["hil", "--sim", "--mode", "stream", "--scenario", f"csv:{ref}", "--settle", "0.2",
+               "--record", str(tmp_path), "--json"])
+    out = _json(capsys)
+    assert rc == 0, out
+    assert out["mode"] == "stream" and out["telemetry"] >= 20
+    assert out["lost_frames"] == 0 and out["crc_errors"] == 0 and out["undetected"] == 0
+    header, *rows = (tmp_path / "session.csv").read_text().splitlines()
+    assert header.startswith("tick,t [s],steer_encoder [raw],u [raw],state [raw]")
+    assert len(rows) == out["telemetry"]
