@@ -93,13 +93,13 @@ def bench_pil(exe: Path, steps: int, transport: str) -> dict:
             s.close()
 
 
-def bench_stream(exe: Path, seconds: float, transport: str, watchdog_ms: int) -> dict:
+def bench_stream(exe: Path, seconds: float, transport: str, watchdog_ms: int, drive: bool = False) -> dict:
     """400 Hz telemetry for ``seconds``; counts missing ticks and watchdog trips.
 
     The harness sends a setpoint every 20 ms (it feeds the target's watchdog).
     A watchdog trip (the harness stalled longer than ``watchdog_ms``, e.g. on a
     loaded machine) is counted, and stream mode is re-entered."""
-    cmd = [str(exe), "serve"] + (["can"] if transport == "slcan" else [])
+    cmd = [str(exe)] + ([] if drive else ["serve"]) + (["can"] if transport == "slcan" else [])
     with SimTarget(cmd, transport) as st:
         s = _open(st)
         try:
@@ -127,12 +127,13 @@ def bench_stream(exe: Path, seconds: float, transport: str, watchdog_ms: int) ->
                     trips += 1
                     s.set_mode(Mode.STREAM)
                 if now >= next_sp:
-                    s.setpoint([n])
+                    s.setpoint([0 if drive else n])
                     next_sp = max(next_sp + 0.02, now)
             s.set_mode(Mode.IDLE)
             dt = time.monotonic() - t0
             expected = (last - first + 1) if first is not None else 0
-            return {"bench": "stream", "transport": transport, "seconds": round(dt, 1),
+            return {"bench": "stream", "target": "sim_drive" if drive else "test_target",
+                    "transport": transport, "seconds": round(dt, 1),
                     "telemetry": n, "rate_hz": round(n / dt, 1), "ticks_missing": expected - n,
                     "watchdog_trips": trips, "worst_gap_ms": round(worst_gap * 1000, 1), **s.summary()}
         finally:
@@ -147,16 +148,23 @@ def main() -> int:
     p.add_argument("--minutes", type=float, default=10.0)
     p.add_argument("--transport", choices=["pty", "tcp", "slcan"], default="pty")
     p.add_argument("--watchdog-ms", type=int, default=500)
+    p.add_argument("--drive", action="store_true",
+                   help="stream: the simulated drive of models/eps_rack.toml instead of the test target")
     a = p.parse_args()
     if a.what == "codec":
         print(json.dumps(bench_codec(a.frames)))
         return 0
     with tempfile.TemporaryDirectory() as d:
-        exe = _target(Path(d))
+        if a.drive:
+            from hil.drive_target import build_sim_drive
+
+            exe = build_sim_drive(ROOT / "models" / "eps_rack.toml", Path(d))
+        else:
+            exe = _target(Path(d))
         if a.what == "pil":
             r = bench_pil(exe, a.steps, a.transport)
         else:
-            r = bench_stream(exe, a.minutes * 60, a.transport, a.watchdog_ms)
+            r = bench_stream(exe, a.minutes * 60, a.transport, a.watchdog_ms, a.drive)
     print(json.dumps(r))
     ok = r.get("lost_frames", 0) == 0 and r.get("ticks_missing", 0) == 0 and not r.get("watchdog_trips")
     return 0 if ok else 1
