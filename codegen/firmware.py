@@ -34,6 +34,7 @@ HOME_STILL_COUNTS = 4     # encoder jitter tolerated while pressed against the s
 HOME_TIMEOUT_S = 20.0     # the end-stop search gives up after this long
 CL_V_PER_A_STEP = 0.1     # current-limit foldback: volts of command removed per amp of excess per step
 FAST_TIMEOUT_PERIODS = 4  # the fast step coasts when the command word is this many control periods old
+LEVELS_K_FAST = 32        # fast steps per control step in the vectors of a levels board
 
 
 @dataclass
@@ -113,7 +114,7 @@ def plan_firmware(board: Board) -> Firmware:
         name=board.name, cpr=board.counts_per_rev, angle_frac=fa, u_frac=uf, u_lo=u_lo, u_hi=u_hi,
         lim_lo=math.ceil(board.steer_min_deg * 2.0**fa), lim_hi=math.floor(board.steer_max_deg * 2.0**fa),
         band=band, soft_k=soft_k, v2c_k=v2c_k, v2c_s=v2c_s,
-        align_u=min(uabs, int(round(board.align_v * 2.0**uf))), align_steps=max(2, board.align_steps),
+        align_u=min(32767, int(round(board.align_v * 2.0**uf))), align_steps=max(2, board.align_steps),
         align_target=align_targets(six), watchdog_steps=board.watchdog_steps, homing=board.homing,
         home_u=min(uabs, int(round(board.home_search_v * 2.0**uf))),
         home_window=max(2, int(round(HOME_WINDOW_S * board.loop_hz))), home_still=HOME_STILL_COUNTS,
@@ -121,7 +122,8 @@ def plan_firmware(board: Board) -> Firmware:
         ilim_ma=int(round(board.current_limit_a * 1000)) if board.current_limit_a else 0,
         cl_k=int(round(CL_V_PER_A_STEP / 1000.0 * 2.0**uf * 2**CL_BITS)),
         fast_timeout=FAST_TIMEOUT_PERIODS * math.ceil(board.commutation_hz / board.loop_hz),
-        controller=c.kind, ann_r_shift=shifts[0], ann_y_shift=shifts[1], ann_u_shift=shifts[2])
+        controller=c.kind, ann_r_shift=shifts[0], ann_y_shift=shifts[1], ann_u_shift=shifts[2],
+        enc_input=board.encoder_input)
     if abs(home_pos) >= 2**30:
         raise InputError(board.path, "steering", "expected an end-stop position within 2^30 counts")
     return Firmware(board, enc, six, hall, pid, mlp, drive)
@@ -180,8 +182,12 @@ def firmware_checks(fw: Firmware) -> list:
     from .checks.pid import PidCheck
     from .verify import MlpCheck
     ctrl = PidCheck(fw.pid) if fw.pid is not None else MlpCheck(fw.mlp)
+    drive = [ControlStepCheck(fw), CommutationStepCheck(fw)]
+    if fw.drive.enc_input == "levels":
+        for c in drive:          # the fast step samples the levels: at least once per edge
+            c.k_fast = LEVELS_K_FAST
     return [enc_mod.EncoderCheck(fw.enc), six_mod.SixStepCheck(fw.six), hall_mod.HallCheck(fw.hall, fw.six), ctrl,
-            ControlStepCheck(fw), CommutationStepCheck(fw)]
+            *drive]
 
 
 def drive_reference(fw: Firmware):

@@ -32,6 +32,7 @@ COMMUTATION_TRIGGERS = ("pwm", "encoder_edge")
 HOMING_MODES = ("absolute", "end_stop")
 ANTI_WINDUP = ("clamping", "back_calculation")
 CONTROLLER_KINDS = ("pid", "ann")
+ENCODER_INPUTS = ("counter", "levels")
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,7 @@ class Board:
     pole_pairs: int
     # encoder
     counts_per_rev: int
+    encoder_input: str
     counter_modulus: int
     index_present: bool
     index_count: int
@@ -296,7 +298,8 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
     pole_pairs = motor.int("pole_pairs", 1, 64)
 
     enc = top.table("encoder", ("counts_per_rev", "counter_modulus", "index", "index_count", "index_window",
-                                "index_bad_limit"))
+                                "index_bad_limit", "input"))
+    enc_input = enc.choice("input", ENCODER_INPUTS, "counter")
     cpr = enc.int("counts_per_rev", 4, 65536)
     modulus = enc.int("counter_modulus", 4, 65536, 65536)
     if modulus not in (65536, cpr):
@@ -405,7 +408,7 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
         warnings += w
         controller = Controller("ann", lo, hi, roles, None, model, str(mpath), omin, omax)
 
-    return Board(name, path, sha256, pole_pairs, cpr, modulus, index_present, index_count, index_window,
+    return Board(name, path, sha256, pole_pairs, cpr, enc_input, modulus, index_present, index_count, index_window,
                  index_bad_limit, align, direction, gear, smin, smax, band, homing, home_v, home_off,
                  supply, period, dead, mode, hpol, lpol, dmin, dmax, ilim, loop_hz, trig, comm_hz, capture_hz,
                  watchdog_steps, align_v, align_steps, controller, hall_map, description, warnings)

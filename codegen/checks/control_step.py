@@ -88,6 +88,9 @@ class RackPlant:
         self.t_ticks = rng.integers(0, 2**32, n)                # capture timer
         self.t_edge = self.t_ticks.copy()
         self.cnt = self.count()
+        # a levels board samples A/B once per fast step: its rack must not move more than one count
+        # between samples (docs/porting.md), so its speed is capped at 0.9 counts per fast step
+        self.w_max = 0.9 * 2 * math.pi / self.cpr / dt if fw.drive.enc_input == "levels" else math.inf
 
     def count(self):
         return np.floor(self.th / (2 * math.pi) * self.cpr).astype(np.int64)
@@ -95,6 +98,13 @@ class RackPlant:
     def counter(self):
         c = self.cnt if self.dirn > 0 else -self.cnt
         return (c + self.c0) % self.modulus
+
+    def levels(self):
+        """A/B/I levels (bit 1 A, bit 0 B, bit 2 I) of the AS5x47U ABI output at the count now."""
+        from .encoder import GRAY_UP
+        c = self.cnt if self.dirn > 0 else -self.cnt
+        ab = np.array(GRAY_UP, dtype=np.int64)[c & 3]
+        return ab | np.where((self.cnt - self.idx_at) % self.cpr == 0, 4, 0)
 
     def theta_e_deg(self):
         return (self.th * self.P * 180.0 / math.pi + self.e_off) % 360.0
@@ -115,7 +125,7 @@ class RackPlant:
         dt, J = self.dt, self.J
         damp = kd * kd / r2 + np.where(brake, (2 * KE_PHASE) ** 2 / (2 * r2), 0.0)
         w = (self.w + dt / J * kd * v / r2) / (1 + dt / J * damp)
-        w = np.sign(w) * np.maximum(np.abs(w) - self.tc * dt / J, 0.0)
+        w = np.sign(w) * np.minimum(np.maximum(np.abs(w) - self.tc * dt / J, 0.0), self.w_max)
         i = np.where(cond, (v - kd * w) / r2, 0.0)
         th = self.th + w * dt
         hit = (th < self.stop_lo) | (th > self.stop_hi)
@@ -248,13 +258,15 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
             r["app"] = app
             # HAL inputs: the plant now
             faults = np.where((e >= fault_at) & (e < fault_at + fault_len), rng.integers(1, 2**16, n), 0)
-            counter = plant.counter()
+            levels = p.enc_input == "levels"
+            counter = plant.levels() if levels else plant.counter()
             if stress:
-                counter = np.where(glitch & fm & (rng.random(n) < 0.002), rng.integers(0, 65536, n), counter)
+                counter = np.where(glitch & fm & (rng.random(n) < 0.002), rng.integers(0, 8 if levels else 65536, n),
+                                   counter)
             cur_ma = np.round(np.abs(plant.i) * 1000 + np.where(spikes & (rng.random(n) < 0.05),
                                                                  rng.uniform(0, 200e3, n), 0)).astype(np.int64)
             a_q = np.clip(np.round(plant.steer_deg() * af), -32768, 32767).astype(np.int64)
-            idx = fm & pend
+            idx = fm & pend & (p.enc_input != "levels")
             r["faults"], r["counter"], r["cur"], r["abs"] = faults, counter, cur_ma, a_q
             r["cap"] = np.where(idx, pend_cap, 0)
             r["hal"] = hal_bits | np.where(idx, 1, 0)

@@ -46,17 +46,25 @@ class CommutationStepReference:
         m = _m(mask, n)
         w = lambda key, v: st.__setitem__(key, np.where(m, v, st[key]))  # noqa: E731
         es = st["enc"]
-        E.update_counter(es, hal["counter"], m)
+        was = (es["flags"] & 4) != 0
+        if p.enc_input == "levels":
+            # hal["counter"] carries the levels (bit 1 A, bit 0 B, bit 2 I): the step first with the
+            # index line unchanged, then the index edge, so the homing pulse can be told apart
+            abi = np.asarray(hal["counter"], dtype=np.int64) & 7
+            E.update_levels(es, (abi & 3) | (es["last_ab"] & 4), m)
+            e0, p0 = E.elec_angle(es), E.position(es)
+            E.update_levels(es, abi, m)
+            im = m
+        else:
+            E.update_counter(es, hal["counter"], m)
+            im = m & (np.asarray(hal["idx_valid"]) != 0)
+            e0, p0 = E.elec_angle(es), E.position(es)
+            E.index_capture(es, hal["idx_cap"], im)
         # the homing index pulse (homed 0 -> 1) moves the count and the angle within the revolution; the
         # electrical angle (the alignment measured it) and the position (homing set it) stay continuous;
         # later in-window corrections are real fixes
-        im = m & (np.asarray(hal["idx_valid"]) != 0)
-        was = (es["flags"] & 4) != 0
-        e0 = E.elec_angle(es)
-        p0 = E.position(es)
-        E.index_capture(es, hal["idx_cap"], im)
         homed = im & ~was & ((es["flags"] & 4) != 0)
-        E.set_position(es, p0, homed)   # ... and the steering position too (homing presets it)
+        E.set_position(es, p0, homed)
         jc = st["idx_corr"] + e0 - E.elec_angle(es)
         jc = np.where(jc < 0, jc + p.cpr, np.where(jc >= p.cpr, jc - p.cpr, jc))
         w("idx_corr", np.where(homed, jc, st["idx_corr"]))
@@ -81,7 +89,7 @@ class CommutationStepReference:
         u = np.where(u >= 0x8000, u - 0x10000, u)
         flags = np.where((f != 0) | stale | ((mode != M_COAST) & (mode != 1) & (mode != M_BRAKE) & (mode != M_ALIGN)),
                          IN_FAULT, 0)
-        have_raw = (es["flags"] & 2) != 0
+        have_raw = (es["flags"] & (1 if p.enc_input == "levels" else 2)) != 0
         flags = flags | np.where(have_raw, 0, IN_SENSOR_INVALID)
         flags = flags | np.where(mode == M_BRAKE, IN_BRAKE, 0)
         c = np.where(mode == M_COAST, 0, v2cmd(p, u))

@@ -81,6 +81,7 @@ class DrivePlan:
     ann_r_shift: int = 0        # model_frac - angle_frac (>0: left shift, <0: rounding right shift)
     ann_y_shift: int = 0
     ann_u_shift: int = 0        # u_frac - model u frac
+    enc_input: str = "counter"  # "counter": hardware counter + index capture; "levels": A/B/I levels
 
 
 def shift_signed(x, n: int):

@@ -306,3 +306,25 @@ def test_scalar_drive_model_replays_the_vectors(shipped, loop):
                                    int(r["te"]), int(r["tn"]))
             want = v.want[0, k].copy().view(OUT_FAST)[0]
             assert all(o[f] == int(want[f]) for f in OUT_FAST.names), (k, o, want)
+
+
+def test_levels_input_board(tmp_path):
+    """encoder.input = "levels": the HAL gives A/B/I levels, the fast step decodes them (K = 32 per period)."""
+    text = board_text(counter_modulus='input = "levels"', output_min="output_min = -1.0",
+                      output_max="output_max = 1.0")
+    bp = write_board(tmp_path, text)
+    fw = plan_firmware(load_board(bp))
+    assert fw.drive.enc_input == "levels" and fw.drive.align_u == 32767   # 2 V, above the 1 V output limit
+    src = tmp_path / "src"
+    generate_board(str(bp), str(src))
+    hal = (src / "annfw_hal.h").read_text()
+    assert "annfw_hal_encoder_levels" in hal and "annfw_hal_encoder_counter" not in hal
+    from codegen.firmware import firmware_checks
+    cc = [c for c in firmware_checks(fw) if c.name == "control_step"][0]
+    assert cc.k_fast == 32
+    short(cc, 200)
+    s = run_checks([cc], src, 8 * 200, 6)
+    assert s["mismatches"] == 0, s["first_mismatch"]
+    agree = sum(int(v.real["torque_agree"].sum()) for v in cc.last_sets)
+    driven = sum(int(v.real["torque_driven"].sum()) for v in cc.last_sets)
+    assert driven > 1000 and agree / driven > 0.9, (agree, driven)
