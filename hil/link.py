@@ -212,6 +212,7 @@ class LinkSession:
         seq = self._next_seq()
         want = int(RESPONSE_OF.get(msg_type, MsgType.NACK))  # type: ignore[call-overload]
         msg = Message(msg_type, seq, payload)
+        mask = (1 << getattr(self.transport, "seq_bits", 16)) - 1
         self._pending = (int(want), seq)
         try:
             for attempt in range(retries + 1):
@@ -226,7 +227,7 @@ class LinkSession:
                     r = self.transport.recv(left)
                     if r is None:
                         break
-                    if (r.seq & 0xFF) == (seq & 0xFF) and r.type in (want, MsgType.NACK):
+                    if (r.seq & mask) == (seq & mask) and r.type in (want, MsgType.NACK):
                         # CAN carries 8 bits of seq; widen to what we sent
                         r = Message(r.type, seq, r.payload)
                         if r.type == MsgType.NACK:
