@@ -144,9 +144,10 @@ def default_loop() -> LoopSim:
     from .closed_loop import run_closed_loop
     from .eps_rack import EpsRack
     from .pid_float import PidFloat
+    from .training.loop import default_params
 
     def loop(r: np.ndarray) -> np.ndarray:
-        return run_closed_loop(EpsRack(), PidFloat(), r, fs=1.0 / LOOP_TIME_S).y_meas
+        return run_closed_loop(EpsRack(default_params()), PidFloat(), r, fs=1.0 / LOOP_TIME_S).y_meas
 
     return loop
 

@@ -33,7 +33,7 @@ import numpy as np
 from ..closed_loop import ROBUSTNESS_CASES, Perturbation, run_scenario
 from ..fit import regressor_matrix
 from .lm import levenberg_marquardt, train_mlp_lm
-from .loop import TS, U_MAX, AnnController, PidController, run_loop
+from .loop import TS, U_MAX, AnnController, PidController, default_params, run_loop
 from .mlp import Mlp, init_nguyen_widrow
 from .model_io import NarxModel, Range
 
@@ -183,10 +183,10 @@ SCENARIOS = ("step:+10", "step:-10", "sine:0.25:10", "sine:0.5:10", "sine:1:10")
 def evaluate(ctrl, cfg: Perturbation | None = None) -> dict[str, dict[str, float]]:
     """Table 4 figures (+/-10 deg steps, 2 s) and sine figures (0.25/0.5/1 Hz, +/-10 deg).
 
-    Through :func:`models.closed_loop.run_scenario`, so the figures are those
-    ``annfw sim`` reports (measured angle, default durations).
+    Through :func:`models.closed_loop.run_scenario` on the board's rack, so the
+    figures are those ``annfw sim eps`` reports (measured angle, default durations).
     """
-    return {sc: run_scenario(sc, ctrl, perturbation=cfg)[1] for sc in SCENARIOS}
+    return {sc: run_scenario(sc, ctrl, params=default_params(), perturbation=cfg)[1] for sc in SCENARIOS}
 
 
 def meets_table4(fig: dict[str, dict[str, float]]) -> dict[str, bool]:

@@ -13,6 +13,8 @@ as the firmware does.
 from __future__ import annotations
 
 from collections import deque
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
@@ -26,6 +28,18 @@ U_MAX = 12.0
 
 
 LoopConfig = Perturbation  # robustness cases: models.closed_loop.ROBUSTNESS_CASES
+BOARD = Path(__file__).resolve().parents[1] / "eps_rack.toml"
+
+
+@lru_cache(maxsize=1)
+def default_params() -> EpsRackParams:
+    """The rack as ``annfw sim eps`` runs it: the defaults with the board file's fixed values."""
+    try:
+        from ..board import load_board
+
+        return EpsRackParams.from_board(load_board(BOARD))
+    except Exception:  # pragma: no cover - no board file: the bare defaults
+        return EpsRackParams()
 
 
 class PidController:
@@ -90,7 +104,7 @@ def run_loop(ctrl, r: np.ndarray, cfg: Perturbation | None = None,
     A thin wrapper of :func:`models.closed_loop.run_closed_loop` (fast path).
     """
     cfg = cfg or Perturbation("nominal")
-    p = (params or EpsRackParams()).scaled(friction=cfg.friction, inertia=cfg.inertia)
+    p = (params or default_params()).scaled(friction=cfg.friction, inertia=cfg.inertia)
     res = run_closed_loop(EpsRack(p), ctrl, np.asarray(r, dtype=float), fs=1.0 / TS,
                           extra_delay=cfg.extra_delay,
                           encoder_noise_counts=cfg.encoder_noise_counts, seed=seed)
