@@ -147,7 +147,9 @@ def cmd_identifier(args) -> int:
         for t, f in best_fits.items():
             print(f"  {t:10s} free run {f['free_run']:7.3f} %   one step {f['one_step']:7.3f} %")
     name = "identifier_summary.json" if not args.no_best else f"identifier_grid_{args.bp_mode}.json"
-    (args.out_dir / name).write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    from models.training.model_io import _finite
+
+    (args.out_dir / name).write_text(json.dumps(_finite(summary), indent=2, default=float) + "\n")
     return 0
 
 
