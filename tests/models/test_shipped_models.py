@@ -49,12 +49,12 @@ def test_controllers_structure(fname):
 
 def test_refmodel_controller_step_figures():
     from models.closed_loop import run_scenario
-    from models.training.loop import AnnController
+    from models.training.loop import AnnController, default_params
 
     ctrl = AnnController(load_narx(_need(MODELS / "eps_controller_6-10-1_refmodel.json")))
-    _, fig = run_scenario("step:+10", ctrl)
+    _, fig = run_scenario("step:+10", ctrl, params=default_params())
     stated = load_model(MODELS / "eps_controller_6-10-1_refmodel.json").metadata.get("figures", {})
     if "step:+10" in stated:
-        for k in ("rise_time_s", "settling_time_s", "overshoot_pct"):
+        for k in ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_pct"):
             assert fig[k] == pytest.approx(stated["step:+10"][k], rel=1e-6, abs=1e-9)
     assert np.isfinite(fig["rise_time_s"])
