@@ -49,7 +49,8 @@ class Firmware:
 
     @property
     def controller_name(self) -> str:
-        return "pid" if self.pid is not None else self.mlp.name
+        """The primary controller's block (the ANN when there is one; the PID is then the fallback)."""
+        return self.mlp.name if self.mlp is not None else "pid"
 
 
 def angle_frac_of(board: Board) -> int:
@@ -101,6 +102,10 @@ def plan_firmware(board: Board) -> Firmware:
     else:
         mlp = plan_model(c.model)
         u_lo, u_hi = math.ceil(c.output_min * 2.0**uf), math.floor(c.output_max * 2.0**uf)
+        if c.pid is not None:   # the fallback PID, on the same limits
+            g = c.pid
+            pid = plan_pid(g.k1, g.k2, g.k3, board.loop_hz, c.output_min, c.output_max, fa, g.tau_d_s,
+                           g.anti_windup, g.kb, u_frac=uf, path=board.path)
         sig = mlp.signals
         shifts = (sig[c.roles.reference].frac - fa, sig[c.roles.measured].frac - fa, uf - sig[c.roles.command].frac)
     uabs = max(u_hi, -u_lo)
@@ -123,7 +128,7 @@ def plan_firmware(board: Board) -> Firmware:
         cl_k=int(round(CL_V_PER_A_STEP / 1000.0 * 2.0**uf * 2**CL_BITS)),
         fast_timeout=FAST_TIMEOUT_PERIODS * math.ceil(board.commutation_hz / board.loop_hz),
         controller=c.kind, ann_r_shift=shifts[0], ann_y_shift=shifts[1], ann_u_shift=shifts[2],
-        enc_input=board.encoder_input)
+        enc_input=board.encoder_input, fallback=c.kind == "ann" and pid is not None)
     if abs(home_pos) >= 2**30:
         raise InputError(board.path, "steering", "expected an end-stop position within 2^30 counts")
     return Firmware(board, enc, six, hall, pid, mlp, drive)
@@ -133,7 +138,7 @@ def drive_context(fw: Firmware) -> dict:
     b, p = fw.board, fw.drive
     ctx = {"version": __version__, "b": b, "p": p, "board_sha256": b.sha256, "ann": None,
            "align_sectors": ALIGN_SECTORS, "soft_bits": SOFT_BITS, "cl_bits": CL_BITS,
-           "ctrl": fw.controller_name}
+           "ctrl": fw.controller_name, "fallback": p.fallback}
     if fw.mlp is not None:
         mc = mlp_context(fw.mlp)
         roles = b.controller.roles
@@ -152,7 +157,7 @@ def render_firmware(fw: Firmware) -> dict[str, tuple[str, str]]:
     if fw.pid is not None:
         files.update(render_pid(fw.pid, fw.board.name, fw.board.sha256))
         files.update(fixed_header())
-    else:
+    if fw.mlp is not None:
         files.update(render_mlp(fw.mlp))
     ctx = drive_context(fw)
     files["annfw_hal.h"] = ("header", render_template("annfw_hal.h.j2", ctx))
@@ -163,8 +168,9 @@ def render_firmware(fw: Firmware) -> dict[str, tuple[str, str]]:
 
 
 def manifest_blocks(fw: Firmware) -> list[dict]:
-    ctrl = [{"name": "pid", "kind": "pid", "files": ["pid.h", "pid.c"]}] if fw.pid is not None else \
-        [{"name": fw.mlp.name, "kind": "mlp", "files": [f"{fw.mlp.name}.h", f"{fw.mlp.name}.c"]}]
+    ctrl = [{"name": "pid", "kind": "pid", "files": ["pid.h", "pid.c"]}] if fw.pid is not None else []
+    if fw.mlp is not None:
+        ctrl.append({"name": fw.mlp.name, "kind": "mlp", "files": [f"{fw.mlp.name}.h", f"{fw.mlp.name}.c"]})
     return [
         {"name": "encoder", "kind": "encoder", "files": ["encoder.h", "encoder.c"]},
         {"name": "six_step", "kind": "six_step", "files": ["six_step.h", "six_step.c"]},
@@ -181,12 +187,12 @@ def firmware_checks(fw: Firmware) -> list:
     from .checks.control_step import ControlStepCheck
     from .checks.pid import PidCheck
     from .verify import MlpCheck
-    ctrl = PidCheck(fw.pid) if fw.pid is not None else MlpCheck(fw.mlp)
+    ctrl = ([PidCheck(fw.pid)] if fw.pid is not None else []) + ([MlpCheck(fw.mlp)] if fw.mlp is not None else [])
     drive = [ControlStepCheck(fw), CommutationStepCheck(fw)]
     if fw.drive.enc_input == "levels":
         for c in drive:          # the fast step samples the levels: at least once per edge
             c.k_fast = LEVELS_K_FAST
-    return [enc_mod.EncoderCheck(fw.enc), six_mod.SixStepCheck(fw.six), hall_mod.HallCheck(fw.hall, fw.six), ctrl,
+    return [enc_mod.EncoderCheck(fw.enc), six_mod.SixStepCheck(fw.six), hall_mod.HallCheck(fw.hall, fw.six), *ctrl,
             *drive]
 
 
@@ -198,8 +204,9 @@ def drive_reference(fw: Firmware):
     from .reference.mlp import MlpReference
     from .reference.pid import PidReference
     from .reference.six_step import SixStepReference
-    ctrl = PidReference(fw.pid) if fw.pid is not None else MlpReference(fw.mlp)
-    d = DriveReference(fw.drive, EncoderReference(fw.enc), SixStepReference(fw.six), ctrl)
+    ctrl = MlpReference(fw.mlp) if fw.mlp is not None else PidReference(fw.pid)
+    fallback = PidReference(fw.pid) if fw.drive.fallback else None
+    d = DriveReference(fw.drive, EncoderReference(fw.enc), SixStepReference(fw.six), ctrl, fallback)
     if fw.mlp is not None:
         d.roles = (fw.board.controller.roles.reference, fw.board.controller.roles.measured)
     return d, CommutationStepReference(d)

@@ -58,7 +58,7 @@ class Controller:
     output_min: float           # effective limits (V): the tighter of model and board
     output_max: float
     roles: Roles
-    pid: PidGains | None = None
+    pid: PidGains | None = None     # kind "pid": the controller; kind "ann": the fallback PID (or None)
     model: Model | None = None
     model_path: str | None = None
     board_output_min: float = 0.0   # the board's own limits, before any tightening
@@ -275,7 +275,8 @@ def attach_model(board: Board, model: Model) -> Board:
     c = board.controller
     lo, hi, warns = check_controller_model(model, c.roles, c.board_output_min, c.board_output_max,
                                            board.loop_hz, board.steer_min_deg, board.steer_max_deg)
-    new = Controller("ann", lo, hi, c.roles, None, model, model.path, c.board_output_min, c.board_output_max)
+    # the board's PID (or its ANN's fallback PID) stays in the build as the fallback controller
+    new = Controller("ann", lo, hi, c.roles, c.pid, model, model.path, c.board_output_min, c.board_output_max)
     return board.with_controller(new, warns)
 
 
@@ -375,7 +376,7 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
         hall_map = tuple(None if x == -1 else x for x in v)
 
     ct = top.table("controller", ("kind", "output_min", "output_max", "model", "roles", "k1", "k2", "k3", "tau_d_s",
-                                  "anti_windup", "kb"))
+                                  "anti_windup", "kb", "fallback_pid"))
     kind = ct.choice("kind", CONTROLLER_KINDS)
     omin = ct.num("output_min", -supply, 0.0)
     omax = ct.num("output_max", 0.0, supply)
@@ -386,17 +387,20 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
     if len({roles.reference, roles.measured, roles.command}) != 3:
         raise InputError(path, "controller.roles", f"expected three different signal names, got {roles}")
     warnings: list[str] = []
+    def pid_gains(t: _Reader) -> PidGains:
+        aw = t.choice("anti_windup", ANTI_WINDUP, "clamping")
+        g = PidGains(t.num("k1", 0.0, 1e6), t.num("k2", 0.0, 1e6), t.num("k3", 0.0, 1e6),
+                     t.num("tau_d_s", 0.0, 10.0, 0.005), aw,
+                     t.num("kb", 0.0, loop_hz, 0.0 if aw == "clamping" else 100.0))
+        if aw == "back_calculation" and g.kb == 0.0:
+            raise InputError(path, t.f("kb"), "expected a back-calculation gain > 0 (1/s)")
+        return g
+
     if kind == "pid":
-        for k in ("model",):
+        for k in ("model", "fallback_pid"):
             if ct.has(k):
                 raise InputError(path, f"controller.{k}", "not used by kind = 'pid' (remove it, or set kind = 'ann')")
-        aw = ct.choice("anti_windup", ANTI_WINDUP, "clamping")
-        gains = PidGains(ct.num("k1", 0.0, 1e6), ct.num("k2", 0.0, 1e6), ct.num("k3", 0.0, 1e6),
-                         ct.num("tau_d_s", 0.0, 10.0, 0.005), aw,
-                         ct.num("kb", 0.0, loop_hz, 0.0 if aw == "clamping" else 100.0))
-        if aw == "back_calculation" and gains.kb == 0.0:
-            raise InputError(path, "controller.kb", "expected a back-calculation gain > 0 (1/s)")
-        controller = Controller("pid", omin, omax, roles, gains, None, None, omin, omax)
+        controller = Controller("pid", omin, omax, roles, pid_gains(ct), None, None, omin, omax)
     else:
         for k in ("k1", "k2", "k3", "tau_d_s", "anti_windup", "kb"):
             if ct.has(k):
@@ -406,7 +410,10 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
         model = load_model(mpath)
         lo, hi, w = check_controller_model(model, roles, omin, omax, loop_hz, smin, smax)
         warnings += w
-        controller = Controller("ann", lo, hi, roles, None, model, str(mpath), omin, omax)
+        fb = None
+        if ct.has("fallback_pid"):
+            fb = pid_gains(ct.table("fallback_pid", ("k1", "k2", "k3", "tau_d_s", "anti_windup", "kb")))
+        controller = Controller("ann", lo, hi, roles, fb, model, str(mpath), omin, omax)
 
     return Board(name, path, sha256, pole_pairs, cpr, enc_input, modulus, index_present, index_count, index_window,
                  index_bad_limit, align, direction, gear, smin, smax, band, homing, home_v, home_off,

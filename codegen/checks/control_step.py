@@ -219,6 +219,8 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
     pause_len = rng.integers(p.fast_timeout // k_fast + 2, 2 * p.fast_timeout // k_fast + 4, n)
     glitch = np.full(n, stress) & (kind == 0)
     brake_on = rng.random(n) < 0.3
+    switch_rate = np.where(rng.random(n) < 0.5, 0.01, 0.0)     # half the sequences switch controllers
+    sel_now = np.zeros(n, dtype=np.int64)
 
     rec = np.zeros((n, ne), dtype=REC)
     want = np.zeros((n, ne, 16), dtype=np.uint8)
@@ -249,6 +251,12 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
                 arm_now = (kc >= arm_at) & ~((kc >= disarm_at) & (kc < rearm_at))
                 br = brake_on & (kc < arm_at)
                 app = 1 | np.where(feed, 32, 0) | np.where(arm_now, 2, 0) | 4 | np.where(br, 8, 0) | 16
+                if p.fallback:   # controller switches: ANN <-> fallback PID at random times
+                    flip = cm & (rng.random(n) < switch_rate)
+                    want_pid = np.where(flip, 1 - sel_now, sel_now)
+                    sel_now = want_pid
+                    app = app | np.where(flip, 128 | np.where(want_pid != 0, 64, 0), 0)
+                    drv.select_controller(st, want_pid, flip)
                 app = np.where(cm, app, 0)
                 drv.set_reference(st, ref[:, kc], cm)
                 drv.watchdog_feed(st, cm & feed)
@@ -296,7 +304,7 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
                     last_out[key] = np.where(fm, out[key], last_out[key])
                 cross, cap = plant.step(last_out, fm)
                 u_now = st["u_cmd"]
-                sel = fm & (st["state"] == 3) & (np.abs(u_now) >= 2**p.u_frac)
+                sel = fm & ((st["state"] & 0x7F) == 3) & (np.abs(u_now) >= 2**p.u_frac)
                 driven += sel
                 agree += sel & (np.sign(plant.torque) == np.sign(u_now))
                 pend_cap = np.where(cross, cap, pend_cap)

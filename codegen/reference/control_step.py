@@ -82,6 +82,7 @@ class DrivePlan:
     ann_y_shift: int = 0
     ann_u_shift: int = 0        # u_frac - model u frac
     enc_input: str = "counter"  # "counter": hardware counter + index capture; "levels": A/B/I levels
+    fallback: bool = False      # ANN boards: a PID next to the ANN, selected by annfw_select_controller
 
 
 def shift_signed(x, n: int):
@@ -113,8 +114,8 @@ class DriveReference:
     ``enc``, ``six``, ``ctrl`` are the block references (EncoderReference,
     SixStepReference, PidReference or MlpReference)."""
 
-    def __init__(self, plan: DrivePlan, enc, six, ctrl):
-        self.plan, self.enc, self.six, self.ctrl = plan, enc, six, ctrl
+    def __init__(self, plan: DrivePlan, enc, six, ctrl, fallback=None):
+        self.plan, self.enc, self.six, self.ctrl, self.fallback = plan, enc, six, ctrl, fallback
 
     # --- state ----------------------------------------------------------------
     def init_state(self, batch: int) -> dict:
@@ -122,10 +123,12 @@ class DriveReference:
         st = {k: z() for k in ("cmd", "wd", "reference", "arm", "brake", "state", "fault", "timer", "cl", "corr",
                                "home_last", "home_cnt", "home_done", "seq", "fast_faults", "setpos_req", "setpos_val",
                                "speed_req", "cmd_age", "last_seq", "err_prev", "u_applied", "u_cmd", "idx_corr",
-                               "elec_fast")}
+                               "elec_fast", "sel", "active")}
         st["enc"] = self.enc.init_state(batch)
         st["six"] = self.six.init_state(batch)
         st["ctrl"] = self._ctrl_init(batch)
+        if self.fallback is not None:
+            st["pid"] = self.fallback.init_state(batch)
         return st
 
     def _ctrl_init(self, batch):
@@ -146,22 +149,31 @@ class DriveReference:
         m = _m(mask, st["cmd"].shape[0])
         st["brake"] = np.where(m, (np.asarray(on) != 0).astype(np.int64), st["brake"])
 
+    def select_controller(self, st, pid, mask=None):
+        """C: annfw_select_controller: 0 the ANN (primary), 1 the fallback PID; takes effect bumplessly at
+        the next control step in RUN.  Ignored without a fallback."""
+        if self.fallback is None:
+            return
+        m = _m(mask, st["cmd"].shape[0])
+        st["sel"] = np.where(m, (np.asarray(pid) != 0).astype(np.int64), st["sel"])
+
     def watchdog_feed(self, st, mask=None):
         m = _m(mask, st["cmd"].shape[0])
         st["wd"] = np.where(m, 0, st["wd"])
 
     # --- controller ---------------------------------------------------------------
-    def _ctrl_enter(self, st, r, y, m):
-        """Bumpless entry into RUN from the command in force (0 V)."""
+    def _ctrl_enter(self, st, r, y, m, u_now=None):
+        """Bumpless start from the command in force (0 V on entering RUN, u(k-1) on a switch)."""
         p = self.plan
+        u_now = np.zeros_like(r) if u_now is None else u_now
         if p.controller == "pid":
-            self.ctrl.bumpless(st["ctrl"], r, y, np.zeros_like(r), m)
+            self.ctrl.bumpless(st["ctrl"], r, y, u_now, m)
             return
         mp = self.ctrl.plan
         vals = {}
         for s in mp.model.signals:
             if s == mp.model.output:
-                vals[s] = np.zeros_like(r)
+                vals[s] = fixed.clamp(shift_signed(u_now, -p.ann_u_shift), -32768, 32767)
             elif s == self.roles[0]:
                 vals[s] = fixed.clamp(shift_signed(r, p.ann_r_shift), -32768, 32767)
             else:
@@ -297,9 +309,18 @@ class DriveReference:
         # --- run ---
         enter = finished
         state = np.where(enter, RUN, state)
-        self._ctrl_enter(st, r, steer, m & enter)
         w("u_applied", np.where(enter, 0, st["u_applied"]))
         ru = state == RUN
+        if self.fallback is not None:
+            # a new selection, or entering RUN: bumpless start of the selected controller from the command in force
+            switch = ru & (enter | (st["sel"] != st["active"]))
+            to_pid = switch & (st["sel"] != 0)
+            to_ann = switch & (st["sel"] == 0)
+            self.fallback.bumpless(st["pid"], r, steer, st["u_applied"], m & to_pid)
+            self._ctrl_enter(st, r, steer, m & to_ann, st["u_applied"])
+            w("active", np.where(switch, st["sel"], st["active"]))
+        else:
+            self._ctrl_enter(st, r, steer, m & enter)
         lo = np.full(n, p.u_lo, dtype=np.int64)
         hi = np.full(n, p.u_hi, dtype=np.int64)
         if p.band > 0:
@@ -311,7 +332,14 @@ class DriveReference:
         room = uabs - st["cl"]
         hi = np.minimum(hi, room)
         lo = np.maximum(lo, -room)
-        uc = self._ctrl_step(st, r, steer, lo, hi, m & ru)
+        uc = self._ctrl_step(st, r, steer, lo, hi, m & ru & (st["active"] == 0))
+        if self.fallback is not None:
+            use_pid = m & ru & (st["active"] != 0)
+            old = {k: v.copy() for k, v in st["pid"].items()}
+            up = self.fallback.step(st["pid"], r, steer, lo, hi)
+            for k in st["pid"]:
+                st["pid"][k] = np.where(use_pid, st["pid"][k], old[k])
+            uc = np.where(st["active"] != 0, up, uc)
         u = np.where(ru, uc, u)
         mode = np.where(ru, M_RUN, mode)
         w("u_applied", np.where(ru, uc, st["u_applied"]))
@@ -333,6 +361,6 @@ class DriveReference:
 
     def control_outputs(self, st) -> dict:
         """What the runner reports after a control step."""
-        return {"cmd": st["cmd"].copy(), "state": st["state"].copy(), "fault": st["fault"].copy(),
+        return {"cmd": st["cmd"].copy(), "state": st["state"] | (st["active"] << 7), "fault": st["fault"].copy(),
                 "corr": st["corr"].copy(), "cl": st["cl"].copy(), "pos": self.enc.position(st["enc"]),
                 "steer": self.enc.steer_angle(st["enc"])}

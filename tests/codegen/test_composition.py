@@ -91,11 +91,14 @@ def test_ann_controller_board_bit_exact(tmp_path):
     s = run_checks([MlpCheck(fw.mlp), *drive_checks(fw, 250)], src, 1500, 4)
     assert s["mismatches"] == 0, s["first_mismatch"]
     assert set(s["blocks"]) == {"ann_ctrl", "control_step", "commutation_step"}
-    # MODEL on the command line replaces the board's PID, under the same rules
+    # MODEL on the command line replaces the board's PID as the controller, under the same rules
+    # (the PID stays as the fallback: test_model_with_pid_board_keeps_the_pid_as_a_bumpless_fallback)
     (tmp_path / "m.json").write_text(json.dumps(controller_doc(np.random.default_rng(12), name="other")))
     res = annfw("generate", tmp_path / "m.json", "--board", SHIPPED_BOARD, "-o", tmp_path / "o2")
     assert res.returncode == 0, res.stderr
-    assert (tmp_path / "o2" / "other.c").is_file() and not (tmp_path / "o2" / "pid.c").exists()
+    man = json.loads((tmp_path / "o2" / "annfw-manifest.json").read_text())
+    assert {x["name"] for x in man["blocks"]} == BLOCKS | {"other"}
+    assert man["inputs"]["model"]["sha256"] and man["inputs"]["board"]["sha256"] == load_board(SHIPPED_BOARD).sha256
     (tmp_path / "slow.json").write_text(json.dumps(controller_doc(ts=0.01)))
     res = annfw("generate", tmp_path / "slow.json", "--board", SHIPPED_BOARD, "-o", tmp_path / "o3")
     assert res.returncode == 2 and "sample_time_s" in res.stderr
@@ -328,3 +331,29 @@ def test_levels_input_board(tmp_path):
     agree = sum(int(v.real["torque_agree"].sum()) for v in cc.last_sets)
     driven = sum(int(v.real["torque_driven"].sum()) for v in cc.last_sets)
     assert driven > 1000 and agree / driven > 0.9, (agree, driven)
+
+
+def test_model_with_pid_board_keeps_the_pid_as_a_bumpless_fallback(tmp_path):
+    """MODEL + a PID board: both controllers are built (blocks pid and the ANN); annfw_select_controller
+    switches between them in RUN, and the PID takes over from the command in force."""
+    from models.board import attach_model
+    from models.model_file import load_model
+    (tmp_path / "m.json").write_text(json.dumps(controller_doc(np.random.default_rng(13), name="annc")))
+    board = attach_model(load_board(SHIPPED_BOARD), load_model(tmp_path / "m.json"))
+    fw = plan_firmware(board)
+    assert fw.drive.fallback and fw.pid is not None and fw.mlp is not None
+    src = tmp_path / "src"
+    generate_board(str(SHIPPED_BOARD), str(src), str(tmp_path / "m.json"))
+    assert "annfw_select_controller" in (src / "annfw_drive.h").read_text()
+    cc = short(ControlStepCheck(fw), 400)
+    s = run_checks([cc], src, 8 * 400, 3)
+    assert s["mismatches"] == 0, s["first_mismatch"]
+    to_pid = []
+    for v in cc.last_sets:
+        for q in range(v.shape[0]):
+            c = v.want[q][v.rec["type"][q] == 1].copy().view(OUT_CTRL).reshape(-1)
+            st, act, u = c["state"] & 0x7F, c["state"] >> 7, s16(c["cmd"])
+            k = np.nonzero((st[1:] == RUN) & (st[:-1] == RUN) & (act[1:] == 1) & (act[:-1] == 0))[0] + 1
+            to_pid += list(np.abs(u[k] - u[k - 1]) / 2.0**fw.drive.u_frac)
+    assert len(to_pid) >= 3
+    assert np.median(to_pid) < 0.3, to_pid     # volts: one integration step plus the motion of one sample
