@@ -106,7 +106,12 @@ def _steps(n: int, rng: np.random.Generator, amp: float = 35.0) -> np.ndarray:
     return r
 
 
-def reference(name: str, n_samples: int, rng: np.random.Generator) -> np.ndarray:
+STEP_AMP_DEG = 35.0   # step levels U(-a, a), +/-a forced
+TEST_AMP_DEG = 25.0   # peak of the sine, square and triangle tests
+
+
+def reference(name: str, n_samples: int, rng: np.random.Generator, *,
+              step_amp: float = STEP_AMP_DEG, test_amp: float = TEST_AMP_DEG) -> np.ndarray:
     """The reference (deg) at the record's sample instants k * 0.032 s.
 
     The upper computer sends the command when it records (001 Sec. 4.1), so the
@@ -114,14 +119,14 @@ def reference(name: str, n_samples: int, rng: np.random.Generator) -> np.ndarray
     """
     t = np.arange(n_samples) * SAMPLE_TIME_S
     if name in ("train", "validation"):
-        return _steps(n_samples, rng)
+        return _steps(n_samples, rng, step_amp)
     if name == "sine":
-        return 25.0 * np.sin(2 * np.pi * 0.1 * t)
+        return test_amp * np.sin(2 * np.pi * 0.1 * t)
     if name == "square":
-        return 25.0 * np.where((t % 6.0) < 3.0, 1.0, -1.0) * (t >= 0.5)
+        return test_amp * np.where((t % 6.0) < 3.0, 1.0, -1.0) * (t >= 0.5)
     if name == "triangle":
         ph = (t / 8.0) % 1.0
-        return 25.0 * np.where(ph < 0.25, 4 * ph, np.where(ph < 0.75, 2 - 4 * ph, 4 * ph - 4))
+        return test_amp * np.where(ph < 0.25, 4 * ph, np.where(ph < 0.75, 2 - 4 * ph, 4 * ph - 4))
     raise ValueError(f"unknown record {name!r}")
 
 
@@ -153,20 +158,22 @@ def default_loop() -> LoopSim:
 
 
 def generate(loop: LoopSim | None = None, seed: int = SEED,
-             names: tuple[str, ...] = tuple(TABLE1)) -> dict[str, Record]:
+             names: tuple[str, ...] = tuple(TABLE1), *, step_amp: float = STEP_AMP_DEG,
+             test_amp: float = TEST_AMP_DEG) -> dict[str, Record]:
     """Generate the Table 1 records by running ``loop`` on each reference."""
     loop = loop or default_loop()
     rng = np.random.default_rng(seed)
     out = {}
     for name in TABLE1:  # fixed order so each record's draw does not depend on ``names``
         n = TABLE1[name][0]
-        r = reference(name, n, rng)
+        r = reference(name, n, rng, step_amp=step_amp, test_amp=test_amp)
         if name not in names:
             continue
         y_loop = np.asarray(loop(hold_to_loop(r)), dtype=float)
         out[name] = Record(name, SAMPLE_TIME_S, np.arange(n) * SAMPLE_TIME_S,
                            r, resample(y_loop, n),
                            {"source": "annfw simulated EPS rack, PID loop", "seed": str(seed),
+                            "step_amp_deg": f"{step_amp:g}", "test_amp_deg": f"{test_amp:g}",
                             "remark": TABLE1[name][1]})
     return out
 
