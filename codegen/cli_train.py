@@ -51,7 +51,7 @@ def register(sub) -> None:
     c.add_argument("--out-dir", type=Path, default=MODELS, help="where the model files go")
     c.add_argument("--report-dir", type=Path, default=REPORT_DIR, help="where figures go")
     c.add_argument("--refmodel-iter", type=int, default=30, help="LM iterations of the refmodel training")
-    c.add_argument("--wn", type=float, default=90.0, help="reference model natural frequency (rad/s)")
+    c.add_argument("--wn", type=float, default=55.0, help="reference model natural frequency (rad/s)")
     c.add_argument("--robust-iter", type=int, default=12,
                    help="LM iterations of a second refmodel stage whose objective adds perturbed plants "
                         "(extra delay, inertia +20%%, friction -20%%); 0 skips it")

@@ -116,7 +116,7 @@ def training_scenarios(step_s: float = 2.0) -> list[np.ndarray]:
     return [step(10.0, step_s), step(-10.0, step_s), sine(1.0, 10.0, 1.0)]
 
 
-def train_refmodel(init: NarxModel, *, wn: float = 90.0, rho: float = 0.02, max_iter: int = 30,
+def train_refmodel(init: NarxModel, *, wn: float = 55.0, rho: float = 0.02, max_iter: int = 30,
                    fd_step: float = 1e-3, late_weight: float = 5.0, step_s: float = 2.0,
                    variants: tuple[Perturbation, ...] = (), progress=None) -> ControllerResult:
     """Closed-loop LM of the controller's weights through the simulated rack.
