@@ -63,6 +63,8 @@ def cmd_hil(args: argparse.Namespace) -> int:
         raise InputError(None, "link", "give exactly one of --serial URL, --can INTERFACE:CHANNEL, --sim")
     if args.sim and not args.target_cmd:
         return cmd_drive_sim(args)
+    if args.target != "host":
+        raise InputError(None, "--target", "--target selects the simulated drive's build; not with --target-cmd")
     sim: Any = None
     rec: Recording | None = None
     try:
@@ -178,16 +180,33 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
 
     if args.mode not in ("pil", "stream"):
         raise InputError(None, "--mode", "the simulated drive runs pil or stream sessions")
+    on_m4 = args.target == "qemu-m4"
+    if on_m4:
+        from codegen.targets import qemu_m4
+
+        if args.transport != "serial":
+            raise InputError(None, "--target", "the qemu-m4 target links over its UART (--transport serial)")
+        if qemu_m4.missing_tools():
+            raise InputError(None, "--target", "qemu-m4 needs " + ", ".join(qemu_m4.missing_tools())
+                             + " (scripts/bootstrap.sh installs them)")
     board_path = args.board or DEFAULT_BOARD
     board = load_board_and_model(board_path, args.model, warn=False)
     ref, sc = scenario_reference(args.scenario, board.loop_hz, args.settle)
     is_can = args.transport == "can"
     with tempfile.TemporaryDirectory(prefix="annfw-sim-") as d:
-        exe = build_sim_drive(board_path, d, args.model)
+        if on_m4:
+            from .drive_target import build_sim_drive_m4
+            from .simtarget import QemuTarget
+
+            exe = build_sim_drive_m4(board_path, d, args.model)
+        else:
+            exe = build_sim_drive(board_path, d, args.model)
         rec = Recording(args.record, meta={**_meta(args), "scenario": args.scenario},
                         can_log=is_can) if args.record else None
-        if not is_can:
-            sim: Any = SimTarget([str(exe)], "pty")
+        if on_m4:
+            sim: Any = QemuTarget(exe)    # the harness opens its socket:// URL like a board's
+        elif not is_can:
+            sim = SimTarget([str(exe)], "pty")
         elif args.can_mode == "virtual":
             sim = VirtualCanTarget([str(exe), "can"], channel="annfw-hil-drive")
         else:
@@ -238,7 +257,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
             sim.stop()
     metrics = {k: (None if isinstance(v, float) and math.isnan(v) else v)
                for k, v in drive_metrics(res, sc, board.loop_hz, args.settle).items()}
-    summary: dict[str, Any] = {"scenario": args.scenario, "mode": args.mode, **metrics}
+    summary: dict[str, Any] = {"scenario": args.scenario, "mode": args.mode, "target": args.target, **metrics}
     if args.mode == "pil":
         summary.update(res.as_dict())
     else:
@@ -298,6 +317,9 @@ def register(sub: Any) -> None:
     g.add_argument("--node", type=int, default=0, help="CAN node id 0..7")
     g.add_argument("--sim", action="store_true", help="simulated target (host build of the firmware)")
     g.add_argument("--target-cmd", help="command of the simulated target's host build")
+    g.add_argument("--target", choices=["host", "qemu-m4"], default="host",
+                   help="simulated drive: built for the host (a pty), or for the Cortex-M4 and run in "
+                        "QEMU mps2-an386 (UART0 on loopback TCP, socket://)")
     g.add_argument("--transport", choices=["serial", "can"], default="serial")
     g.add_argument("--can-mode", choices=["slcan", "socketcand", "virtual"], default="slcan")
     p.add_argument("--board", default=None, help=f"board file to check the identity against ({DEFAULT_BOARD})")

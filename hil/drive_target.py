@@ -59,6 +59,42 @@ def build_sim_drive(board_path: str | Path, out_dir: str | Path, model_path: str
 
     ``patch`` may edit the generated sources before compiling (tests use it to
     change one constant and require PIL mismatches)."""
+    out = Path(out_dir)
+    src = generate_sim_drive_sources(board_path, out, model_path, patch)
+    sources = sorted(str(p) for p in src.glob("*.c")) + [str(LINK_DIR / "annfw_link.c"),
+                                                         str(LINK_DIR / "sim_drive.c")]
+    exe = out / "sim_drive"
+    r = subprocess.run([cc, *CFLAGS, f"-I{src}", f"-I{LINK_DIR}", *sources, "-o", str(exe), "-lm"],
+                       capture_output=True, text=True, timeout=120)
+    if r.returncode != 0:
+        from codegen.errors import BuildError
+
+        raise BuildError(f"building the simulated drive failed:\n{r.stderr[-3000:]}")
+    return exe
+
+
+def build_sim_drive_m4(board_path: str | Path, out_dir: str | Path, model_path: str | None = None,
+                       patch: Callable[[Path], None] | None = None, float_abi: str = "soft") -> Path:
+    """The same simulated drive for the Cortex-M4 (``qemu-m4``): the generated drive,
+    the link layer and ``sim_drive.c`` (``-DANNFW_PORT_MAIN``) with ``sim_drive_m4.c``
+    on the Cortex-M port (UART0 link, SysTick), built with arm-none-eabi-gcc and the
+    strict flags; returns the ELF.  Run it with :class:`hil.simtarget.QemuTarget`."""
+    from codegen.targets import qemu_m4
+
+    out = Path(out_dir)
+    src = generate_sim_drive_sources(board_path, out, model_path, patch)
+    ports = qemu_m4.PORTS_DIR
+    sources = sorted(src.glob("*.c")) + [LINK_DIR / "annfw_link.c", LINK_DIR / "sim_drive.c",
+                                         LINK_DIR / "sim_drive_m4.c", ports / "port_link.c",
+                                         ports / "cortex_m" / "port_cortex_m.c",
+                                         ports / "cortex_m" / "uart_cmsdk.c"]
+    return qemu_m4.build_elf(sources, [src, LINK_DIR], out / "m4", float_abi, name="sim_drive_m4",
+                             defines=["ANNFW_PORT_MAIN"])
+
+
+def generate_sim_drive_sources(board_path: str | Path, out_dir: str | Path, model_path: str | None = None,
+                               patch: Callable[[Path], None] | None = None) -> Path:
+    """``annfw generate --board`` into ``out_dir/src`` plus ``annfw_identity.h``; returns the directory."""
     from codegen import __version__
     from codegen.cli_codegen import generate_board, load_board_and_model
     from codegen.firmware import plan_firmware
@@ -81,16 +117,7 @@ def build_sim_drive(board_path: str | Path, out_dir: str | Path, model_path: str
         + _plant_macros(fw))
     if patch is not None:
         patch(src)
-    sources = sorted(str(p) for p in src.glob("*.c")) + [str(LINK_DIR / "annfw_link.c"),
-                                                         str(LINK_DIR / "sim_drive.c")]
-    exe = out / "sim_drive"
-    r = subprocess.run([cc, *CFLAGS, f"-I{src}", f"-I{LINK_DIR}", *sources, "-o", str(exe), "-lm"],
-                       capture_output=True, text=True, timeout=120)
-    if r.returncode != 0:
-        from codegen.errors import BuildError
-
-        raise BuildError(f"building the simulated drive failed:\n{r.stderr[-3000:]}")
-    return exe
+    return src
 
 
 def board_identity(board_path: str | Path) -> bytes:
@@ -112,6 +139,9 @@ class DrivePilResult:
     def as_dict(self) -> dict[str, Any]:
         d = {"steps": self.control_steps, "events": self.events, "mismatches": self.mismatches,
              "resyncs": self.resyncs, "seconds": round(self.seconds, 3)}
+        if self.seconds > 0:
+            d["steps_per_s"] = round(self.control_steps / self.seconds, 1)
+            d["events_per_s"] = round(self.events / self.seconds, 1)
         if self.first_mismatch is not None:
             d["first_mismatch"] = self.first_mismatch
         return d

@@ -225,3 +225,41 @@ class VirtualCanTarget:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+class QemuTarget:
+    """A firmware ELF for the Cortex-M4 running in QEMU (``-M mps2-an386``), its UART0
+    (the firmware's link) a loopback TCP server with ``nodelay=on``.  ``start()``
+    returns ``socket://127.0.0.1:PORT``, which the harness opens as it opens a board
+    (``hil.transport.SerialTransport`` sets TCP_NODELAY on its side).  QEMU starts the
+    guest when the harness connects, so the boot announcement is not lost."""
+
+    def __init__(self, elf: str | os.PathLike, port: int | None = None) -> None:
+        self.elf = elf
+        self.port = port
+        self.endpoint = ""
+        self._q = None
+
+    def start(self) -> str:
+        from codegen.targets.qemu_m4 import spawn_elf
+
+        self._q = spawn_elf(self.elf, self.port)
+        self.port = self._q.port
+        self.endpoint = self._q.url
+        return self.endpoint
+
+    @property
+    def proc(self) -> subprocess.Popen | None:
+        return None if self._q is None else self._q.proc
+
+    def stop(self) -> None:
+        if self._q is not None:
+            self._q.close()
+            self._q = None
+
+    def __enter__(self) -> "QemuTarget":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

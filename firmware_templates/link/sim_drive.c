@@ -25,20 +25,28 @@
  * `sim_drive can`: CAN frames instead, one "ID DLC HEX" line each way (hil/slcan_emu.py's
  * SubprocessBackend puts an slcan or socketcand adapter emulator in front).
  * annfw_identity.h (generated next to this file) holds the identity constants.
+ *
+ * Built with -DANNFW_PORT_MAIN the POSIX main is left out and a port's main uses
+ * sim_drive_app() (the callbacks, their context initialised), sim_drive_service() (after
+ * every port_link_service: the drive's watchdog fed by every valid host frame) and
+ * sim_drive_period() (one 400 Hz period of stream mode); sim_drive_m4.c is the Cortex-M one.
  */
+#ifndef ANNFW_PORT_MAIN
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
-#include <math.h>
 #include <poll.h>
-#include <stdint.h>
-#include <string.h>
 #include <time.h>
 #include <unistd.h>
+#endif
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
 
 #include "annfw_drive.h"
 #include "annfw_hal.h"
 #include "annfw_identity.h"
 #include "annfw_link.h"
+#include "sim_drive.h"
 
 #define SIM_PI 3.14159265358979323846
 
@@ -349,6 +357,62 @@ static void app_watchdog(void *ctx)
     annfw_watchdog_expire(&((sim_app_t *)ctx)->drive);
 }
 
+/* ---------------------------------------------------------------- the application for a port's main */
+
+static sim_app_t *app_now(void)
+{
+    static sim_app_t a;
+    return &a;
+}
+
+const annfw_link_app_t *sim_drive_app(void)
+{
+    static const uint8_t model_sha[32] = ANNFW_ID_MODEL_SHA256;
+    static const uint8_t board_sha[32] = ANNFW_ID_BOARD_SHA256;
+    static annfw_link_app_t cb;
+    sim_app_t *a = app_now();
+    uint8_t i;
+    memset(a, 0, sizeof *a);
+    annfw_drive_init(&a->drive);
+    rack_init(&a->rack);
+    for (i = 0; i < 12u; i++) {
+        a->fmts[i] = ANNFW_IOFMT(0, 2, 0); /* 8 PIL record words in, 4 output record words out */
+    }
+    a->id.fw_version = ANNFW_ID_FW_VERSION;
+    a->id.model_sha256 = model_sha;
+    a->id.board_sha256 = board_sha;
+    a->id.n_inputs = 8;
+    a->id.n_outputs = 4;
+    a->id.formats = a->fmts;
+    cb.identity = app_identity;
+    cb.set_mode = app_set_mode;
+    cb.pil_step = app_pil_step;
+    cb.setpoint = app_setpoint;
+    cb.param_get = app_param_get;
+    cb.param_set = app_param_set;
+    cb.faults = app_faults;
+    cb.watchdog_expired = app_watchdog;
+    cb.ctx = a;
+    return &cb;
+}
+
+void sim_drive_service(const annfw_link_t *l)
+{
+    static uint32_t seen;
+    if (l->cnt.rx_frames != seen) {
+        seen = l->cnt.rx_frames;
+        annfw_watchdog_feed(&app_now()->drive); /* every valid host frame feeds the drive */
+    }
+}
+
+void sim_drive_period(annfw_link_t *l, uint32_t tick)
+{
+    if (annfw_link_mode(l) == ANNFW_MODE_STREAM) {
+        stream_period(app_now(), l, tick);
+    }
+}
+
+#ifndef ANNFW_PORT_MAIN
 /* ---------------------------------------------------------------- host main (stdio link) */
 
 static void hal_uart_write(void *ctx, const uint8_t *data, uint16_t len)
@@ -448,36 +512,13 @@ int main(int argc, char **argv)
     const int can = argc > 1 && strcmp(argv[1], "can") == 0;
     static char line[64];
     size_t line_len = 0;
-    static sim_app_t app;
     static annfw_link_t link;
-    static const uint8_t model_sha[32] = ANNFW_ID_MODEL_SHA256;
-    static const uint8_t board_sha[32] = ANNFW_ID_BOARD_SHA256;
     annfw_link_hal_t hal = {hal_uart_write, hal_can_send, NULL};
-    annfw_link_app_t cb = {app_identity, app_set_mode, app_pil_step, app_setpoint, app_param_get,
-                           app_param_set, app_faults, app_watchdog, NULL};
     uint8_t buf[512];
     uint64_t last;
     uint64_t next_period;
     uint32_t tick = 0;
-    uint32_t seen = 0;
-    uint8_t i;
-    memset(&app, 0, sizeof app);
-    annfw_drive_init(&app.drive);
-    rack_init(&app.rack);
-    for (i = 0; i < 8u; i++) {
-        app.fmts[i] = ANNFW_IOFMT(0, 2, 0);   /* the PIL record words */
-    }
-    for (i = 8; i < 12u; i++) {
-        app.fmts[i] = ANNFW_IOFMT(0, 2, 0);   /* the output record words */
-    }
-    app.id.fw_version = ANNFW_ID_FW_VERSION;
-    app.id.model_sha256 = model_sha;
-    app.id.board_sha256 = board_sha;
-    app.id.n_inputs = 8;
-    app.id.n_outputs = 4;
-    app.id.formats = app.fmts;
-    cb.ctx = &app;
-    annfw_link_init(&link, &hal, &cb, 0, can ? ANNFW_PORT_CAN : ANNFW_PORT_UART);
+    annfw_link_init(&link, &hal, sim_drive_app(), 0, can ? ANNFW_PORT_CAN : ANNFW_PORT_UART);
     annfw_link_announce(&link);
     last = now_ms();
     next_period = now_us();
@@ -508,10 +549,7 @@ int main(int argc, char **argv)
                 }
             }
         }
-        if (link.cnt.rx_frames != seen) {
-            seen = link.cnt.rx_frames;
-            annfw_watchdog_feed(&app.drive); /* every valid host frame feeds the drive */
-        }
+        sim_drive_service(&link);
         t = now_ms();
         if (t != last) {
             annfw_link_tick(&link, (uint32_t)(t - last));
@@ -523,9 +561,8 @@ int main(int argc, char **argv)
                 next_period = now_us(); /* stalled (e.g. stopped): resynchronise */
             }
             tick++;
-            if (annfw_link_mode(&link) == ANNFW_MODE_STREAM) {
-                stream_period(&app, &link, tick);
-            }
+            sim_drive_period(&link, tick);
         }
     }
 }
+#endif /* ANNFW_PORT_MAIN */
