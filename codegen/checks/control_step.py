@@ -219,7 +219,7 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
     pause_len = rng.integers(p.fast_timeout // k_fast + 2, 2 * p.fast_timeout // k_fast + 4, n)
     glitch = np.full(n, stress) & (kind == 0)
     brake_on = rng.random(n) < 0.3
-    switch_rate = np.where(rng.random(n) < 0.5, 0.01, 0.0)     # half the sequences switch controllers
+    switch_rate = np.where(kind % 2 == 0, 0.02, 0.0)          # half the sequences switch controllers
     sel_now = np.zeros(n, dtype=np.int64)
 
     rec = np.zeros((n, ne), dtype=REC)

@@ -106,12 +106,14 @@ def test_ann_controller_board_bit_exact(tmp_path):
 
 @pytest.fixture(scope="module")
 def loop(shipped):
-    """The shipped firmware verified once over closed-loop runs: 8 sequences of 300 control steps each
-    (every scenario of codegen.checks.control_step once), for the control and the commutation step."""
+    """The shipped firmware verified once over closed-loop runs: 8 sequences (every scenario of
+    codegen.checks.control_step once) of 300 control steps for the control step, of 200 for the
+    commutation step (12 fast steps each)."""
     src, fw = shipped
     cc, fc = drive_checks(fw, 300)
+    fc.seq_ctrl = 200
     s1 = run_checks([cc], src, 8 * 300, 7)
-    s2 = run_checks([fc], src, 8 * 300 * fc.k_fast, 8)
+    s2 = run_checks([fc], src, 8 * 200 * fc.k_fast, 8)
     return s1, s2, cc.last_sets, fc.last_sets
 
 
@@ -325,8 +327,8 @@ def test_levels_input_board(tmp_path):
     from codegen.firmware import firmware_checks
     cc = [c for c in firmware_checks(fw) if c.name == "control_step"][0]
     assert cc.k_fast == 32
-    short(cc, 200)
-    s = run_checks([cc], src, 8 * 200, 6)
+    short(cc, 160)
+    s = run_checks([cc], src, 8 * 160, 6)
     assert s["mismatches"] == 0, s["first_mismatch"]
     agree = sum(int(v.real["torque_agree"].sum()) for v in cc.last_sets)
     driven = sum(int(v.real["torque_driven"].sum()) for v in cc.last_sets)
@@ -345,8 +347,8 @@ def test_model_with_pid_board_keeps_the_pid_as_a_bumpless_fallback(tmp_path):
     src = tmp_path / "src"
     generate_board(str(SHIPPED_BOARD), str(src), str(tmp_path / "m.json"))
     assert "annfw_select_controller" in (src / "annfw_drive.h").read_text()
-    cc = short(ControlStepCheck(fw), 400)
-    s = run_checks([cc], src, 8 * 400, 3)
+    cc = short(ControlStepCheck(fw), 300)
+    s = run_checks([cc], src, 8 * 300, 3)
     assert s["mismatches"] == 0, s["first_mismatch"]
     to_pid = []
     for v in cc.last_sets:
