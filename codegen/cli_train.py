@@ -50,9 +50,13 @@ def register(sub) -> None:
     c.add_argument("--method", choices=("imitation", "refmodel", "both"), default="both")
     c.add_argument("--out-dir", type=Path, default=MODELS, help="where the model files go")
     c.add_argument("--report-dir", type=Path, default=REPORT_DIR, help="where figures go")
-    c.add_argument("--refmodel-iter", type=int, default=30, help="LM iterations of the refmodel training")
+    c.add_argument("--linear-iter", type=int, default=100,
+                   help="LM iterations of refmodel stage 1: the 6 coefficients of a linear controller "
+                        "(started from the PID), embedded in the network; 0 starts from the imitation")
+    c.add_argument("--refmodel-iter", type=int, default=15,
+                   help="LM iterations of refmodel stage 2: all 70 weights, nominal plant")
     c.add_argument("--wn", type=float, default=55.0, help="reference model natural frequency (rad/s)")
-    c.add_argument("--robust-iter", type=int, default=12,
+    c.add_argument("--robust-iter", type=int, default=8,
                    help="LM iterations of a second refmodel stage whose objective adds perturbed plants "
                         "(extra delay, inertia +20%%, friction -20%%); 0 skips it")
     c.add_argument("--init", type=Path, default=None,
@@ -170,30 +174,42 @@ def cmd_controller(args) -> int:
         imi.model.save(path)
         models["ANN imitation"] = (imi.model, path)
     if args.method in ("refmodel", "both"):
+        start = imi.model.net
+        stages = {}
+        if args.init is not None:
+            from models.training.model_io import load_narx
+
+            start_model = load_narx(args.init)
+            if start_model.regressors != ct.REGRESSORS or start_model.net.n_hidden != ct.HIDDEN:
+                raise InputError(str(args.init), "inputs", "expected a 6-10-1 controller with the inputs of 000 eq. (14)")
+            start = start_model.net
+        elif args.linear_iter > 0:
+            t0 = time.monotonic()
+            with Progress(args.linear_iter, "refmodel LM, linear stage", enabled=not args.quiet) as p:
+                start, stages["linear_stage"] = ct.train_linear_start(wn=args.wn, max_iter=args.linear_iter,
+                                                                      progress=p)
+            li = stages["linear_stage"]
+            print(f"refmodel stage 1 (linear controller, 6 coefficients): LM {li['lm_iterations']} it "
+                  f"({li['lm_stop']}), {time.monotonic() - t0:.1f} s, cost {li['cost_start']:.4g} -> {li['cost_end']:.4g}")
         t0 = time.monotonic()
         with Progress(args.refmodel_iter, "refmodel LM", enabled=not args.quiet) as p:
-            start = imi.model
-            if args.init is not None:
-                from models.training.model_io import load_narx
-
-                start = load_narx(args.init)
-                if start.regressors != ct.REGRESSORS or start.net.n_hidden != ct.HIDDEN:
-                    raise InputError(str(args.init), "inputs", "expected a 6-10-1 controller with the inputs of 000 eq. (14)")
             ref = ct.train_refmodel(start, wn=args.wn, max_iter=args.refmodel_iter, progress=p)
-        print(f"refmodel (nominal plant): LM {ref.info['lm_iterations']} it ({ref.info['lm_stop']}), "
+        stages["nominal_stage"] = ref.info
+        print(f"refmodel stage 2 (all weights, nominal plant): LM {ref.info['lm_iterations']} it ({ref.info['lm_stop']}), "
               f"{time.monotonic() - t0:.1f} s, cost {ref.info['cost_start']:.4g} -> {ref.info['cost_end']:.4g}")
         if args.robust_iter > 0:
             t0 = time.monotonic()
-            stage1 = ref.info
             with Progress(args.robust_iter, "refmodel LM, robust", enabled=not args.quiet) as p:
                 ref = ct.train_refmodel(ref.model, wn=args.wn, max_iter=args.robust_iter,
                                         variants=ct.ROBUST_VARIANTS, progress=p)
-            ref.model.metadata["nominal_stage"] = stage1
-            ref.model.metadata["training"] = ("annfw train controller --method refmodel: LM on the nominal "
-                                              "plant, then LM with the robust variants")
-            print(f"refmodel (nominal + 3 perturbed plants): LM {ref.info['lm_iterations']} it "
+            print(f"refmodel stage 3 (nominal + 3 perturbed plants): LM {ref.info['lm_iterations']} it "
                   f"({ref.info['lm_stop']}), {time.monotonic() - t0:.1f} s, "
                   f"cost {ref.info['cost_start']:.4g} -> {ref.info['cost_end']:.4g}")
+        ref.model.metadata.update(stages)
+        ref.model.metadata["training"] = (
+            "annfw train controller --method refmodel: LM through the simulated rack on a closed-loop "
+            "reference-model objective; stage 1 a linear controller started from the PID and embedded in "
+            "the network, stage 2 all weights on the nominal plant, stage 3 with perturbed plants")
         path = args.out_dir / "eps_controller_6-10-1_refmodel.json"
         ref.model.save(path)
         models["ANN refmodel"] = (ref.model, path)

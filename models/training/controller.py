@@ -116,14 +116,9 @@ def training_scenarios(step_s: float = 2.0) -> list[np.ndarray]:
     return [step(10.0, step_s), step(-10.0, step_s), sine(1.0, 10.0, 1.0)]
 
 
-def train_refmodel(init: NarxModel, *, wn: float = 55.0, rho: float = 0.02, max_iter: int = 30,
-                   fd_step: float = 1e-3, late_weight: float = 5.0, step_s: float = 2.0,
-                   variants: tuple[Perturbation, ...] = (), progress=None) -> ControllerResult:
-    """Closed-loop LM of the controller's weights through the simulated rack.
-
-    ``late_weight`` multiplies the step errors after 0.3 s (steady state);
-    ``variants`` adds perturbed plants (robust training) to the nominal one.
-    """
+def _objective(wn: float, rho: float, late_weight: float, step_s: float,
+               variants: tuple[Perturbation, ...]):
+    """Residual builder: net -> closed-loop residual vector over scenarios and plants."""
     scen = training_scenarios(step_s)
     refs = [reference_model(r, wn) for r in scen]
     weights = []
@@ -133,10 +128,9 @@ def train_refmodel(init: NarxModel, *, wn: float = 55.0, rho: float = 0.02, max_
             w[int(0.3 / TS):] = late_weight
         weights.append(w)
     plants = (None,) + tuple(variants)
-    net0 = init.net
 
-    def residual(p: np.ndarray) -> np.ndarray:
-        ctrl = AnnController(_model(net0.with_params(p), "tmp", "", {}))
+    def residual_of(net: Mlp) -> np.ndarray:
+        ctrl = AnnController(_model(net, "tmp", "", {}))
         out = []
         for cfg in plants:
             for r, yr, w in zip(scen, refs, weights):
@@ -145,6 +139,10 @@ def train_refmodel(init: NarxModel, *, wn: float = 55.0, rho: float = 0.02, max_
                 out.append(np.sqrt(rho) * np.diff(rec["u"]))
         return np.concatenate(out)
 
+    return residual_of
+
+
+def _fd_lm(residual, p0: np.ndarray, *, max_iter: int, fd_step: float, progress=None):
     def resjac(p: np.ndarray):
         r0 = residual(p)
         jac = np.empty((r0.size, p.size))
@@ -157,8 +155,74 @@ def train_refmodel(init: NarxModel, *, wn: float = 55.0, rho: float = 0.02, max_
             progress.update()
         return r0, jac
 
-    res = levenberg_marquardt(resjac, net0.params(), residual=residual, max_iter=max_iter,
-                              lam0=1e-2)
+    return levenberg_marquardt(resjac, p0, residual=residual, max_iter=max_iter, lam0=1e-2)
+
+
+def linear_net(theta: np.ndarray, *, rng: np.random.Generator, eps: float = 0.1) -> Mlp:
+    """A 6-10-1 network equal (to O(eps^2)) to the linear controller ``u_n = theta . x_n``.
+
+    Neuron 1 works in its linear region (``W1[0] = eps theta``, ``W2[0] = 1/eps``);
+    the other nine start small, free for LM to use.
+    """
+    w1 = rng.uniform(-0.05, 0.05, (HIDDEN, len(REGRESSORS)))
+    w2 = rng.uniform(-0.005, 0.005, HIDDEN)
+    w1[0] = eps * np.asarray(theta, dtype=float)
+    w2[0] = 1.0 / eps
+    return Mlp(w1, w2)
+
+
+def pid_theta(k1: float = 0.113, k2: float = 2.016) -> np.ndarray:
+    """Scaled coefficients of ``u(z) = u(z-1) + (K1 + K2 Ts) e(z-1) - K1 e(z-2)`` (incremental PI).
+
+    Regressor order :data:`REGRESSORS`; ``e = r - y``; the derivative term
+    (K3 = 2.5e-6 V s/deg) is negligible.
+    """
+    g = RANGES["r"].max / RANGES["u"].max        # deg and volt scales of eq. (20)
+    a, b = g * (k1 + k2 * TS), g * k1
+    return np.array([a, -b, 1.0, 0.0, -a, b])
+
+
+def train_linear_start(*, wn: float = 55.0, rho: float = 0.02, max_iter: int = 40, fd_step: float = 1e-3,
+                       late_weight: float = 5.0, step_s: float = 2.0, seed: int = 5,
+                       progress=None) -> tuple[Mlp, dict]:
+    """Stage 1 of ``refmodel``: the best *linear* controller on the same inputs, by LM.
+
+    Starts from the paper's PID in incremental form on the network's (one
+    sample older) inputs (:func:`pid_theta`), optimises the 6 coefficients
+    through the simulator, and returns them embedded in a 6-10-1 network
+    (:func:`linear_net`).
+    """
+    theta0 = pid_theta()
+    residual_of = _objective(wn, rho, late_weight, step_s, ())
+    rng = np.random.default_rng(seed)
+    zero = linear_net(np.zeros(len(REGRESSORS)), rng=rng)
+    zero.w1[1:] = 0.0
+    zero.w2[1:] = 0.0
+
+    def embed(theta: np.ndarray) -> Mlp:
+        m = Mlp(zero.w1.copy(), zero.w2.copy())
+        m.w1[0] = 0.1 * theta
+        return m
+
+    res = _fd_lm(lambda th: residual_of(embed(th)), theta0, max_iter=max_iter, fd_step=fd_step,
+                 progress=progress)
+    info = {"theta_start": theta0.tolist(), "theta": res.params.tolist(), "lm_iterations": res.iterations,
+            "lm_stop": res.stop, "cost_start": res.history[0], "cost_end": res.cost}
+    return linear_net(res.params, rng=rng), info
+
+
+def train_refmodel(init: NarxModel | Mlp, *, wn: float = 55.0, rho: float = 0.02, max_iter: int = 30,
+                   fd_step: float = 1e-3, late_weight: float = 5.0, step_s: float = 2.0,
+                   variants: tuple[Perturbation, ...] = (), progress=None) -> ControllerResult:
+    """Closed-loop LM of all the controller's weights through the simulated rack.
+
+    ``late_weight`` multiplies the step errors after 0.3 s (steady state);
+    ``variants`` adds perturbed plants (robust training) to the nominal one.
+    """
+    net0 = init.net if isinstance(init, NarxModel) else init
+    residual_of = _objective(wn, rho, late_weight, step_s, tuple(variants))
+    res = _fd_lm(lambda p: residual_of(net0.with_params(p)), net0.params(), max_iter=max_iter,
+                 fd_step=fd_step, progress=progress)
     net = net0.with_params(res.params)
     info = {"wn_rad_s": wn, "rho": rho, "late_weight": late_weight,
             "variants": [v.name for v in variants], "lm_iterations": res.iterations, "lm_stop": res.stop,
@@ -166,7 +230,7 @@ def train_refmodel(init: NarxModel, *, wn: float = 55.0, rho: float = 0.02, max_
     model = _model(net, "eps_controller_refmodel",
                    "6-10-1 tanh ANN controller (structure of 000 eq. (13)-(14), no biases) trained by "
                    "annfw with Levenberg-Marquardt on a closed-loop reference-model objective through "
-                   "the simulated rack (start: the PID-imitation network).",
+                   "the simulated rack.",
                    {"training": "annfw train controller --method refmodel", **info})
     return ControllerResult(model, info)
 
