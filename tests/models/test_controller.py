@@ -57,3 +57,18 @@ def test_meets_table4():
     bad = dict(good, settling_time_s=float("nan"))
     assert all(ct.meets_table4({"step:+10": good, "step:-10": good}).values())
     assert not ct.meets_table4({"step:+10": good, "step:-10": bad})["settling<=0.18"]
+
+
+def test_linear_net_is_the_incremental_pid():
+    net = ct.linear_net(ct.pid_theta(), rng=np.random.default_rng(0))
+    net.w1[1:] = 0.0
+    net.w2[1:] = 0.0
+    c = AnnController(ct._model(net, "lin", "", {}))
+    rng = np.random.default_rng(1)
+    r = rng.uniform(-2, 2, 20)
+    y = rng.uniform(-2, 2, 20)
+    u = [c.step(a, b) for a, b in zip(r, y)]
+    e = r - y
+    k = 10
+    expect = u[k - 1] + (0.113 + 2.016 * ct.TS) * e[k - 1] - 0.113 * e[k - 2]
+    assert u[k] == pytest.approx(expect, abs=2e-3)
