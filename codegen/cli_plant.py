@@ -183,7 +183,8 @@ def register(sub) -> None:
                         "(default models/eps_rack.toml; 'none' for the plant's built-in defaults)")
     e.add_argument("--controller", default=None,
                    help="controller: pid (the board's PID; 000 eq. (1) gains in models/eps_rack.toml)")
-    e.add_argument("--duration", type=_positive_float, default=None, help="seconds to simulate")
+    e.add_argument("--duration", type=_positive_float, default=None, metavar="S",
+                   help="seconds to simulate (default: 2 s for steps, two periods for sines, the CSV span)")
     e.add_argument("--float", action="store_true", help="run the controller in float64 (the only mode for now)")
     e.add_argument("--json", action="store_true", help="print the metrics as one JSON object on the last line")
     e.add_argument("--plot", metavar="FILE.png", help="plot reference, angle and command to FILE.png")
