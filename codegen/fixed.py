@@ -44,12 +44,12 @@ TANH_Z_LIM = 1 << 29  # pre-activations are clamped to +/- this before tanh (2|z
 
 def sat16(x):
     """Clamp to the int16 range."""
-    return np.clip(np.asarray(x, dtype=np.int64), INT16_MIN, INT16_MAX)
+    return np.minimum(np.maximum(np.asarray(x, dtype=np.int64), INT16_MIN), INT16_MAX)  # np.clip, cheaper
 
 
 def clamp(x, lo: int, hi: int):
     """Clamp to [lo, hi]."""
-    return np.clip(np.asarray(x, dtype=np.int64), lo, hi)
+    return np.minimum(np.maximum(np.asarray(x, dtype=np.int64), lo), hi)  # np.clip, cheaper
 
 
 def rshift_round(x, n: int):
@@ -97,7 +97,7 @@ def smlad(w, x, acc):
 
 def usat(x, n: int):
     """Clamp to [0, 2**n - 1] (the M4's USAT)."""
-    return np.clip(np.asarray(x, dtype=np.int64), 0, (1 << n) - 1)
+    return np.minimum(np.maximum(np.asarray(x, dtype=np.int64), 0), (1 << n) - 1)  # np.clip, cheaper
 
 
 def smlawb(a, b, acc):

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+import struct
 import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +27,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 LINK_DIR = ROOT / "firmware_templates" / "link"
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror"]
+# the period records (one PIL_STEP per control period: 6 + 4 k words in, 4 k + 4 out, k <= 4)
+PERIOD_MAX_IO = 22
+DEFINES = [f"ANNFW_LINK_MAX_IO={PERIOD_MAX_IO}u"]
 
 
 def _c_bytes(digest: bytes) -> str:
@@ -64,7 +68,8 @@ def build_sim_drive(board_path: str | Path, out_dir: str | Path, model_path: str
     sources = sorted(str(p) for p in src.glob("*.c")) + [str(LINK_DIR / "annfw_link.c"),
                                                          str(LINK_DIR / "sim_drive.c")]
     exe = out / "sim_drive"
-    r = subprocess.run([cc, *CFLAGS, f"-I{src}", f"-I{LINK_DIR}", *sources, "-o", str(exe), "-lm"],
+    r = subprocess.run([cc, *CFLAGS, *(f"-D{d}" for d in DEFINES), f"-I{src}", f"-I{LINK_DIR}", *sources,
+                        "-o", str(exe), "-lm"],
                        capture_output=True, text=True, timeout=120)
     if r.returncode != 0:
         from codegen.errors import BuildError
@@ -89,7 +94,7 @@ def build_sim_drive_m4(board_path: str | Path, out_dir: str | Path, model_path: 
                                          ports / "cortex_m" / "port_cortex_m.c",
                                          ports / "cortex_m" / "uart_cmsdk.c"]
     return qemu_m4.build_elf(sources, [src, LINK_DIR], out / "m4", float_abi, name="sim_drive_m4",
-                             defines=["ANNFW_PORT_MAIN"])
+                             defines=["ANNFW_PORT_MAIN", *DEFINES])
 
 
 def generate_sim_drive_sources(board_path: str | Path, out_dir: str | Path, model_path: str | None = None,
@@ -205,9 +210,36 @@ def run_drive_stream(session: Any, board_path: str | Path, reference: Callable[[
     return res, trace
 
 
+def _s32(x: int) -> int:
+    x &= 0xFFFFFFFF
+    return x - 0x100000000 if x & 0x80000000 else x
+
+
+_FAST_FMT = struct.Struct("<4H4B2H")   # OUT_FAST
+_CTRL_FMT = struct.Struct("<I2BHI2H")  # OUT_CTRL
+_WORDS = struct.Struct("<4i")
+
+
+def _fast_words(o: dict, cmd_age: int) -> tuple[int, ...]:
+    v = [int(o[f][0]) for f in ("cmp0", "cmp1", "cmp2", "duty", "states", "pins", "sector", "flags", "elec")]
+    return _WORDS.unpack(_FAST_FMT.pack(*(x & 0xFFFF for x in v[:4]), *(x & 0xFF for x in v[4:8]),
+                                        v[8] & 0xFFFF, cmd_age & 0xFFFF))
+
+
+def _ctrl_words(o: dict) -> tuple[int, ...]:
+    v = [int(o[f][0]) for f in ("cmd", "state", "fault", "corr", "pos", "steer", "cl")]
+    return _WORDS.unpack(_CTRL_FMT.pack(v[0] & 0xFFFFFFFF, v[1] & 0xFF, v[2] & 0xFF, v[3] & 0xFFFF,
+                                        v[4] & 0xFFFFFFFF, v[5] & 0xFFFF, v[6] & 0xFFFF))
+
+
+def _fields(words: Any, dt: Any) -> dict[str, int]:
+    rec = np.frombuffer(_WORDS.pack(*words), dtype=dt)[0]
+    return {f: int(rec[f]) for f in dt.names}
+
+
 def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: int = 4, seed: int = 0,
                   recording: Any = None, hook: Callable[[int], None] | None = None,
-                  max_resyncs: int = 5) -> DrivePilResult:
+                  max_resyncs: int = 5, frames: str = "period") -> DrivePilResult:
     """Closed-loop PIL of the composed drive through ``session`` (a LinkSession).
 
     ``ref_deg``: the steering reference per control step (its length is the
@@ -216,7 +248,21 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
     control period it hit is dropped, the session re-handshakes and re-enters
     PIL (the target's drive starts from init), the reference drive restarts
     from init too, the rack carries on, and the gap is marked in the
-    recording.  ``hook(step)`` runs before each control period (tests)."""
+    recording.  ``hook(step)`` runs before each control period (tests).
+
+    ``frames="period"`` (default): one PIL_STEP per control period (the
+    period record of sim_drive.c: the k commutation steps and the control
+    step), the rack (:class:`hil.fast_rack.ScalarRack`, bit-identical to
+    RackPlant) driven between the commutation steps by the reference's phase
+    outputs, and every output record of the target (4 fast, 1 control)
+    compared bit for bit with the reference's.  ``frames="event"``: one
+    PIL_STEP per drive event, the rack driven by the phase outputs the target
+    returned.  While the target matches the reference both give the same
+    trajectory, bit for bit."""
+    if frames == "period":
+        return _run_drive_pil_periods(session, board_path, ref_deg, k_fast, seed, recording, hook, max_resyncs)
+    if frames != "event":
+        raise ValueError(f"frames must be 'period' or 'event', not {frames!r}")
     import time
 
     from codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, REC, RackPlant, _pack_fast
@@ -335,6 +381,129 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
             recording.row([kc, round(float(ref_deg[kc]), 6), round(steer, 6), int(st["state"][0]),
                            round(int(np.int16(st["u_cmd"][0])) / 2.0 ** p.u_frac, 6),
                            int(last_out["states"][0]), int(bad)])
+    res.control_steps = steps
+    res.events = ev
+    res.seconds = time.monotonic() - t0
+    session.set_mode(Mode.IDLE)
+    return res
+
+
+def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k_fast: int, seed: int,
+                           recording: Any, hook: Callable[[int], None] | None,
+                           max_resyncs: int) -> DrivePilResult:
+    """run_drive_pil with one PIL_STEP per control period (see there)."""
+    import time
+
+    from codegen.checks.control_step import OUT_CTRL, OUT_FAST, RackPlant
+    from codegen.cli_codegen import load_board_and_model
+    from codegen.firmware import drive_reference, plan_firmware
+
+    from .fast_rack import ScalarRack
+    from .link import LinkNack, TargetReset
+    from .protocol import Mode, Result
+
+    if not 1 <= k_fast <= 4:
+        raise ValueError("period records carry 1..4 commutation steps")
+    fw = plan_firmware(load_board_and_model(str(board_path), warn=False))
+    b, p = fw.board, fw.drive
+    drv, fast = drive_reference(fw)
+    st = drv.init_state(1)
+    rack = ScalarRack(RackPlant(fw, np.random.default_rng(seed), 1, 1.0 / b.loop_hz / k_fast))
+    af = 2.0 ** p.angle_frac
+    ref_deg = np.asarray(ref_deg, dtype=float)
+    steps = len(ref_deg)
+    ref_q = [int(x) for x in np.round(ref_deg * af).astype(np.int64)]
+    hal_bits = 2 | 4  # current sense and absolute angle present
+    one = np.ones(1, dtype=bool)
+    no = np.zeros(1, dtype=bool)
+    zero = np.zeros(1, dtype=np.int64)
+    arr = lambda v: np.array([v], dtype=np.int64)  # noqa: E731
+    pend, pend_cap = False, 0
+    last_states = 0
+    res = DrivePilResult()
+    session.set_watchdog(5000)
+    session.set_mode(Mode.PIL)
+    if recording is not None and not recording.has_columns:
+        recording.set_columns([("step", ""), ("ref", "deg"), ("steer", "deg"), ("state", ""),
+                               ("u", "V"), ("phase_states", ""), ("mismatch", "")])
+    t0 = time.monotonic()
+    ev = 0
+    for kc in range(steps):
+        if hook is not None:
+            hook(kc)
+        words: list[int] = []
+        want: list[tuple[int, ...]] = []
+        fast_in: list[dict[str, int]] = []
+        mask = 0
+        for j in range(k_fast):
+            counter, te, tn = rack.counter(), rack.t_edge, rack.t_ticks
+            cap = pend_cap if pend else 0
+            out = fast.step(st, {"counter": arr(counter), "idx_valid": one if pend else no, "idx_cap": arr(pend_cap),
+                                 "faults": zero, "t_edge": arr(te), "t_now": arr(tn)}, one)
+            want.append(_fast_words(out, int(st["cmd_age"][0])))
+            fast_in.append({"counter": counter, "cap": cap, "idx": int(pend), "te": te, "tn": tn})
+            mask |= int(pend) << j
+            words += [_s32(counter | cap << 16), 0, _s32(te), _s32(tn)]
+            pend = False
+            # between the frames the rack runs on the reference's phase outputs (the target's are compared)
+            cross, c = rack.step(int(out["states"][0]), int(out["duty"][0]))
+            if cross:
+                pend, pend_cap = True, c
+        app = 1 | 32 | 4 | 16 | (2 if kc >= 2 else 0)   # reference, feed, arm from step 2
+        drv.set_reference(st, arr(ref_q[kc]), one)
+        drv.watchdog_feed(st, one)
+        drv.arm(st, np.array([kc >= 2]), one)
+        drv.brake(st, no, one)
+        cur_ma, a_q = rack.current_ma(), rack.abs_q(af)
+        drv.control_step(st, {"faults": zero, "cur_valid": one, "cur_ma": arr(cur_ma), "abs_valid": one,
+                              "abs_angle": arr(a_q)}, one)
+        want.append(_ctrl_words(drv.control_outputs(st)))
+        words = [2 | app << 8, hal_bits << 16 | mask << 24, 0, cur_ma, a_q & 0xFFFF, ref_q[kc]] + words
+        try:
+            got = session.pil_step(kc, words).values
+        except (TargetReset, LinkNack) as exc:
+            if isinstance(exc, LinkNack) and exc.code != Result.WRONG_MODE:
+                raise
+            if res.resyncs >= max_resyncs:
+                raise
+            res.resyncs += 1
+            session.handshake(attempts=5)
+            session.set_watchdog(5000)
+            session.set_mode(Mode.PIL)
+            st = drv.init_state(1)
+            pend = False
+            if recording is not None:
+                recording.mark_gap("reset" if isinstance(exc, TargetReset) else "idle", step=kc)
+            ev += k_fast + 1
+            continue
+        ev += k_fast + 1
+        bad = len(got) != 4 * (k_fast + 1)
+        for j in range(k_fast + 1):
+            g = tuple(got[4 * j:4 * j + 4])
+            if g == want[j]:
+                continue
+            bad = True
+            res.mismatches += 1
+            if res.first_mismatch is None:
+                ctrl = j == k_fast
+                dt = OUT_CTRL if ctrl else OUT_FAST
+                inputs = ({"faults": 0, "cur": cur_ma, "abs": a_q, "ref": ref_q[kc], "app": app} if ctrl
+                          else {**fast_in[j], "faults": 0})
+                res.first_mismatch = {
+                    "step": kc, "event": "control_step" if ctrl else "commutation_step",
+                    "fast_step": None if ctrl else j, "inputs": inputs,
+                    "target": _fields(g, dt) if len(g) == 4 else list(g), "reference": _fields(want[j], dt)}
+        if len(got) >= 4 * k_fast:
+            last_states = (got[4 * (k_fast - 1) + 2]) & 0xFF   # the target's phase states, last fast step
+        steer = rack.steer_deg()
+        state = int(st["state"][0])
+        res.steer_deg.append(steer)
+        res.ref_deg.append(float(ref_deg[kc]))
+        res.state.append(state)
+        if recording is not None:
+            recording.row([kc, round(float(ref_deg[kc]), 6), round(steer, 6), state,
+                           round(int(np.int16(st["u_cmd"][0])) / 2.0 ** p.u_frac, 6),
+                           last_states, int(bad)])
     res.control_steps = steps
     res.events = ev
     res.seconds = time.monotonic() - t0

@@ -57,6 +57,8 @@ class EncoderReference:
         """Preset the multi-turn position (motor sense, int32) without touching the angle."""
         k = self.k
         m = _m(mask, st["count"].shape[0])
+        if not m.any():
+            return  # nothing to update (a cheap exit for PIL at batch size 1)
         pos = np.asarray(pos, dtype=np.int64) & U32
         new = pos if k.direction > 0 else (-pos) & U32
         shift = (new - st["count"]) & U32
@@ -91,6 +93,8 @@ class EncoderReference:
     def _index_at(self, st, at, m):
         """An index pulse seen at angle ``at`` (0..CPR-1, encoder sense), where m."""
         k = self.k
+        if not np.any(m):
+            return
         e = at - k.index_count
         e = np.where(e < 0, e + k.cpr, e)
         e = np.where(e > k.cpr // 2, e - k.cpr, e)
@@ -147,7 +151,7 @@ class EncoderReference:
         """The hardware counter value latched at an index edge (timer capture)."""
         k = self.k
         m = _m(mask, st["count"].shape[0])
-        if not k.index_present:
+        if not k.index_present or not m.any():
             return
         cap = np.asarray(cap, dtype=np.int64) & 0xFFFF
         ok = m & (cap < k.modulus)
@@ -160,6 +164,8 @@ class EncoderReference:
         """Mixed M/T speed sample (loop rate): t_edge = capture time of the latest edge, t_now = now."""
         k = self.k
         m = _m(mask, st["count"].shape[0])
+        if not m.any():
+            return
         t_edge = np.asarray(t_edge, dtype=np.int64) & U32
         t_now = np.asarray(t_now, dtype=np.int64) & U32
         valid = (st["flags"] & F_SPD) != 0

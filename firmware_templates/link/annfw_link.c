@@ -350,9 +350,9 @@ static uint8_t build_identity(annfw_link_t *l, uint8_t *r, uint8_t announce)
         r[2u + ANNFW_LINK_FW_VERSION_LEN + 32u + i] = id->board_sha256 ? id->board_sha256[i] : 0u;
     }
     {
-        uint8_t n_in = id->n_inputs > ANNFW_LINK_MAX_IO ? (uint8_t)ANNFW_LINK_MAX_IO : id->n_inputs;
-        uint8_t n_out =
-            id->n_outputs > ANNFW_LINK_MAX_IO ? (uint8_t)ANNFW_LINK_MAX_IO : id->n_outputs;
+        /* the IDENTITY declares at most 12 inputs and 12 outputs whatever ANNFW_LINK_MAX_IO */
+        uint8_t n_in = id->n_inputs > 12u ? (uint8_t)12u : id->n_inputs;
+        uint8_t n_out = id->n_outputs > 12u ? (uint8_t)12u : id->n_outputs;
         uint8_t base = (uint8_t)(2u + ANNFW_LINK_FW_VERSION_LEN + 64u);
         if (id->formats == NULL) {
             n_in = 0;

@@ -17,6 +17,7 @@
  *   ANNFW_LINK_ENABLE_UART   UART framing compiled in     (default 1)
  *   ANNFW_LINK_ENABLE_CAN    CAN segmentation compiled in (default 1)
  *   ANNFW_LINK_WATCHDOG_MS   default link watchdog        (default 100)
+ *   ANNFW_LINK_MAX_IO        values per PIL step/result   (default 12)
  */
 #ifndef ANNFW_LINK_H
 #define ANNFW_LINK_H
@@ -48,7 +49,14 @@ extern "C" {
 #define ANNFW_LINK_MAX_RAW (ANNFW_LINK_HEADER_LEN + ANNFW_LINK_MAX_PAYLOAD + ANNFW_LINK_CRC_LEN)
 /* COBS block of the largest raw frame (the delimiter is not stored) */
 #define ANNFW_LINK_MAX_BLOCK (ANNFW_LINK_MAX_RAW + ANNFW_LINK_MAX_RAW / 254u + 1u)
+/* PIL_STEP/PIL_RESULT/SETPOINT/TELEMETRY values; the IDENTITY's declared I/O stays <= 12.
+ * A firmware may raise it (e.g. the simulated drive's period records, 22) within the payload. */
+#ifndef ANNFW_LINK_MAX_IO
 #define ANNFW_LINK_MAX_IO 12u
+#endif
+#if 4u + 4u * ANNFW_LINK_MAX_IO > ANNFW_LINK_MAX_PAYLOAD
+#error "ANNFW_LINK_MAX_IO does not fit ANNFW_LINK_MAX_PAYLOAD"
+#endif
 #define ANNFW_LINK_FW_VERSION_LEN 16u
 
 /* Message types; bit 7 set = sent by the target. */

@@ -212,23 +212,12 @@ static uint8_t app_set_mode(void *ctx, uint8_t mode)
     return ANNFW_OK;
 }
 
-static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t n_in, int32_t *out,
-                            uint8_t *n_out)
+/* One drive event: w = the 8-word PIL record, o = its 16-byte output record. */
+static void run_event(sim_app_t *a, const uint32_t *w, uint8_t *o)
 {
-    sim_app_t *a = (sim_app_t *)ctx;
     annfw_drive_t *d = &a->drive;
     sim_hal_t *h = hal_now();
-    uint32_t w[8];
-    uint8_t o[16];
     uint8_t app;
-    uint8_t i;
-    (void)step;
-    if (n_in != 8u) {
-        return ANNFW_ERR_BAD_LENGTH;
-    }
-    for (i = 0; i < 8u; i++) {
-        w[i] = w32(in[i]);
-    }
     app = (uint8_t)((w[0] >> 8) & 0xFFu);
     h->counter = (uint16_t)(w[0] >> 16);
     h->cap = (uint16_t)(w[1] & 0xFFFFu);
@@ -242,7 +231,7 @@ static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t
     if (app & 4u) annfw_arm(d, (app & 2u) != 0u);
     if (app & 16u) annfw_brake(d, (app & 8u) != 0u);
     if (app & 32u) annfw_watchdog_feed(d);
-    memset(o, 0, sizeof o);
+    memset(o, 0, 16u);
     if ((w[0] & 0xFFu) == 0u) {
         uint32_t e;
         annfw_commutation_step(d);
@@ -275,13 +264,80 @@ static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t
         o[12] = (uint8_t)(st & 0xFFu); o[13] = (uint8_t)(st >> 8);
         o[14] = (uint8_t)(cl & 0xFFu); o[15] = (uint8_t)(cl >> 8);
     }
+}
+
+static void put_record(const uint8_t *o, int32_t *out)
+{
+    uint8_t i;
     for (i = 0; i < 4u; i++) {
         uint32_t v = (uint32_t)o[4u * i] | ((uint32_t)o[4u * i + 1u] << 8) |
                      ((uint32_t)o[4u * i + 2u] << 16) | ((uint32_t)o[4u * i + 3u] << 24);
         out[i] = s32(v);
     }
-    *n_out = 4;
-    return ANNFW_OK;
+}
+
+/*
+ * PIL_STEP with 8 words: one event (the record above), 4 words out.
+ * PIL_STEP with 6 + 4k words (k = 1..4; needs ANNFW_LINK_MAX_IO >= 6 + 4k): one control
+ * period, k commutation steps then the control step, 4k + 4 words out (the k fast output
+ * records, then the control record).  Words 0..5 are the control event's record words 0..5
+ * with type 2 and, in the pad byte (word 1 bits 24..31), bit j = index valid at fast step j;
+ * then per fast step j: counter | index capture << 16, faults, t_edge, t_now.  Each fast
+ * step sees the control record's HAL flags with bit 0 from the mask; the application calls
+ * happen after the fast steps, before the control step, as with single events.
+ */
+static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t n_in, int32_t *out,
+                            uint8_t *n_out)
+{
+    sim_app_t *a = (sim_app_t *)ctx;
+    uint32_t w[8];
+    uint8_t o[16];
+    uint8_t i;
+    (void)step;
+    if (n_in == 8u) {
+        for (i = 0; i < 8u; i++) {
+            w[i] = w32(in[i]);
+        }
+        run_event(a, w, o);
+        put_record(o, out);
+        *n_out = 4;
+        return ANNFW_OK;
+    }
+    if (n_in >= 10u && n_in <= 22u && (n_in - 6u) % 4u == 0u && n_in <= ANNFW_LINK_MAX_IO &&
+        (w32(in[0]) & 0xFFu) == 2u) {
+        const uint8_t k = (uint8_t)((n_in - 6u) / 4u);
+        const uint32_t w1 = w32(in[1]);
+        uint8_t j;
+        if (4u * k + 4u > ANNFW_LINK_MAX_IO) {
+            return ANNFW_ERR_BAD_LENGTH;
+        }
+        for (j = 0; j < k; j++) {
+            const int32_t *f = in + 6u + 4u * j;
+            w[0] = w32(f[0]) << 16;                       /* type 0, no application calls */
+            w[1] = (w32(f[0]) >> 16) | (((w1 >> 16) & 0xFEu) << 16) |
+                   ((uint32_t)((w1 >> (24u + j)) & 1u) << 16);
+            w[2] = w32(f[1]);
+            w[3] = w32(in[3]);
+            w[4] = w32(in[4]);
+            w[5] = 0u;
+            w[6] = w32(f[2]);
+            w[7] = w32(f[3]);
+            run_event(a, w, o);
+            put_record(o, out + 4u * j);
+        }
+        for (i = 0; i < 6u; i++) {
+            w[i] = w32(in[i]);
+        }
+        w[0] = (w[0] & ~0xFFu) | 1u;
+        w[1] &= 0x00FFFFFFu;
+        w[6] = 0u;
+        w[7] = 0u;
+        run_event(a, w, o);
+        put_record(o, out + 4u * k);
+        *n_out = (uint8_t)(4u * k + 4u);
+        return ANNFW_OK;
+    }
+    return ANNFW_ERR_BAD_LENGTH;
 }
 
 static uint8_t app_setpoint(void *ctx, const int32_t *v, uint8_t n)
