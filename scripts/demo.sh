@@ -1,6 +1,11 @@
 #!/usr/bin/env bash
 # The main job on the shipped defaults (installs what is missing first):
-# generate the shipped model's C, prove it bit-exact over 10^6 vectors.
+#   1. generate the shipped identifier's C and prove it bit-exact over 10^6 vectors;
+#   2. generate the whole rack firmware of models/eps_rack.toml and verify every block;
+#   3. run a PIL session against the simulated target (the same generated C, built for
+#      the host, in closed loop with the rack simulator), with metrics and a plot;
+#   4. when arm-none-eabi-gcc and qemu-system-arm are present, verify on the emulated
+#      Cortex-M4 and report the cost of every block on the chip.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$here/scripts/bootstrap.sh"
@@ -9,10 +14,21 @@ annfw=.venv/bin/annfw
 out=out/demo
 mkdir -p "$out"
 
-echo "== 1. generate C for the shipped identifier (models/eps_identifier_5-5-1.json)"
+echo "== 1. the shipped identifier (models/eps_identifier_5-5-1.json): generate and verify 10^6 vectors"
 $annfw generate models/eps_identifier_5-5-1.json -o "$out/eps_identifier"
-
-echo "== 2. verify it bit-exact against the Python reference (10^6 vectors)"
 $annfw verify models/eps_identifier_5-5-1.json --source "$out/eps_identifier" --vectors 1000000
 
-echo "== done: sources in $out"
+echo "== 2. the rack firmware (models/eps_rack.toml): generate and verify every block"
+$annfw generate --board models/eps_rack.toml -o "$out/firmware"
+$annfw verify --board models/eps_rack.toml --source "$out/firmware" --vectors 100000
+
+echo "== 3. PIL session against the simulated target: step +10 deg"
+$annfw hil --sim --mode pil --scenario step:+10 --record "$out/hil" --plot "$out/hil/pil_step+10.png"
+echo "   recording and plot in $out/hil"
+
+if command -v arm-none-eabi-gcc >/dev/null && command -v qemu-system-arm >/dev/null; then
+  echo "== 4. the emulated Cortex-M4 (qemu-system-arm -M mps2-an386)"
+  $annfw verify --board models/eps_rack.toml --source "$out/firmware" --vectors 20000 --target qemu-m4
+  $annfw bench --board models/eps_rack.toml --source "$out/firmware" --target qemu-m4
+fi
+echo "== done: everything is under $out"
