@@ -7,7 +7,7 @@ issue 4).  Parameters and their sources are in :class:`EpsRackParams` and
 Coordinates
 -----------
 ``theta_m`` is the motor shaft angle (rad), ``theta_s = theta_m / gear`` the
-steering (wheel) angle.  Positive is clockwise (the paper's sign).  The
+steering (wheel) angle (with the optional compliance, the rack's own angle).  Positive is clockwise (the paper's sign).  The
 encoder sits on the motor shaft (AS5247U over ABI): the quadrature counter
 reads ``floor(theta_m / 2 pi * cpr)`` counts.  The electrical angle is
 ``theta_e = pole_pairs * theta_m + theta_e_offset``.

@@ -242,3 +242,18 @@ def test_hardware_counter_wraps_at_the_modulus():
     rack = EpsRack(replace(EpsRackParams(), counter_modulus=65536))
     rack.state.theta_m = -1e-3  # just below zero: count -1
     assert rack.encoder_count == -1 and rack.encoder_counter == 65535
+
+
+def test_compliant_drive_train_deflects_by_torque_over_stiffness():
+    kb = 5000.0
+    p = replace(EpsRackParams(), belt_nm_per_rad=kb, belt_damping_nms=20.0, centring_nm_per_rad=0.0,
+                stribeck=False, viscous_nms=0.0, motor_coulomb_nm=0.0, end_stops=False)
+    rack = EpsRack(p)
+    for _ in range(400):  # 1 s at constant voltage: steady speed, belt carries the rack's Coulomb torque
+        rack.step_voltage(4.0, 0.0025)
+    s = rack.state
+    assert s.omega_s == pytest.approx(s.omega_m / p.gear, rel=1e-3)
+    deflection = s.theta_m / p.gear - s.theta_s
+    assert deflection == pytest.approx(p.coulomb_pos_nm / kb, rel=0.02)
+    # the encoder reads the motor side
+    assert rack.measured_angle_deg == pytest.approx(math.degrees(s.theta_m / p.gear), abs=p.deg_per_count)
