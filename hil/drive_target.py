@@ -15,6 +15,7 @@ is fed the same inputs, and every output record is compared bit for bit.
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
 import struct
 import subprocess
@@ -29,6 +30,7 @@ LINK_DIR = ROOT / "firmware_templates" / "link"
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror"]
 # the period records (one PIL_STEP per control period: 6 + 4 k words in, 4 k + 4 out, k <= 4)
 PERIOD_MAX_IO = 22
+_OVERLAP = os.environ.get("ANNFW_PIL_OVERLAP", "1") != "0"
 DEFINES = [f"ANNFW_LINK_MAX_IO={PERIOD_MAX_IO}u"]
 
 
@@ -426,11 +428,10 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
     if recording is not None and not recording.has_columns:
         recording.set_columns([("step", ""), ("ref", "deg"), ("steer", "deg"), ("state", ""),
                                ("u", "V"), ("phase_states", ""), ("mismatch", "")])
-    t0 = time.monotonic()
-    ev = 0
-    for kc in range(steps):
-        if hook is not None:
-            hook(kc)
+    def prepare(kc: int) -> dict[str, Any]:
+        """Period kc on the harness side: the rack between the commutation steps (on the
+        reference's phase outputs), the reference's output records, the PIL record."""
+        nonlocal pend, pend_cap
         words: list[int] = []
         want: list[tuple[int, ...]] = []
         fast_in: list[dict[str, int]] = []
@@ -445,7 +446,6 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
             mask |= int(pend) << j
             words += [_s32(counter | cap << 16), 0, _s32(te), _s32(tn)]
             pend = False
-            # between the frames the rack runs on the reference's phase outputs (the target's are compared)
             cross, c = rack.step(int(out["states"][0]), int(out["duty"][0]))
             if cross:
                 pend, pend_cap = True, c
@@ -459,8 +459,28 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
                               "abs_angle": arr(a_q)}, one)
         want.append(_ctrl_words(drv.control_outputs(st)))
         words = [2 | app << 8, hal_bits << 16 | mask << 24, 0, cur_ma, a_q & 0xFFFF, ref_q[kc]] + words
+        return {"kc": kc, "words": words, "want": want, "fast_in": fast_in, "app": app, "cur": cur_ma,
+                "abs": a_q, "steer": rack.steer_deg(), "state": int(st["state"][0]),
+                "u": int(np.int16(st["u_cmd"][0]))}
+
+    t0 = time.monotonic()
+    ev = 0
+    nxt: dict[str, Any] | None = None
+    for kc in range(steps):
+        if hook is not None:
+            hook(kc)
+        cur = nxt if nxt is not None and nxt["kc"] == kc else prepare(kc)
+        nxt = None
+
+        def ahead(kc: int = kc) -> None:
+            # the next period does not depend on this answer (the rack runs on the reference),
+            # so it is computed while this PIL_STEP is on the wire and in the target
+            nonlocal nxt
+            if kc + 1 < steps:
+                nxt = prepare(kc + 1)
+
         try:
-            got = session.pil_step(kc, words).values
+            got = session.pil_step(kc, cur["words"], overlap=ahead if _OVERLAP else None).values
         except (TargetReset, LinkNack) as exc:
             if isinstance(exc, LinkNack) and exc.code != Result.WRONG_MODE:
                 raise
@@ -470,13 +490,16 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
             session.handshake(attempts=5)
             session.set_watchdog(5000)
             session.set_mode(Mode.PIL)
+            # the reference restarts from init with the target; the next period computed ahead
+            # (from the old state) is dropped too, its rack motion is part of the gap
             st = drv.init_state(1)
-            pend = False
+            pend, nxt = False, None
             if recording is not None:
                 recording.mark_gap("reset" if isinstance(exc, TargetReset) else "idle", step=kc)
             ev += k_fast + 1
             continue
         ev += k_fast + 1
+        want = cur["want"]
         bad = len(got) != 4 * (k_fast + 1)
         for j in range(k_fast + 1):
             g = tuple(got[4 * j:4 * j + 4])
@@ -487,23 +510,20 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
             if res.first_mismatch is None:
                 ctrl = j == k_fast
                 dt = OUT_CTRL if ctrl else OUT_FAST
-                inputs = ({"faults": 0, "cur": cur_ma, "abs": a_q, "ref": ref_q[kc], "app": app} if ctrl
-                          else {**fast_in[j], "faults": 0})
+                inputs = ({"faults": 0, "cur": cur["cur"], "abs": cur["abs"], "ref": ref_q[kc], "app": cur["app"]}
+                          if ctrl else {**cur["fast_in"][j], "faults": 0})
                 res.first_mismatch = {
                     "step": kc, "event": "control_step" if ctrl else "commutation_step",
                     "fast_step": None if ctrl else j, "inputs": inputs,
                     "target": _fields(g, dt) if len(g) == 4 else list(g), "reference": _fields(want[j], dt)}
         if len(got) >= 4 * k_fast:
             last_states = (got[4 * (k_fast - 1) + 2]) & 0xFF   # the target's phase states, last fast step
-        steer = rack.steer_deg()
-        state = int(st["state"][0])
-        res.steer_deg.append(steer)
+        res.steer_deg.append(cur["steer"])
         res.ref_deg.append(float(ref_deg[kc]))
-        res.state.append(state)
+        res.state.append(cur["state"])
         if recording is not None:
-            recording.row([kc, round(float(ref_deg[kc]), 6), round(steer, 6), state,
-                           round(int(np.int16(st["u_cmd"][0])) / 2.0 ** p.u_frac, 6),
-                           last_states, int(bad)])
+            recording.row([kc, round(float(ref_deg[kc]), 6), round(cur["steer"], 6), cur["state"],
+                           round(cur["u"] / 2.0 ** p.u_frac, 6), last_states, int(bad)])
     res.control_steps = steps
     res.events = ev
     res.seconds = time.monotonic() - t0

@@ -205,8 +205,11 @@ class LinkSession:
     _pending: tuple[int, int] | None = None
 
     def request(self, msg_type: int, payload: bytes = b"", timeout: float | None = None,
-                retries: int | None = None) -> Message:
-        """Send a request and return its response (NACK raises :class:`LinkNack`)."""
+                retries: int | None = None, overlap: Callable[[], None] | None = None) -> Message:
+        """Send a request and return its response (NACK raises :class:`LinkNack`).
+
+        ``overlap()``, when given, runs once while the first attempt is in flight
+        (the harness's work for the next step); the timeout starts after it."""
         timeout = self.timeout if timeout is None else timeout
         retries = self.retries if retries is None else retries
         seq = self._next_seq()
@@ -219,6 +222,8 @@ class LinkSession:
                 if attempt:
                     self.counters.retries += 1
                 self.transport.send(msg)
+                if overlap is not None and not attempt:
+                    overlap()
                 deadline = time.monotonic() + timeout
                 while True:
                     left = deadline - time.monotonic()
@@ -300,8 +305,9 @@ class LinkSession:
             raise LinkNack(MsgType.MODE_SET, r.payload[1])
         return r.payload[0]
 
-    def pil_step(self, step: int, values: tuple[int, ...] | list[int]) -> PilStep:
-        r = self.request(MsgType.PIL_STEP, PilStep(step, tuple(values)).pack())
+    def pil_step(self, step: int, values: tuple[int, ...] | list[int],
+                 overlap: Callable[[], None] | None = None) -> PilStep:
+        r = self.request(MsgType.PIL_STEP, PilStep(step, tuple(values)).pack(), overlap=overlap)
         res = PilStep.unpack(r.payload)
         if res.step != step & 0xFFFFFFFF:
             raise ProtocolError(f"PIL_RESULT for step {res.step}, expected {step}")
