@@ -266,7 +266,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
     if args.fault_rate:
         summary["faults_injected"] = bt.rx_faults.counts.total + bt.tx_faults.counts.total
     if args.plot:
-        _plot(res, board.loop_hz, args.plot, f"{args.mode} {board.name} {args.scenario}")
+        _plot(res, board.loop_hz, args.plot, f"{args.mode} {board.name} {args.scenario} ({args.target})")
     if args.json:
         print(json.dumps(summary, default=str))
     else:
@@ -289,7 +289,7 @@ def _plot(res: Any, loop_hz: float, path: str, title: str) -> None:
     t = np.arange(len(res.ref_deg)) / loop_hz
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(t, res.ref_deg, label="reference")
-    ax.plot(t, res.steer_deg, label="steering angle (rack, driven by the target)")
+    ax.plot(t, res.steer_deg, label="steering angle (rack in closed loop with the target)")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("angle [deg]")
     ax.set_title(title)
