@@ -50,7 +50,7 @@ def register(sub) -> None:
     c.add_argument("--method", choices=("imitation", "refmodel", "both"), default="both")
     c.add_argument("--out-dir", type=Path, default=MODELS, help="where the model files go")
     c.add_argument("--report-dir", type=Path, default=REPORT_DIR, help="where figures go")
-    c.add_argument("--linear-iter", type=int, default=100,
+    c.add_argument("--linear-iter", type=int, default=60,
                    help="LM iterations of refmodel stage 1: the 6 coefficients of a linear controller "
                         "(started from the PID), embedded in the network; 0 starts from the imitation")
     c.add_argument("--refmodel-iter", type=int, default=15,

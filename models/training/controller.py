@@ -116,8 +116,11 @@ def training_scenarios(step_s: float = 2.0) -> list[np.ndarray]:
     return [step(10.0, step_s), step(-10.0, step_s), sine(1.0, 10.0, 1.0)]
 
 
+LATE_FROM_S = 0.15   # step errors after this weighted by late_weight (Table 4's settling is 0.18 s)
+
+
 def _objective(wn: float, rho: float, late_weight: float, step_s: float,
-               variants: tuple[Perturbation, ...]):
+               variants: tuple[Perturbation, ...], late_from_s: float = LATE_FROM_S):
     """Residual builder: net -> closed-loop residual vector over scenarios and plants."""
     scen = training_scenarios(step_s)
     refs = [reference_model(r, wn) for r in scen]
@@ -125,7 +128,7 @@ def _objective(wn: float, rho: float, late_weight: float, step_s: float,
     for r in scen:
         w = np.ones(len(r))
         if np.all(r == r[0]):                      # a step: weigh the steady state
-            w[int(0.3 / TS):] = late_weight
+            w[int(late_from_s / TS):] = late_weight
         weights.append(w)
     plants = (None,) + tuple(variants)
 
@@ -142,13 +145,14 @@ def _objective(wn: float, rho: float, late_weight: float, step_s: float,
     return residual_of
 
 
-def _fd_lm(residual, p0: np.ndarray, *, max_iter: int, fd_step: float, progress=None):
+def _fd_lm(residual, p0: np.ndarray, *, max_iter: int, fd_step: float, progress=None,
+           fd_floor: float = 1.0):
     def resjac(p: np.ndarray):
         r0 = residual(p)
         jac = np.empty((r0.size, p.size))
         for i in range(p.size):
             q = p.copy()
-            h = fd_step * max(1.0, abs(p[i]))
+            h = fd_step * max(fd_floor, abs(p[i]))
             q[i] += h
             jac[:, i] = (residual(q) - r0) / h
         if progress is not None:
@@ -162,10 +166,11 @@ def linear_net(theta: np.ndarray, *, rng: np.random.Generator, eps: float = 0.1)
     """A 6-10-1 network equal (to O(eps^2)) to the linear controller ``u_n = theta . x_n``.
 
     Neuron 1 works in its linear region (``W1[0] = eps theta``, ``W2[0] = 1/eps``);
-    the other nine start small, free for LM to use.
+    the other nine have random input weights and zero output weights, so they
+    change nothing yet (the loop integrates any offset) but LM can use them.
     """
-    w1 = rng.uniform(-0.05, 0.05, (HIDDEN, len(REGRESSORS)))
-    w2 = rng.uniform(-0.005, 0.005, HIDDEN)
+    w1 = rng.uniform(-0.5, 0.5, (HIDDEN, len(REGRESSORS)))
+    w2 = np.zeros(HIDDEN)
     w1[0] = eps * np.asarray(theta, dtype=float)
     w2[0] = 1.0 / eps
     return Mlp(w1, w2)
@@ -182,9 +187,24 @@ def pid_theta(k1: float = 0.113, k2: float = 2.016) -> np.ndarray:
     return np.array([a, -b, 1.0, 0.0, -a, b])
 
 
+def to_pid_coords(theta: np.ndarray) -> np.ndarray:
+    """[r1, r2, u1, u2, y1, y2] -> [kp_r, ki_r, kp_y, ki_y, s_u, d_u] (better conditioned for LM).
+
+    ``r1 = kp_r + ki_r, r2 = -kp_r; y1 = -(kp_y + ki_y), y2 = kp_y; u1 = s_u - d_u, u2 = d_u``:
+    ki are the integral gains, ``s_u`` the integrator's pole (1 = exact integral action).
+    """
+    r1, r2, u1, u2, y1, y2 = theta
+    return np.array([-r2, r1 + r2, y2, -(y1 + y2), u1 + u2, u2])
+
+
+def from_pid_coords(q: np.ndarray) -> np.ndarray:
+    kp_r, ki_r, kp_y, ki_y, s_u, d_u = q
+    return np.array([kp_r + ki_r, -kp_r, s_u - d_u, d_u, -(kp_y + ki_y), kp_y])
+
+
 def train_linear_start(*, wn: float = 55.0, rho: float = 0.02, max_iter: int = 40, fd_step: float = 1e-3,
                        late_weight: float = 5.0, step_s: float = 2.0, seed: int = 5,
-                       progress=None) -> tuple[Mlp, dict]:
+                       gains: tuple[float, ...] = (1.0, 2.0, 4.0), progress=None) -> tuple[Mlp, dict]:
     """Stage 1 of ``refmodel``: the best *linear* controller on the same inputs, by LM.
 
     Starts from the paper's PID in incremental form on the network's (one
@@ -199,16 +219,37 @@ def train_linear_start(*, wn: float = 55.0, rho: float = 0.02, max_iter: int = 4
     zero.w1[1:] = 0.0
     zero.w2[1:] = 0.0
 
-    def embed(theta: np.ndarray) -> Mlp:
+    def embed(q: np.ndarray) -> Mlp:
         m = Mlp(zero.w1.copy(), zero.w2.copy())
-        m.w1[0] = 0.1 * theta
+        m.w1[0] = 0.1 * from_pid_coords(q)
         return m
 
-    res = _fd_lm(lambda th: residual_of(embed(th)), theta0, max_iter=max_iter, fd_step=fd_step,
-                 progress=progress)
-    info = {"theta_start": theta0.tolist(), "theta": res.params.tolist(), "lm_iterations": res.iterations,
-            "lm_stop": res.stop, "cost_start": res.history[0], "cost_end": res.cost}
-    return linear_net(res.params, rng=rng), info
+    # LM restarted (fresh damping) while it still gains: the near-integrator loop is
+    # badly conditioned and one run's damping stays high for a long time.
+    best = None
+    for gain in gains:                     # multi-start: the PID's gains times 1, 2, 4
+        q0 = to_pid_coords(theta0)
+        q0[:4] *= gain
+        theta, hist, its, stop = q0, [], 0, ""
+        while its < max_iter:
+            res = _fd_lm(lambda th: residual_of(embed(th)), theta, max_iter=min(40, max_iter - its),
+                         fd_step=fd_step, progress=progress, fd_floor=1e-2)
+            its += res.iterations
+            stop = res.stop
+            gain_ = res.history[0] - res.cost
+            hist.append(res.cost)
+            theta = res.params
+            if res.iterations == 0 or gain_ < 0.01 * res.history[0]:
+                break
+        if best is None or hist[-1] < best[1][-1]:
+            best = (theta, hist, its, stop, gain)
+    theta, hist, its, stop, gain = best
+    first = residual_of(embed(to_pid_coords(theta0)))
+    theta = from_pid_coords(theta)
+    info = {"theta_start": theta0.tolist(), "theta": theta.tolist(), "lm_iterations": its,
+            "lm_stop": stop, "cost_start": 0.5 * float(first @ first), "cost_end": hist[-1],
+            "restart_costs": hist, "start_gain_factor": gain}
+    return linear_net(theta, rng=rng), info
 
 
 def train_refmodel(init: NarxModel | Mlp, *, wn: float = 55.0, rho: float = 0.02, max_iter: int = 30,
@@ -222,7 +263,7 @@ def train_refmodel(init: NarxModel | Mlp, *, wn: float = 55.0, rho: float = 0.02
     net0 = init.net if isinstance(init, NarxModel) else init
     residual_of = _objective(wn, rho, late_weight, step_s, tuple(variants))
     res = _fd_lm(lambda p: residual_of(net0.with_params(p)), net0.params(), max_iter=max_iter,
-                 fd_step=fd_step, progress=progress)
+                 fd_step=fd_step, progress=progress, fd_floor=1e-2)
     net = net0.with_params(res.params)
     info = {"wn_rad_s": wn, "rho": rho, "late_weight": late_weight,
             "variants": [v.name for v in variants], "lm_iterations": res.iterations, "lm_stop": res.stop,
