@@ -81,3 +81,22 @@ def test_patched_constant_on_the_m4_is_caught(tmp_path) -> None:
         finally:
             s.close()
     assert res.mismatches > 0 and res.first_mismatch is not None
+
+
+def test_annfw_hil_sim_target_qemu_m4(tmp_path, capsys) -> None:
+    """annfw hil --sim --target qemu-m4 --mode pil: summary with target, steps/s, 0 mismatches; recorded."""
+    import json
+
+    from codegen.cli import main
+
+    scen = tmp_path / "ref.csv"
+    scen.write_text("time_s,r_deg\n0,5\n0.1,5\n")
+    rec = tmp_path / "rec"
+    rc = main(["hil", "--sim", "--target", "qemu-m4", "--board", str(BOARD), "--mode", "pil",
+               "--scenario", f"csv:{scen}", "--settle", "0.05", "--record", str(rec), "--json"])
+    doc = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0, doc
+    assert doc["target"] == "qemu-m4" and doc["mismatches"] == 0 and doc["steps"] == 60
+    assert doc["steps_per_s"] > 0 and doc["timeouts"] == 0
+    assert len((rec / "session.csv").read_text().splitlines()) == 1 + 60
+    assert main(["hil", "--sim", "--target", "qemu-m4", "--transport", "can", "--mode", "pil"]) != 0
