@@ -2,10 +2,11 @@
 # The main job on the shipped defaults (installs what is missing first):
 #   1. generate the shipped identifier's C and prove it bit-exact over 10^6 vectors;
 #   2. generate the whole rack firmware of models/eps_rack.toml and verify every block;
-#   3. run a PIL session against the simulated target (the same generated C, built for
-#      the host, in closed loop with the rack simulator), with metrics and a plot;
-#   4. when arm-none-eabi-gcc and qemu-system-arm are present, verify on the emulated
-#      Cortex-M4 and report the cost of every block on the chip.
+#   3. run PIL sessions against the simulated target (the same generated C, built for the
+#      host, and for the Cortex-M4 under QEMU when the toolchain is present) in closed loop
+#      with the rack simulator, with metrics, recordings and plots (scripts/demo_hil.sh);
+#   4. when arm-none-eabi-gcc and qemu-system-arm are present, verify every block on the
+#      emulated Cortex-M4 and report the cost of every block on the chip.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$here/scripts/bootstrap.sh"
@@ -22,12 +23,11 @@ echo "== 2. the rack firmware (models/eps_rack.toml): generate and verify every 
 $annfw generate --board models/eps_rack.toml -o "$out/firmware"
 $annfw verify --board models/eps_rack.toml --source "$out/firmware" --vectors 100000
 
-echo "== 3. PIL session against the simulated target: step +10 deg"
-$annfw hil --sim --mode pil --scenario step:+10 --record "$out/hil" --plot "$out/hil/pil_step+10.png"
-echo "   recording and plot in $out/hil"
+echo "== 3. PIL sessions against the simulated target (host build; Cortex-M4 in QEMU when present)"
+bash scripts/demo_hil.sh
 
 if command -v arm-none-eabi-gcc >/dev/null && command -v qemu-system-arm >/dev/null; then
-  echo "== 4. the emulated Cortex-M4 (qemu-system-arm -M mps2-an386)"
+  echo "== 4. every block on the emulated Cortex-M4 (qemu-system-arm -M mps2-an386): bit-exact, and its cost"
   $annfw verify --board models/eps_rack.toml --source "$out/firmware" --vectors 20000 --target qemu-m4
   $annfw bench --board models/eps_rack.toml --source "$out/firmware" --target qemu-m4
 fi
