@@ -5,9 +5,13 @@
 * ``annfw sim eps --scenario ...``: the simulated EPS rack in closed loop at
   400 Hz with a controller; prints the issue-4 metrics.
 
-The controller is built by :func:`make_controller`; the bit-exact firmware
-composition plugs in there (any object with ``reset()`` and
-``step(r_deg, y_meas_deg) -> u_volts``).
+By default what runs is the composed firmware's bit-exact reference on the
+calibrated rack (:func:`codegen.drive_sim.simulate_drive`: alignment, homing,
+the 400 Hz control step with the board's controller, ``k_fast`` commutation
+steps per period driving the rack's phases), the same per-period code as the
+drive PIL of ``annfw hil --sim --mode pil``, so both give the same trajectory
+bit for bit.  ``--float`` runs the float64 controller (:func:`make_controller`)
+on the rack instead, with ideal or six-step commutation.
 """
 
 from __future__ import annotations
@@ -15,7 +19,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
+
+import numpy as np
 
 from .errors import InputError
 
@@ -58,19 +63,16 @@ def cmd_linearize(args) -> int:
 
 # -------------------------------------------------------------------- sim
 def make_controller(spec: str | None, use_float: bool, board=None):
-    """The controller named on the command line (default: the board's); only the float PID for now.
+    """The float64 controller of ``--float`` named on the command line (default: the board's PID).
 
-    This is where the bit-exact firmware composition plugs in: any object with
-    ``reset()`` and ``step(r_deg, y_meas_deg) -> u_volts``.
+    Any object with ``reset()`` and ``step(r_deg, y_meas_deg) -> u_volts``; without
+    ``--float`` the composed firmware runs instead (:func:`_cmd_sim_firmware`).
     """
     from models.pid_float import PidFloat
 
     if spec is None:
         spec = board.controller.kind if board is not None else "pid"
     if spec == "pid":
-        if not use_float:
-            print("annfw: note: the bit-exact firmware step is not composed yet; running the float64 PID",
-                  file=sys.stderr)
         if board is not None and board.controller.pid is not None:
             g, c = board.controller.pid, board.controller
             return PidFloat(k1=g.k1, k2=g.k2, k3=g.k3, fs=board.loop_hz, u_min=c.output_min, u_max=c.output_max,
@@ -91,6 +93,8 @@ def cmd_sim(args) -> int:
         from models.board import load_board
 
         board = load_board(args.board or _default_board())
+    if not args.float:
+        return _cmd_sim_firmware(args, scenario, board)
     controller = make_controller(args.controller, args.float, board)
     params = EpsRackParams.from_board(board) if board is not None else EpsRackParams()
     if args.no_stribeck or args.no_end_stops:
@@ -108,6 +112,52 @@ def cmd_sim(args) -> int:
               f"({'six-step phase drive' if args.six_step else 'averaged voltage drive'})")
         for k, v in m.items():
             print(f"  {k:<24} {'-' if not math.isfinite(v) else f'{v:.4g}'}")
+        if args.plot:
+            print(f"wrote {args.plot}")
+    else:
+        print(json.dumps(_json_safe(m)))
+    return 0
+
+
+def _cmd_sim_firmware(args, scenario, board) -> int:
+    """``annfw sim eps`` without ``--float``: the composed firmware reference on the calibrated rack."""
+    from dataclasses import replace
+
+    from models.closed_loop import ClosedLoopResult
+    from models.eps_rack import EpsRackParams
+
+    from .drive_sim import drive_metrics, scenario_reference, simulate_drive
+
+    if board is None:
+        raise InputError(None, "--board", "the firmware needs a board file ('none' only with --float)")
+    for bad, flag in ((args.extra_delay, "--extra-delay"), (args.encoder_noise, "--encoder-noise")):
+        if bad:
+            raise InputError(None, flag, "only with --float (the firmware composition has no such input)")
+    model = None if args.controller in (None, "pid") else args.controller
+    if args.controller == "pid" and board.controller.kind != "pid":
+        raise InputError(None, "--controller", "this board's controller is an ANN; its PID runs with --float")
+    if not (args.settle >= 0 and math.isfinite(args.settle)):
+        raise InputError(None, "--settle", f"expected a non-negative number of seconds, got {args.settle}")
+    fs = board.loop_hz
+    ref, _ = scenario_reference(scenario.text, fs, args.settle, args.duration)
+    plant = "calibrated"
+    if args.no_stribeck or args.no_end_stops:
+        plant = replace(EpsRackParams.from_board(board), stribeck=not args.no_stribeck,
+                        end_stops=not args.no_end_stops)
+    tr = simulate_drive(board.path, model, ref, k_fast=args.k_fast, plant=plant)
+    m = drive_metrics(tr, scenario, fs, args.settle)
+    k = int(round(args.settle * fs))
+    if args.plot:
+        n = len(ref) - k
+        _plot(ClosedLoopResult(t=np.arange(n) / fs, r=tr.ref_deg[k:], y_meas=tr.steer_deg[k:],
+                               y_true=tr.steer_deg[k:], u=tr.u_v[k:], fs=fs), scenario.text, args.plot)
+    if not args.json:
+        ctrl = "the board's PID" if model is None else model
+        print(f"scenario {scenario.text}: {len(ref) - k} samples at {fs:g} Hz after {args.settle:g} s of "
+              f"alignment, homing and settling; bit-exact composed firmware ({ctrl}, {args.k_fast} commutation "
+              f"steps per period) on the calibrated rack")
+        for key, v in m.items():
+            print(f"  {key:<24} {'-' if not math.isfinite(v) else f'{v:.4g}'}")
         if args.plot:
             print(f"wrote {args.plot}")
     else:
@@ -181,11 +231,19 @@ def register(sub) -> None:
     e.add_argument("--board", default=None, metavar="BOARD.toml",
                    help="board file: poles, encoder, gear, supply, stops and the controller "
                         "(default models/eps_rack.toml; 'none' for the plant's built-in defaults)")
-    e.add_argument("--controller", default=None,
-                   help="controller: pid (the board's PID; 000 eq. (1) gains in models/eps_rack.toml)")
+    e.add_argument("--controller", default=None, metavar="pid|MODEL.json",
+                   help="controller: pid (the board's PID; 000 eq. (1) gains in models/eps_rack.toml) or an "
+                        "ANN model file (through the board's controller roles, the PID as its fallback)")
     e.add_argument("--duration", type=_positive_float, default=None, metavar="S",
                    help="seconds to simulate (default: 2 s for steps, two periods for sines, the CSV span)")
-    e.add_argument("--float", action="store_true", help="run the controller in float64 (the only mode for now)")
+    e.add_argument("--float", action="store_true",
+                   help="run the controller in float64 (models/pid_float.py) instead of the bit-exact composed "
+                        "firmware (alignment, homing, control step, commutation steps)")
+    e.add_argument("--settle", type=float, default=1.0, metavar="S",
+                   help="firmware: seconds at 0 deg before the scenario while the drive aligns, homes and "
+                        "settles (as annfw hil --sim --settle)")
+    e.add_argument("--k-fast", type=int, default=4, choices=range(1, 65), metavar="K",
+                   help="firmware: commutation steps per control period (default 4, as the drive PIL)")
     e.add_argument("--json", action="store_true", help="print the metrics as one JSON object on the last line")
     e.add_argument("--plot", metavar="FILE.png", help="plot reference, angle and command to FILE.png")
     e.add_argument("--six-step", action="store_true",

@@ -191,7 +191,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
                              + " (scripts/bootstrap.sh installs them)")
     board_path = args.board or DEFAULT_BOARD
     board = load_board_and_model(board_path, args.model, warn=False)
-    ref, sc = scenario_reference(args.scenario, board.loop_hz, args.settle)
+    ref, sc = scenario_reference(args.scenario, board.loop_hz, args.settle, args.duration)
     is_can = args.transport == "can"
     with tempfile.TemporaryDirectory(prefix="annfw-sim-") as d:
         if on_m4:
@@ -235,7 +235,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
                 model_sha = sha256_file(args.model) if args.model else bytes(32)
                 s.handshake(ExpectedIdentity(model_sha, board_identity(board_path)), force=args.force)
                 if args.mode == "pil":
-                    res = run_drive_pil(s, board_path, ref, recording=rec)
+                    res = run_drive_pil(s, board_path, ref, recording=rec, model_path=args.model)
                 else:
                     def reference(t: float) -> float:
                         k = int(t * board.loop_hz)
@@ -329,6 +329,8 @@ def register(sub: Any) -> None:
     p.add_argument("--steps", type=int, default=1000, help="PIL steps (with --target-cmd)")
     p.add_argument("--scenario", default="step:+10",
                    help="simulated drive: step:A, sine:FREQ:AMP or csv:FILE, as in annfw sim")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated drive: seconds of the scenario after the settle time (default: as annfw sim)")
     p.add_argument("--settle", type=float, default=1.0,
                    help="simulated drive: seconds at 0 deg before the scenario (alignment, homing)")
     p.add_argument("--plot", metavar="FILE", help="simulated drive: plot reference and steering angle")

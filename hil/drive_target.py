@@ -154,30 +154,8 @@ class DrivePilResult:
         return d
 
 
-def scenario_reference(spec: str, loop_hz: float, settle_s: float = 1.0) -> tuple[np.ndarray, Any]:
-    """Reference (deg per control step) for an ``annfw sim`` scenario (``step:A``,
-    ``sine:F:A``, ``csv:FILE``), preceded by ``settle_s`` at 0 deg while the drive
-    aligns, homes and settles.  Returns (reference, scenario)."""
-    from models.closed_loop import parse_scenario
-
-    sc = parse_scenario(spec)
-    n_settle = int(round(settle_s * loop_hz))
-    n = int(round(sc.default_duration * loop_hz))
-    t = np.arange(n) / loop_hz
-    return np.concatenate([np.zeros(n_settle), sc.reference(t)]), sc
-
-
-def drive_metrics(res: "DrivePilResult", scenario: Any, loop_hz: float, settle_s: float) -> dict[str, float]:
-    """The ``annfw sim`` metrics of the scenario part of a drive PIL run."""
-    from models.metrics import sine_metrics, step_metrics
-
-    k = int(round(settle_s * loop_hz))
-    r = np.asarray(res.ref_deg[k:])
-    y = np.asarray(res.steer_deg[k:])
-    t = np.arange(len(r)) / loop_hz
-    if len(r) < 2:
-        return {}
-    return step_metrics(t, r, y) if scenario.kind == "step" else sine_metrics(t, r, y)
+# the scenario reference and its metrics are annfw sim's (codegen/drive_sim.py)
+from codegen.drive_sim import drive_metrics, scenario_reference  # noqa: E402,F401
 
 
 STREAM_COLUMNS = ("steer_encoder", "u", "state", "fault", "steer_rack", "reference")
@@ -241,8 +219,17 @@ def _fields(words: Any, dt: Any) -> dict[str, int]:
 
 def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: int = 4, seed: int = 0,
                   recording: Any = None, hook: Callable[[int], None] | None = None,
-                  max_resyncs: int = 5, frames: str = "period") -> DrivePilResult:
+                  max_resyncs: int = 5, frames: str = "period", plant: Any = "calibrated",
+                  model_path: str | None = None) -> DrivePilResult:
     """Closed-loop PIL of the composed drive through ``session`` (a LinkSession).
+
+    ``plant``: the rack behind the HAL (``codegen.drive_plant.make_drive_plant``):
+    ``"calibrated"`` (default; models/eps_rack.py from the board, from rest at 0 deg,
+    the plant of ``annfw sim eps``) or ``"test"`` (the drive vectors' randomised
+    RackPlant drawn from ``seed``, as :class:`hil.fast_rack.ScalarRack`).  The
+    harness side of a period is :class:`codegen.drive_sim.DrivePeriods`, the code
+    ``annfw sim eps`` runs, so both give the same trajectory bit for bit.
+    ``model_path``: the controller model the target was generated with (as ``--model``).
 
     ``ref_deg``: the steering reference per control step (its length is the
     number of control steps); ``k_fast`` commutation steps per control step.
@@ -262,24 +249,25 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
     returned.  While the target matches the reference both give the same
     trajectory, bit for bit."""
     if frames == "period":
-        return _run_drive_pil_periods(session, board_path, ref_deg, k_fast, seed, recording, hook, max_resyncs)
+        return _run_drive_pil_periods(session, board_path, ref_deg, k_fast, seed, recording, hook, max_resyncs,
+                                      plant, model_path)
     if frames != "event":
         raise ValueError(f"frames must be 'period' or 'event', not {frames!r}")
     import time
 
-    from codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, REC, RackPlant, _pack_fast
+    from codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, REC, _pack_fast
     from codegen.cli_codegen import load_board_and_model
+    from codegen.drive_plant import make_drive_plant
     from codegen.firmware import drive_reference, plan_firmware
 
     from .link import LinkNack, TargetReset
     from .protocol import Mode, Result
 
-    fw = plan_firmware(load_board_and_model(str(board_path), warn=False))
+    fw = plan_firmware(load_board_and_model(str(board_path), model_path, warn=False))
     b, p = fw.board, fw.drive
     drv, fast = drive_reference(fw)
     st = drv.init_state(1)
-    rng = np.random.default_rng(seed)
-    plant = RackPlant(fw, rng, 1, 1.0 / b.loop_hz / k_fast)
+    rack = make_drive_plant(fw, plant, 1.0 / b.loop_hz / k_fast, seed)
     af = 2.0 ** p.angle_frac
     ref_deg = np.asarray(ref_deg, dtype=float)
     steps = len(ref_deg)
@@ -311,14 +299,14 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
                 drv.arm(st, np.array([kc >= 2]), one)
                 drv.brake(st, np.array([False]), one)
                 r["app"], r["ref"] = app, ref_q[kc]
-            counter = plant.counter()
-            cur_ma = np.round(np.abs(plant.i) * 1000).astype(np.int64)
-            a_q = np.clip(np.round(plant.steer_deg() * af), -32768, 32767).astype(np.int64)
+            counter = np.array([rack.counter()], dtype=np.int64)
+            cur_ma = np.array([rack.current_ma()], dtype=np.int64)
+            a_q = np.array([rack.abs_q(af)], dtype=np.int64)
             idx = (~np.array([ctrl])) & pend
             r["counter"], r["cur"], r["abs"] = counter, cur_ma, a_q
             r["cap"] = np.where(idx, pend_cap, 0)
             r["hal"] = hal_bits | np.where(idx, 1, 0)
-            r["te"], r["tn"] = plant.t_edge, plant.t_ticks
+            r["te"], r["tn"] = rack.t_edge, rack.t_ticks
             words = tuple(int(x) for x in r.view("<i4"))
             try:
                 got = session.pil_step(ev, words).values
@@ -348,8 +336,8 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
                     want[f] = o[f]
             else:
                 out = fast.step(st, {"counter": counter, "idx_valid": idx, "idx_cap": pend_cap,
-                                     "faults": np.zeros(1, dtype=np.int64), "t_edge": plant.t_edge,
-                                     "t_now": plant.t_ticks}, one)
+                                     "faults": np.zeros(1, dtype=np.int64), "t_edge": np.array([rack.t_edge]),
+                                     "t_now": np.array([rack.t_ticks])}, one)
                 want = _pack_fast(out, 1)
                 want["cmd_age"] = st["cmd_age"]
                 pend = pend & ~one
@@ -369,13 +357,13 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
                 tgt = got_b.view(OUT_FAST)[0]
                 last_out["states"] = np.array([int(tgt["states"])])
                 last_out["duty"] = np.array([int(tgt["duty"])])
-                cross, cap = plant.step(last_out, one)
-                pend_cap = np.where(cross, cap, pend_cap)
-                pend = pend | cross
+                cross, cap = rack.step(int(last_out["states"][0]), int(last_out["duty"][0]))
+                if cross:
+                    pend_cap, pend = np.array([cap], dtype=np.int64), one.copy()
             ev += 1
         if lost_period:
             continue
-        steer = float(plant.steer_deg()[0])
+        steer = float(rack.steer_deg())
         res.steer_deg.append(steer)
         res.ref_deg.append(float(ref_deg[kc]))
         res.state.append(int(st["state"][0]))
@@ -392,35 +380,28 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
 
 def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k_fast: int, seed: int,
                            recording: Any, hook: Callable[[int], None] | None,
-                           max_resyncs: int) -> DrivePilResult:
+                           max_resyncs: int, plant: Any = "calibrated",
+                           model_path: str | None = None) -> DrivePilResult:
     """run_drive_pil with one PIL_STEP per control period (see there)."""
     import time
 
-    from codegen.checks.control_step import OUT_CTRL, OUT_FAST, RackPlant
+    from codegen.checks.control_step import OUT_CTRL, OUT_FAST
     from codegen.cli_codegen import load_board_and_model
-    from codegen.firmware import drive_reference, plan_firmware
+    from codegen.drive_sim import DrivePeriods
+    from codegen.firmware import plan_firmware
 
-    from .fast_rack import ScalarRack
     from .link import LinkNack, TargetReset
     from .protocol import Mode, Result
 
     if not 1 <= k_fast <= 4:
         raise ValueError("period records carry 1..4 commutation steps")
-    fw = plan_firmware(load_board_and_model(str(board_path), warn=False))
+    fw = plan_firmware(load_board_and_model(str(board_path), model_path, warn=False))
     b, p = fw.board, fw.drive
-    drv, fast = drive_reference(fw)
-    st = drv.init_state(1)
-    rack = ScalarRack(RackPlant(fw, np.random.default_rng(seed), 1, 1.0 / b.loop_hz / k_fast))
-    af = 2.0 ** p.angle_frac
+    # the harness side of a period: the same code as annfw sim eps (codegen/drive_sim.py)
+    periods = DrivePeriods(fw, k_fast, plant, seed)
     ref_deg = np.asarray(ref_deg, dtype=float)
     steps = len(ref_deg)
-    ref_q = [int(x) for x in np.round(ref_deg * af).astype(np.int64)]
-    hal_bits = 2 | 4  # current sense and absolute angle present
-    one = np.ones(1, dtype=bool)
-    no = np.zeros(1, dtype=bool)
-    zero = np.zeros(1, dtype=np.int64)
-    arr = lambda v: np.array([v], dtype=np.int64)  # noqa: E731
-    pend, pend_cap = False, 0
+    ref_q = periods.quantise(ref_deg)
     last_states = 0
     res = DrivePilResult()
     session.set_watchdog(5000)
@@ -428,40 +409,10 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
     if recording is not None and not recording.has_columns:
         recording.set_columns([("step", ""), ("ref", "deg"), ("steer", "deg"), ("state", ""),
                                ("u", "V"), ("phase_states", ""), ("mismatch", "")])
+
     def prepare(kc: int) -> dict[str, Any]:
-        """Period kc on the harness side: the rack between the commutation steps (on the
-        reference's phase outputs), the reference's output records, the PIL record."""
-        nonlocal pend, pend_cap
-        words: list[int] = []
-        want: list[tuple[int, ...]] = []
-        fast_in: list[dict[str, int]] = []
-        mask = 0
-        for j in range(k_fast):
-            counter, te, tn = rack.counter(), rack.t_edge, rack.t_ticks
-            cap = pend_cap if pend else 0
-            out = fast.step(st, {"counter": arr(counter), "idx_valid": one if pend else no, "idx_cap": arr(pend_cap),
-                                 "faults": zero, "t_edge": arr(te), "t_now": arr(tn)}, one)
-            want.append(_fast_words(out, int(st["cmd_age"][0])))
-            fast_in.append({"counter": counter, "cap": cap, "idx": int(pend), "te": te, "tn": tn})
-            mask |= int(pend) << j
-            words += [_s32(counter | cap << 16), 0, _s32(te), _s32(tn)]
-            pend = False
-            cross, c = rack.step(int(out["states"][0]), int(out["duty"][0]))
-            if cross:
-                pend, pend_cap = True, c
-        app = 1 | 32 | 4 | 16 | (2 if kc >= 2 else 0)   # reference, feed, arm from step 2
-        drv.set_reference(st, arr(ref_q[kc]), one)
-        drv.watchdog_feed(st, one)
-        drv.arm(st, np.array([kc >= 2]), one)
-        drv.brake(st, no, one)
-        cur_ma, a_q = rack.current_ma(), rack.abs_q(af)
-        drv.control_step(st, {"faults": zero, "cur_valid": one, "cur_ma": arr(cur_ma), "abs_valid": one,
-                              "abs_angle": arr(a_q)}, one)
-        want.append(_ctrl_words(drv.control_outputs(st)))
-        words = [2 | app << 8, hal_bits << 16 | mask << 24, 0, cur_ma, a_q & 0xFFFF, ref_q[kc]] + words
-        return {"kc": kc, "words": words, "want": want, "fast_in": fast_in, "app": app, "cur": cur_ma,
-                "abs": a_q, "steer": rack.steer_deg(), "state": int(st["state"][0]),
-                "u": int(np.int16(st["u_cmd"][0]))}
+        """Period kc on the harness side (codegen.drive_sim.DrivePeriods.prepare)."""
+        return periods.prepare(kc, ref_q[kc])
 
     t0 = time.monotonic()
     ev = 0
@@ -492,8 +443,8 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
             session.set_mode(Mode.PIL)
             # the reference restarts from init with the target; the next period computed ahead
             # (from the old state) is dropped too, its rack motion is part of the gap
-            st = drv.init_state(1)
-            pend, nxt = False, None
+            periods.restart_drive()
+            nxt = None
             if recording is not None:
                 recording.mark_gap("reset" if isinstance(exc, TargetReset) else "idle", step=kc)
             ev += k_fast + 1

@@ -235,9 +235,9 @@ def test_cli_sim_sine_and_plot(tmp_path, capsys):
 
 
 def test_cli_sim_board_none_uses_plant_defaults(capsys):
-    assert main(["sim", "eps", "--scenario", "step:+50", "--board", "none", "--json"]) == 0
+    assert main(["sim", "eps", "--scenario", "step:+50", "--board", "none", "--float", "--json"]) == 0
     a = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert main(["sim", "eps", "--scenario", "step:+50", "--json"]) == 0  # board: stop 0.5 deg further out
+    assert main(["sim", "eps", "--scenario", "step:+50", "--float", "--json"]) == 0  # board: stop 0.5 deg out
     b = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert a["steady_state_error_pct"] == pytest.approx(8.0, abs=0.2)
     assert b["steady_state_error_pct"] == pytest.approx(7.0, abs=0.2)

@@ -1,0 +1,216 @@
+"""The composed firmware in closed loop with a rack, without a link: ``annfw sim eps``.
+
+:class:`DrivePeriods` is the harness side of one control period of the composed
+drive's bit-exact reference (``codegen.firmware.drive_reference``): the
+application calls (reference, watchdog feed, arm from period 2), ``k_fast``
+commutation steps each followed by one fast period of the rack driven by their
+phase outputs, then the 400 Hz control step on the HAL readings of that instant.
+It returns the period's HAL inputs as the PIL period record (the words
+``hil.drive_target.run_drive_pil`` sends to the target) and the reference's
+output records (the words the target must answer).
+
+:func:`simulate_drive` runs it alone (``annfw sim eps``); ``run_drive_pil`` runs
+the very same object against a target and compares.  So a PIL session and
+``annfw sim`` give the same trajectory for the same board, controller, plant and
+reference, bit for bit (tests/codegen/test_drive_sim.py).
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HAL_BITS = 2 | 4   # current sense and absolute angle present
+
+_FAST_FMT = struct.Struct("<4H4B2H")   # OUT_FAST
+_CTRL_FMT = struct.Struct("<I2BHI2H")  # OUT_CTRL
+_WORDS = struct.Struct("<4i")
+
+
+def _s32(x: int) -> int:
+    x &= 0xFFFFFFFF
+    return x - 0x100000000 if x & 0x80000000 else x
+
+
+def _int(x: Any) -> int:
+    return x if isinstance(x, int) else int(np.asarray(x).reshape(-1)[0])
+
+
+def fast_words(o: dict, cmd_age: int) -> tuple[int, ...]:
+    v = [_int(o[f]) for f in ("cmp0", "cmp1", "cmp2", "duty", "states", "pins", "sector", "flags", "elec")]
+    return _WORDS.unpack(_FAST_FMT.pack(*(x & 0xFFFF for x in v[:4]), *(x & 0xFF for x in v[4:8]),
+                                        v[8] & 0xFFFF, cmd_age & 0xFFFF))
+
+
+def ctrl_words(o: dict) -> tuple[int, ...]:
+    v = [int(o[f][0]) for f in ("cmd", "state", "fault", "corr", "pos", "steer", "cl")]
+    return _WORDS.unpack(_CTRL_FMT.pack(v[0] & 0xFFFFFFFF, v[1] & 0xFF, v[2] & 0xFF, v[3] & 0xFFFF,
+                                        v[4] & 0xFFFFFFFF, v[5] & 0xFFFF, v[6] & 0xFFFF))
+
+
+class DrivePeriods:
+    """The composed reference and the rack, one control period per :meth:`prepare`.
+
+    ``fw``: ``codegen.firmware.plan_firmware(board)``; ``plant``: ``"calibrated"``,
+    ``"test"`` or a rack object (``codegen.drive_plant.make_drive_plant``).
+    ``fast_step``: ``None`` (the numpy ``CommutationStepReference``) or a factory
+    ``f(drive_reference) -> step(st, counter, idx_valid, idx_cap, faults, t_edge, t_now)``
+    of a bit-identical scalar fast step returning the outputs as ints."""
+
+    def __init__(self, fw: Any, k_fast: int = 4, plant: Any = "calibrated", seed: int = 0,
+                 fast_step: Any = None):
+        from .drive_plant import make_drive_plant
+        from .firmware import drive_reference
+
+        self.fw, self.k_fast = fw, k_fast
+        self.drv, self.fast = drive_reference(fw)
+        self.st = self.drv.init_state(1)
+        self.fast_step = fast_step(self.drv) if fast_step is not None else self._numpy_fast
+        self.rack = make_drive_plant(fw, plant, 1.0 / fw.board.loop_hz / k_fast, seed)
+        self.af = 2.0 ** fw.drive.angle_frac
+        self.pend, self.pend_cap = False, 0
+        self._one = np.ones(1, dtype=bool)
+        self._no = np.zeros(1, dtype=bool)
+        self._zero = np.zeros(1, dtype=np.int64)
+
+    def _numpy_fast(self, st, counter, idx_valid, idx_cap, faults, t_edge, t_now) -> dict:
+        arr = lambda v: np.array([v], dtype=np.int64)  # noqa: E731
+        return self.fast.step(st, {"counter": arr(counter), "idx_valid": self._one if idx_valid else self._no,
+                                   "idx_cap": arr(idx_cap), "faults": arr(faults), "t_edge": arr(t_edge),
+                                   "t_now": arr(t_now)}, self._one)
+
+    def restart_drive(self) -> None:
+        """The drive from init (a target reset); the rack carries on."""
+        self.st = self.drv.init_state(1)
+        self.pend = False
+
+    def quantise(self, ref_deg: Any) -> list[int]:
+        """The reference per control step in the drive's angle format."""
+        return [int(x) for x in np.round(np.asarray(ref_deg, dtype=float) * self.af).astype(np.int64)]
+
+    def prepare(self, kc: int, ref_q: int) -> dict[str, Any]:
+        """Period kc: the rack between the commutation steps (on the reference's phase
+        outputs), then the control step; the reference's output records and the PIL record."""
+        st, drv, rack = self.st, self.drv, self.rack
+        one, no, zero = self._one, self._no, self._zero
+        arr = lambda v: np.array([v], dtype=np.int64)  # noqa: E731
+        words: list[int] = []
+        want: list[tuple[int, ...]] = []
+        fast_in: list[dict[str, int]] = []
+        mask = 0
+        for j in range(self.k_fast):
+            counter, te, tn = rack.counter(), rack.t_edge, rack.t_ticks
+            pend = self.pend
+            cap = self.pend_cap if pend else 0
+            out = self.fast_step(st, counter, pend, self.pend_cap, 0, te, tn)
+            want.append(fast_words(out, int(st["cmd_age"][0])))
+            fast_in.append({"counter": counter, "cap": cap, "idx": int(pend), "te": te, "tn": tn})
+            mask |= int(pend) << j
+            words += [_s32(counter | cap << 16), 0, _s32(te), _s32(tn)]
+            self.pend = False
+            cross, c = rack.step(_int(out["states"]), _int(out["duty"]))
+            if cross:
+                self.pend, self.pend_cap = True, c
+        app = 1 | 32 | 4 | 16 | (2 if kc >= 2 else 0)   # reference, feed, arm from step 2
+        drv.set_reference(st, arr(ref_q), one)
+        drv.watchdog_feed(st, one)
+        drv.arm(st, np.array([kc >= 2]), one)
+        drv.brake(st, no, one)
+        cur_ma, a_q = rack.current_ma(), rack.abs_q(self.af)
+        drv.control_step(st, {"faults": zero, "cur_valid": one, "cur_ma": arr(cur_ma), "abs_valid": one,
+                              "abs_angle": arr(a_q)}, one)
+        want.append(ctrl_words(drv.control_outputs(st)))
+        words = [2 | app << 8, HAL_BITS << 16 | mask << 24, 0, cur_ma, a_q & 0xFFFF, ref_q] + words
+        meas = rack.measured_deg() if hasattr(rack, "measured_deg") else rack.steer_deg()
+        return {"kc": kc, "words": words, "want": want, "fast_in": fast_in, "app": app, "cur": cur_ma,
+                "abs": a_q, "steer": rack.steer_deg(), "meas": meas, "state": int(st["state"][0]),
+                "u": int(np.int16(st["u_cmd"][0])), "states": want[-2][2] & 0xFF if self.k_fast else 0}
+
+
+@dataclass
+class DriveTrajectory:
+    """One closed-loop run of the composed reference, per control period ``k`` (``t = k / loop_hz``).
+
+    ``steer_deg`` is the rack's true steering angle, ``meas_deg`` the angle its encoder
+    resolves, both sampled at the control step (after the period's fast steps);
+    ``u_v`` the command the control step hands to the fast step (V); ``state`` the
+    supervisor state; ``words`` / ``want`` the PIL period records and the
+    reference's output records (what a target is compared against)."""
+
+    t: np.ndarray
+    ref_deg: np.ndarray
+    steer_deg: np.ndarray
+    meas_deg: np.ndarray
+    u_v: np.ndarray
+    state: np.ndarray
+    current_ma: np.ndarray
+    loop_hz: float
+    words: list = field(default_factory=list)
+    want: list = field(default_factory=list)
+
+
+def simulate_drive(board_path: str | Path, model_path: str | None, ref_deg: Any, k_fast: int = 4,
+                   plant: Any = "calibrated", seed: int = 0, keep_records: bool = False,
+                   progress: Any = None) -> DriveTrajectory:
+    """The composed firmware reference of ``board_path`` (with ``model_path`` as its
+    controller, if given) in closed loop with ``plant`` for ``len(ref_deg)`` control
+    periods, ``k_fast`` commutation steps per period (the PIL period records carry 1..4)."""
+    from .cli_codegen import load_board_and_model
+    from .firmware import plan_firmware
+
+    if not 1 <= k_fast <= 64:
+        raise ValueError("k_fast must be 1..64")
+    fw = plan_firmware(load_board_and_model(str(board_path), model_path, warn=False))
+    per = DrivePeriods(fw, k_fast, plant, seed)
+    ref = np.asarray(ref_deg, dtype=float)
+    ref_q = per.quantise(ref)
+    n = len(ref)
+    steer, meas, u, state, cur = (np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int64),
+                                  np.empty(n, dtype=np.int64))
+    uf = 2.0 ** fw.drive.u_frac
+    words, want = [], []
+    for kc in range(n):
+        rec = per.prepare(kc, ref_q[kc])
+        steer[kc], meas[kc], u[kc], state[kc], cur[kc] = rec["steer"], rec["meas"], rec["u"] / uf, rec["state"], \
+            rec["cur"]
+        if keep_records:
+            words.append(rec["words"])
+            want.append(rec["want"])
+        if progress is not None:
+            progress(kc)
+    return DriveTrajectory(t=np.arange(n) / fw.board.loop_hz, ref_deg=ref, steer_deg=steer, meas_deg=meas, u_v=u,
+                           state=state, current_ma=cur, loop_hz=fw.board.loop_hz, words=words, want=want)
+
+
+# ------------------------------------------------------------ scenarios, metrics
+def scenario_reference(spec: str, loop_hz: float, settle_s: float = 1.0,
+                       duration: float | None = None) -> tuple[np.ndarray, Any]:
+    """Reference (deg per control step) for an ``annfw sim`` scenario (``step:A``,
+    ``sine:F:A``, ``csv:FILE``) of ``duration`` s (default: the scenario's), preceded
+    by ``settle_s`` at 0 deg while the drive aligns, homes and settles.  Returns
+    (reference, scenario)."""
+    from models.closed_loop import parse_scenario
+
+    sc = parse_scenario(spec)
+    n_settle = int(round(settle_s * loop_hz))
+    n = int(round((sc.default_duration if duration is None else duration) * loop_hz))
+    t = np.arange(n) / loop_hz
+    return np.concatenate([np.zeros(n_settle), sc.reference(t)]), sc
+
+
+def drive_metrics(res: Any, scenario: Any, loop_hz: float, settle_s: float) -> dict[str, float]:
+    """The ``annfw sim`` metrics of the scenario part of a drive run (``res.ref_deg``,
+    ``res.steer_deg``: a DriveTrajectory or a drive PIL result), on the rack's angle."""
+    from models.metrics import sine_metrics, step_metrics
+
+    k = int(round(settle_s * loop_hz))
+    r = np.asarray(res.ref_deg[k:], dtype=float)
+    y = np.asarray(res.steer_deg[k:], dtype=float)
+    t = np.arange(len(r)) / loop_hz
+    if len(r) < 3:
+        return {}
+    return step_metrics(t, r, y) if scenario.kind == "step" else sine_metrics(t, r, y)

@@ -1,0 +1,95 @@
+"""codegen.drive_sim / codegen.drive_plant: the composed firmware reference on the calibrated rack.
+
+The sim == PIL identity (a target over a link) is in tests/hil/test_sim_pil_identity.py."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen.cli_codegen import load_board_and_model
+from codegen.drive_plant import CalibratedRack, make_drive_plant
+from codegen.drive_sim import DrivePeriods, drive_metrics, scenario_reference, simulate_drive
+from codegen.firmware import plan_firmware
+from models.closed_loop import PAPER_TABLE3
+from models.eps_rack import EpsRack, EpsRackParams, Phase
+
+ROOT = Path(__file__).resolve().parents[2]
+BOARD = ROOT / "models" / "eps_rack.toml"
+
+
+@pytest.fixture(scope="module")
+def fw():
+    return plan_firmware(load_board_and_model(str(BOARD), warn=False))
+
+
+def test_calibrated_rack_is_the_eps_rack_phase_path(fw) -> None:
+    """step(states, duty) is EpsRack.step_phases with the firmware's phase code and duty ticks, bit for bit;
+    the HAL readings are the rack's counter, phase current, angle; edges and index as ScalarRack reports them."""
+    dt = 1 / 1600
+    rack = CalibratedRack(fw, dt)
+    ref = EpsRack(EpsRackParams.from_board(fw.board))
+    # sector walk of the firmware's codes (U bits 0-1, V 2-3, W 4-5; PWM 1, LOW 2), positive and negative
+    codes = [1 | 2 << 2, 1 | 2 << 4, 1 << 2 | 2 << 4, 2 | 1 << 2, 2 | 1 << 4, 1 << 4 | 2 << 2]
+    fw_to_phase = {0: Phase.FLOAT, 1: Phase.PWM, 2: Phase.LOW}
+    t_edges, crossings, last = set(), 0, rack.cnt
+    for k in range(600):
+        e = math.degrees(ref.electrical_angle_rad)
+        code = codes[int(((e - 30) % 360) // 60)] if k < 400 else 2 | 2 << 2 | 2 << 4   # then brake
+        duty = 1200 if k < 400 else 0
+        cross, cap = rack.step(code, duty)
+        ref.step_phases([fw_to_phase[(code >> 2 * x) & 3] for x in range(3)], [duty / 2400] * 3, dt)
+        assert rack.th == ref.state.theta_m and rack.steer_deg() == ref.steering_angle_deg, k
+        assert rack.counter() == ref.encoder_counter
+        assert rack.current_ma() == round(max(abs(x) for x in ref.state.i_abc) * 1000)
+        assert rack.t_ticks == (k + 1) * 625
+        if rack.cnt != last:
+            t_edges.add(rack.t_edge)
+            assert k * 625 < rack.t_edge <= (k + 1) * 625
+        if cross:
+            crossings += 1
+            assert cap % fw.board.counts_per_rev == fw.board.index_count
+        last = rack.cnt
+    assert rack.steer_deg() > 1.0 and crossings > 0 and len(t_edges) > 10
+
+
+def test_plants(fw) -> None:
+    assert isinstance(make_drive_plant(fw, "calibrated", 1e-3), CalibratedRack)
+    test = make_drive_plant(fw, "test", 1e-3, seed=3)
+    assert type(test).__name__ == "ScalarRack" and abs(test.steer_deg()) > 0
+    with pytest.raises(ValueError):
+        make_drive_plant(fw, "nope", 1e-3)
+
+
+def test_the_trajectory_is_the_period_records(fw) -> None:
+    """simulate_drive is DrivePeriods.prepare period after period (what run_drive_pil sends and expects)."""
+    ref, _ = scenario_reference("step:+10", fw.board.loop_hz, 0.5, 0.1)
+    tr = simulate_drive(BOARD, None, ref, keep_records=True)
+    per = DrivePeriods(fw)
+    q = per.quantise(ref)
+    for kc in range(len(ref)):
+        rec = per.prepare(kc, q[kc])
+        assert rec["words"] == tr.words[kc] and rec["want"] == tr.want[kc]
+        assert rec["steer"] == tr.steer_deg[kc] and rec["state"] == tr.state[kc]
+
+
+def test_pid_firmware_on_the_calibrated_rack() -> None:
+    """The bit-exact PID firmware on the calibrated rack: aligned, homed and in RUN before the step; rise and
+    settling time within +-25 % of Table 3 (the overshoot and the steady-state error: docs/plants.md)."""
+    paper = {k: (PAPER_TABLE3["step:+10"][k] + PAPER_TABLE3["step:-10"][k]) / 2
+             for k in ("rise_time_s", "settling_time_s")}
+    figs = []
+    for spec in ("step:+10", "step:-10"):
+        ref, sc = scenario_reference(spec, 400.0, 1.0)
+        tr = simulate_drive(BOARD, None, ref)
+        assert (tr.state[300:] == 3).all()
+        assert abs(tr.steer_deg[399]) < 0.5
+        m = drive_metrics(tr, sc, 400.0, 1.0)
+        assert 0 < m["steady_state_error_pct"] < 10 and m["overshoot_pct"] < 6
+        figs.append(m)
+    for k, v in paper.items():
+        avg = (figs[0][k] + figs[1][k]) / 2
+        assert abs(avg - v) <= 0.25 * v, (k, avg, v)

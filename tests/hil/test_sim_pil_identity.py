@@ -1,0 +1,57 @@
+"""``annfw sim eps`` and ``annfw hil --sim --mode pil`` run the same composition on the same calibrated rack:
+the same trajectory, bit for bit (issue 5: "PIL trajectories identical to annfw sim")."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from codegen.cli import main
+from codegen.drive_sim import scenario_reference, simulate_drive
+from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
+from hil.link import ExpectedIdentity, LinkSession
+from hil.simtarget import SimTarget
+from hil.transport import SerialMessageTransport, SerialTransport
+
+ROOT = Path(__file__).resolve().parents[2]
+BOARD = ROOT / "models" / "eps_rack.toml"
+
+
+@pytest.fixture(scope="module")
+def sim_drive(tmp_path_factory) -> Path:
+    return build_sim_drive(BOARD, tmp_path_factory.mktemp("sim_drive_identity"))
+
+
+def _pil(exe: Path, ref, **kw):
+    with SimTarget([str(exe)], "pty") as st:
+        s = LinkSession(SerialMessageTransport(SerialTransport(st.endpoint)))
+        try:
+            s.handshake(ExpectedIdentity(bytes(32), board_identity(BOARD)))
+            return run_drive_pil(s, BOARD, ref, **kw)
+        finally:
+            s.close()
+
+
+@pytest.mark.parametrize("plant", ["calibrated", "test"])
+def test_pil_trajectory_is_the_sim_trajectory(sim_drive, plant) -> None:
+    ref, _ = scenario_reference("step:+10", 400.0, 1.0, 0.3 if plant == "calibrated" else 0.1)
+    pil = _pil(sim_drive, ref, plant=plant)
+    sim = simulate_drive(BOARD, None, ref, plant=plant)
+    assert pil.mismatches == 0, pil.first_mismatch
+    assert pil.steer_deg == sim.steer_deg.tolist()        # float for float
+    assert pil.state == sim.state.tolist() and 3 in pil.state
+    assert pil.ref_deg == sim.ref_deg.tolist()
+
+
+def test_annfw_sim_equals_annfw_hil_pil(capsys) -> None:
+    """The two command lines, default board and controller, step:+10: the same metrics to the last bit."""
+    args = ["--scenario", "step:+10", "--duration", "0.4", "--json"]
+    assert main(["sim", "eps", *args]) == 0
+    sim = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert main(["hil", "--sim", "--mode", "pil", *args]) == 0
+    pil = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert pil["mismatches"] == 0 and pil["steps"] == 560
+    assert sim["rise_time_s"] is not None
+    assert {k: pil[k] for k in sim} == sim
