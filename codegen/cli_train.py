@@ -56,9 +56,9 @@ def register(sub) -> None:
     c.add_argument("--refmodel-iter", type=int, default=15,
                    help="LM iterations of refmodel stage 2: all 70 weights, nominal plant")
     c.add_argument("--wn", type=float, default=55.0, help="reference model natural frequency (rad/s)")
-    c.add_argument("--robust-iter", type=int, default=8,
+    c.add_argument("--robust-iter", type=int, default=0,
                    help="LM iterations of a second refmodel stage whose objective adds perturbed plants "
-                        "(extra delay, inertia +20%%, friction -20%%); 0 skips it")
+                        "(extra delay, inertia +20%%, friction -20%%); default 0 (it costs nominal settling)")
     c.add_argument("--init", type=Path, default=None,
                    help="start the refmodel training from this controller model file (default: the imitation)")
     c.add_argument("--no-eval", action="store_true", help="skip the closed-loop evaluation")
