@@ -58,3 +58,26 @@ def test_refmodel_controller_step_figures():
         for k in ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_pct"):
             assert fig[k] == pytest.approx(stated["step:+10"][k], rel=1e-6, abs=1e-9)
     assert np.isfinite(fig["rise_time_s"])
+
+
+def test_refmodel_controller_bit_exact_network_meets_table4():
+    """The fixed-point reference of the shipped network (codegen) in the same loop."""
+    from codegen.plan import plan_model
+    from codegen.reference.mlp import MlpReference
+    from models.closed_loop import run_scenario
+    from models.training.controller import meets_table4
+    from models.training.loop import default_params
+
+    plan = plan_model(load_model(_need(MODELS / "eps_controller_6-10-1_refmodel.json")))
+    ref = MlpReference(plan)
+
+    class Fixed:
+        def reset(self):
+            self.st = ref.init_state(1)
+
+        def step(self, r, y):
+            ins = {s: np.array([int(round(v / plan.signals[s].lsb))]) for s, v in (("r", r), ("y", y))}
+            return float(ref.step(self.st, ins)[0]) * plan.signals["u"].lsb
+
+    fig = {sc: run_scenario(sc, Fixed(), params=default_params())[1] for sc in ("step:+10", "step:-10")}
+    assert all(meets_table4(fig).values()), fig
