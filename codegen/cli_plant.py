@@ -136,6 +136,10 @@ def _cmd_sim_firmware(args, scenario, board) -> int:
     model = None if args.controller in (None, "pid") else args.controller
     if args.controller == "pid" and board.controller.kind != "pid":
         raise InputError(None, "--controller", "this board's controller is an ANN; its PID runs with --float")
+    if args.settle is None:
+        from .drive_sim import default_settle_s
+
+        args.settle = default_settle_s(board)
     if not (args.settle >= 0 and math.isfinite(args.settle)):
         raise InputError(None, "--settle", f"expected a non-negative number of seconds, got {args.settle}")
     fs = board.loop_hz
@@ -239,9 +243,9 @@ def register(sub) -> None:
     e.add_argument("--float", action="store_true",
                    help="run the controller in float64 (models/pid_float.py) instead of the bit-exact composed "
                         "firmware (alignment, homing, control step, commutation steps)")
-    e.add_argument("--settle", type=float, default=1.0, metavar="S",
+    e.add_argument("--settle", type=float, default=None, metavar="S",
                    help="firmware: seconds at 0 deg before the scenario while the drive aligns, homes and "
-                        "settles (as annfw hil --sim --settle)")
+                        "settles (default 1 s, or the board's alignment + 0.5 s if longer; as annfw hil --sim)")
     e.add_argument("--k-fast", type=int, default=4, choices=range(1, 65), metavar="K",
                    help="firmware: commutation steps per control period (default 4, as the drive PIL)")
     e.add_argument("--json", action="store_true", help="print the metrics as one JSON object on the last line")

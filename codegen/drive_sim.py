@@ -17,6 +17,7 @@ reference, bit for bit (tests/codegen/test_drive_sim.py).
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -187,6 +188,17 @@ def simulate_drive(board_path: str | Path, model_path: str | None, ref_deg: Any,
 
 
 # ------------------------------------------------------------ scenarios, metrics
+SETTLE_S = 1.0          # default time at 0 deg before the scenario ...
+SETTLE_HOLD_S = 0.5     # ... and at least this long in RUN after arming, alignment and homing
+
+
+def default_settle_s(board: Any) -> float:
+    """The default settle time of a board: 1 s, or longer when the drive needs it to
+    reach RUN and hold 0 deg for 0.5 s (arming at period 2, ``align_ms``, homing)."""
+    need = (2 + board.align_steps + 2) / board.loop_hz + SETTLE_HOLD_S
+    return max(SETTLE_S, math.ceil(need * 10) / 10)
+
+
 def scenario_reference(spec: str, loop_hz: float, settle_s: float = 1.0,
                        duration: float | None = None) -> tuple[np.ndarray, Any]:
     """Reference (deg per control step) for an ``annfw sim`` scenario (``step:A``,

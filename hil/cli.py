@@ -191,6 +191,10 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
                              + " (scripts/bootstrap.sh installs them)")
     board_path = args.board or DEFAULT_BOARD
     board = load_board_and_model(board_path, args.model, warn=False)
+    if args.settle is None:
+        from codegen.drive_sim import default_settle_s
+
+        args.settle = default_settle_s(board)
     ref, sc = scenario_reference(args.scenario, board.loop_hz, args.settle, args.duration)
     is_can = args.transport == "can"
     with tempfile.TemporaryDirectory(prefix="annfw-sim-") as d:
@@ -331,7 +335,7 @@ def register(sub: Any) -> None:
                    help="simulated drive: step:A, sine:FREQ:AMP or csv:FILE, as in annfw sim")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated drive: seconds of the scenario after the settle time (default: as annfw sim)")
-    p.add_argument("--settle", type=float, default=1.0,
+    p.add_argument("--settle", type=float, default=None,
                    help="simulated drive: seconds at 0 deg before the scenario (alignment, homing)")
     p.add_argument("--plot", metavar="FILE", help="simulated drive: plot reference and steering angle")
     p.add_argument("--seconds", type=float, default=5.0, help="stream duration")
