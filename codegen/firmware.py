@@ -111,7 +111,10 @@ def plan_firmware(board: Board) -> Firmware:
     uabs = max(u_hi, -u_lo)
     band = int(round(board.soft_stop_band_deg * 2.0**fa))
     soft_k = int(round(uabs * 2**SOFT_BITS / band)) if band else 0
-    v2c_k, v2c_s = mantissa(Fraction(2**15) / (Fraction(2**uf) * Fraction(board.supply_v)))
+    v2c = Fraction(2**15) / (Fraction(2**uf) * Fraction(board.supply_v))
+    v2c_k, v2c_s = mantissa(v2c, limit=2**16, smax=16)   # u * k fits int32 (the C multiplies in 32 bits)
+    if v2c_k < 2**12:                                      # too coarse: a 64-bit product
+        v2c_k, v2c_s = mantissa(v2c)
     a2c_k, a2c_s = mantissa(Fraction(board.counts_per_rev) * Fraction(board.gear_ratio) / (360 * 2**fa))
     home_pos = int(round((board.steer_min_deg - board.home_stop_offset_deg) / 360.0 * board.counts_per_rev
                          * board.gear_ratio))
@@ -139,6 +142,25 @@ def drive_context(fw: Firmware) -> dict:
     ctx = {"version": __version__, "b": b, "p": p, "board_sha256": b.sha256, "ann": None,
            "align_sectors": ALIGN_SECTORS, "soft_bits": SOFT_BITS, "cl_bits": CL_BITS,
            "ctrl": fw.controller_name, "fallback": p.fallback}
+    ctx["v2c32"] = p.v2c_k < 2**16 and 1 <= p.v2c_s <= 16
+    # soft end stops and the current limit in 32 bits where the clamps make it exact (drive.c.j2)
+    uabs = max(p.u_hi, -p.u_lo)
+    ctx["soft32"] = None
+    if p.band > 0 and p.soft_k > 0:
+        dh, dl = -(-p.u_hi * 2**SOFT_BITS // p.soft_k), -(-(-p.u_lo) * 2**SOFT_BITS // p.soft_k)
+        if max(dh, dl) * p.soft_k + 2**(SOFT_BITS - 1) < 2**32:
+            ctx["soft32"] = {"dcap_hi": dh, "dcap_lo": dl}
+    ctx["cl32"] = None
+    if p.ilim_ma > 0 and p.cl_k > 0:
+        e2 = min(2**20, -(-(uabs + 1) * 2**CL_BITS // p.cl_k))
+        if e2 * p.cl_k + 2**(CL_BITS - 1) < 2**31:
+            ctx["cl32"] = {"excess": e2}
+    ctx["fast"] = fast_context(fw) if p.enc_input != "levels" else None
+    ctx["fk_desc"] = ""
+    if ctx["fast"] is not None:
+        f = ctx["fast"]
+        ctx["fk_desc"] = ("((ang >> 16) + K int16(raw - (ang & 0xFFFF))) mod CPR" if f["form"] == "delta"
+                          else "(ang + K raw) mod CPR")
     if fw.mlp is not None:
         mc = mlp_context(fw.mlp)
         roles = b.controller.roles
@@ -146,6 +168,21 @@ def drive_context(fw: Firmware) -> dict:
                          for s in fw.mlp.model.signals}
         ctx["ann"] = mc
     return ctx
+
+
+def fast_context(fw: Firmware) -> dict:
+    """The constants of the lean fast step of a counter board (drive.c.j2; reference/commutation_step.py)."""
+    from .reference.commutation_step import fast_constants
+    from .reference.six_step import ALL_LOW
+    k6 = fw.six.constants()
+    fk = fast_constants(fw.enc.constants(), k6)
+    states = [int(v) for row in k6.table for v in row]
+    pol = int(k6.pol_mask)
+    w2 = [st | ((st & 0x2A) ^ pol) << 8 | (i % 6) << 16 for i, st in enumerate(states)]
+    d = dict(vars(fk))
+    d.update(states=states, w2=w2, pol=pol, off=0 if k6.high_active_high else k6.period,
+             high_active_high=bool(k6.high_active_high), all_low=ALL_LOW, brake_pins=(ALL_LOW & 0x2A) ^ pol)
+    return d
 
 
 def render_firmware(fw: Firmware) -> dict[str, tuple[str, str]]:
@@ -222,12 +259,18 @@ class DriveModel:
         m.arm(True); m.set_reference(10 * 512); m.watchdog_feed()
         out = m.commutation_step(counter=123, faults=0)            # six_step outputs, elec, cmd_age
         out = m.control_step(faults=0, current_ma=None, abs_angle=0)  # cmd, state, fault, corr, pos, steer, cl
+
+    On a counter board the control step handles the index and the speed sample (docs/timing.md): an
+    ``index_capture`` given to ``commutation_step`` sets the model's index latch, as the timer's would,
+    and the next ``control_step`` reads it; ``control_step`` takes the edge times (``t_edge``, ``t_now``),
+    and ``commutation_step`` ignores them there.
     """
 
     def __init__(self, fw: Firmware):
         self.fw = fw
         self.drive, self.fast = drive_reference(fw)
         self.st = self.drive.init_state(1)
+        self.latch: int | None = None    # the index latch (counter boards)
 
     @staticmethod
     def _a(v) -> np.ndarray:
@@ -245,16 +288,24 @@ class DriveModel:
     def watchdog_feed(self) -> None:
         self.drive.watchdog_feed(self.st)
 
-    def control_step(self, faults: int = 0, current_ma: int | None = None, abs_angle: int | None = None) -> dict:
+    def control_step(self, faults: int = 0, current_ma: int | None = None, abs_angle: int | None = None,
+                     index_capture: int | None = None, t_edge: int = 0, t_now: int = 0) -> dict:
         a = self._a
+        if index_capture is not None:
+            self.latch = index_capture
         hal = {"faults": a(faults), "cur_valid": a(current_ma is not None), "cur_ma": a(current_ma or 0),
-               "abs_valid": a(abs_angle is not None), "abs_angle": a(abs_angle or 0)}
+               "abs_valid": a(abs_angle is not None), "abs_angle": a(abs_angle or 0),
+               "idx_valid": a(self.latch is not None), "idx_cap": a(self.latch or 0), "t_edge": a(t_edge),
+               "t_now": a(t_now)}
+        self.latch = None
         self.drive.control_step(self.st, hal)
         return {k: int(v[0]) for k, v in self.drive.control_outputs(self.st).items()}
 
     def commutation_step(self, counter: int, faults: int = 0, index_capture: int | None = None,
                          t_edge: int = 0, t_now: int = 0) -> dict:
         a = self._a
+        if index_capture is not None and self.fw.drive.enc_input != "levels":
+            self.latch = index_capture
         hal = {"counter": a(counter), "idx_valid": a(index_capture is not None), "idx_cap": a(index_capture or 0),
                "faults": a(faults), "t_edge": a(t_edge), "t_now": a(t_now)}
         out = self.fast.step(self.st, hal)

@@ -231,6 +231,9 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
     last_out = {"states": np.zeros(n, dtype=np.int64), "duty": np.zeros(n, dtype=np.int64)}
     pend = np.zeros(n, dtype=bool)
     pend_cap = np.zeros(n, dtype=np.int64)
+    counter_board = p.enc_input != "levels"
+    lat_v = np.zeros(n, dtype=bool)            # the timer's index latch (counter boards): set at a capture,
+    lat_cap = np.zeros(n, dtype=np.int64)      # read and cleared by the control step
     agree = np.zeros(n, dtype=np.int64)       # RUN fast steps with |u| >= 1 V whose torque has the command's sign
     driven = np.zeros(n, dtype=np.int64)
     hal_bits = np.where(cur_sense, 2, 0) | np.where(abs_ok, 4, 0)
@@ -279,10 +282,15 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
             r["cap"] = np.where(idx, pend_cap, 0)
             r["hal"] = hal_bits | np.where(idx, 1, 0)
             r["te"], r["tn"] = plant.t_edge, plant.t_ticks
+            if counter_board:
+                lat_cap = np.where(idx, pend_cap, lat_cap)
+                lat_v = lat_v | idx
             if cm.any():
                 hal_c = {"faults": faults, "cur_valid": cur_sense, "cur_ma": cur_ma, "abs_valid": abs_ok,
-                         "abs_angle": a_q}
+                         "abs_angle": a_q, "idx_valid": lat_v & cm, "idx_cap": lat_cap, "t_edge": plant.t_edge,
+                         "t_now": plant.t_ticks}
                 drv.control_step(st, hal_c, cm)
+                lat_v = lat_v & ~cm
                 o = drv.control_outputs(st)
                 rw = np.zeros(n, dtype=OUT_CTRL)
                 for f in CTRL_FIELDS:
@@ -312,6 +320,33 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
     real = {"steer_deg": steer_tr, "ref_deg": ref / af, "state": state_tr, "count": cnt_tr, "torque_agree": agree,
             "torque_driven": driven}
     return DriveVectors("closed_loop_stress" if stress else "closed_loop", rec, want, real)
+
+
+def trim_vectors(sets: list[DriveVectors], n: int, count_type: int) -> list[DriveVectors]:
+    """The sets cut to exactly n events of ``count_type`` (0 fast, 1 control) where they hold more: whole
+    sequences from the end, then the last sequence kept cut after its n-th counted event."""
+    total = sum(v.count(count_type) for v in sets)
+    if total <= n:
+        return sets
+    out: list[DriveVectors] = []
+    left = n
+    for v in sets:
+        if left <= 0:
+            break
+        per = (v.rec["type"] == count_type).sum(axis=1)
+        full = int(np.searchsorted(np.cumsum(per), left, side="right"))
+        if full:
+            out.append(DriveVectors(v.kind, v.rec[:full], v.want[:full], {k: a[:full] for k, a in v.real.items()}))
+            left -= int(per[:full].sum())
+        if full < v.shape[0] and left > 0:
+            q = full
+            hit = np.nonzero(v.rec["type"][q] == count_type)[0]
+            ne = int(hit[left - 1]) + 1
+            n_ctrl = int((v.rec["type"][q, :ne] == 1).sum())
+            real = {k: (a[q:q + 1, :n_ctrl] if a.ndim == 2 else a[q:q + 1]) for k, a in v.real.items()}
+            out.append(DriveVectors(v.kind, v.rec[q:q + 1, :ne], v.want[q:q + 1, :ne], real))
+            left = 0
+    return out
 
 
 def encode(sets: list[DriveVectors]) -> bytes:
@@ -372,8 +407,11 @@ class ControlStepCheck:
         self.last_sets: list[DriveVectors] | None = None
 
     def vectors(self, n: int, seed: int) -> list[DriveVectors]:
+        """Exactly ``n`` steps of the counted kind (control steps, or fast steps: ceil(n / k_fast) control
+        periods, the last sequence cut after the n-th fast step)."""
         steps = n if self.count_type == 1 else max(1, -(-n // self.k_fast))
-        return drive_vectors(self.fw, steps, seed, self.k_fast, seq_ctrl=self.seq_ctrl, stress=self.stress)
+        sets = drive_vectors(self.fw, steps, seed, self.k_fast, seq_ctrl=self.seq_ctrl, stress=self.stress)
+        return trim_vectors(sets, n, self.count_type)
 
     def check(self, target, manifest, work: Path, n: int, seed: int, progress=None) -> BlockResult:
         t0 = time.perf_counter()

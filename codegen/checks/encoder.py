@@ -367,6 +367,8 @@ class EncoderCheck:
     """Bit-exact check of the encoder block against codegen.reference.encoder."""
 
     name = NAME
+    # annfw bench: the per-reading cost (the 400 Hz control step extends the hardware counter with it)
+    bench_function = "encoder_update_counter"
 
     def __init__(self, params: EncoderParams):
         self.params = params

@@ -123,7 +123,8 @@ class DriveReference:
         st = {k: z() for k in ("cmd", "wd", "reference", "arm", "brake", "state", "fault", "timer", "cl", "corr",
                                "home_last", "home_cnt", "home_done", "seq", "fast_faults", "setpos_req", "setpos_val",
                                "speed_req", "cmd_age", "last_seq", "err_prev", "u_applied", "u_cmd", "idx_corr",
-                               "elec_fast", "sel", "active")}
+                               "elec_fast", "sel", "active", "ang", "pat", "pub_duty", "pub_lim", "pub_sec")}
+        st["raw_in"] = np.full(batch, 0xFFFFFFFF, dtype=np.int64)   # fast -> control: no reading yet
         st["enc"] = self.enc.init_state(batch)
         st["six"] = self.six.init_state(batch)
         st["ctrl"] = self._ctrl_init(batch)
@@ -214,6 +215,9 @@ class DriveReference:
         m = _m(mask, n)
         w = lambda key, v: st.__setitem__(key, np.where(m, v, st[key]))  # noqa: E731
         es = st["enc"]
+        counter = p.enc_input != "levels"
+        if counter:
+            self._encoder_in(st, hal, m)
         faults = (np.asarray(hal["faults"], dtype=np.int64) | st["fast_faults"]) != 0
         wd = np.minimum(st["wd"] + 1, 0xFFFF)
         w("wd", wd)
@@ -299,8 +303,11 @@ class DriveReference:
             mode = np.where(go, M_RUN, mode)
             u = np.where(go, -p.home_u, u)
             mode = np.where(searching & ok, M_RUN, mode)
-        w("setpos_val", np.where(ok, fixed.wrap32(target), st["setpos_val"]))
-        w("setpos_req", np.where(ok, 1, st["setpos_req"]))
+        if counter:   # the control step owns the encoder: preset now
+            E.set_position(es, fixed.wrap32(target), m & ok)
+        else:         # the fast step owns it: a mailbox
+            w("setpos_val", np.where(ok, fixed.wrap32(target), st["setpos_val"]))
+            w("setpos_req", np.where(ok, 1, st["setpos_req"]))
         w("home_done", np.where(ok, 1, st["home_done"]))
         state = np.where(bad, FAULT, state)
         fault = np.where(bad, fault | F_HOMING, fault)
@@ -357,7 +364,65 @@ class DriveReference:
         w("state", state)
         w("fault", fault)
         w("timer", timer)
-        w("speed_req", np.ones(n, dtype=np.int64))
+        if counter:
+            self._publish(st, mode, aux, u, m)
+        else:
+            w("speed_req", np.ones(n, dtype=np.int64))
+
+    def _encoder_in(self, st, hal, m):
+        """Counter boards, first in the control step: the fast step's latest counter reading into the
+        encoder block (32-bit extension), the index latch, the speed sample, the electrical angle."""
+        from .commutation_step import RAW_NONE
+        p, E = self.plan, self.enc
+        es = st["enc"]
+        n = st["cmd"].shape[0]
+        raw = st["raw_in"]
+        E.update_counter(es, raw & 0xFFFF, m & (raw != RAW_NONE))
+        if E.k.index_present:
+            im = m & (np.asarray(hal.get("idx_valid", np.zeros(n)), dtype=np.int64) != 0)
+            was = (es["flags"] & 4) != 0
+            e0, p0 = E.elec_angle(es), E.position(es)
+            E.index_capture(es, np.asarray(hal.get("idx_cap", np.zeros(n)), dtype=np.int64), im)
+            # the homing pulse (homed 0 -> 1) moves the count and the angle within the revolution: the
+            # position (homing set it) and the electrical angle (alignment measured it) stay continuous
+            homed = im & ~was & ((es["flags"] & 4) != 0)
+            E.set_position(es, p0, homed)
+            jc = st["idx_corr"] + e0 - E.elec_angle(es)
+            jc = np.where(jc < 0, jc + p.cpr, np.where(jc >= p.cpr, jc - p.cpr, jc))
+            st["idx_corr"] = np.where(homed, jc, st["idx_corr"])
+        else:
+            im = np.zeros(n, dtype=bool)
+        zero = np.zeros(n, dtype=np.int64)
+        # the speed sample; a step that handles an index skips it (the next sample spans two periods)
+        E.speed_update(es, hal.get("t_edge", zero), hal.get("t_now", zero), m & ~im)
+        e1 = E.elec_angle(es) + st["idx_corr"]
+        st["elec_fast"] = np.where(m, np.where(e1 >= p.cpr, e1 - p.cpr, e1), st["elec_fast"])
+
+    def _publish(self, st, mode, aux, u, m):
+        """Counter boards, last in the control step: the fast step's table of outputs for this command
+        (C: the free half of the double buffer, then one aligned pointer store), its angle word, and
+        the command's age reset."""
+        from .commutation_step import (P_ALIGN_NEG, P_ALIGN_POS, P_BRAKE, P_COAST, P_NEG, P_POS,
+                                       fast_constants, publish_angle, v2cmd)
+        p, k6 = self.plan, self.six.k
+        w = lambda key, v: st.__setitem__(key, np.where(m, v, st[key]))  # noqa: E731
+        c = np.where(mode == M_COAST, 0, v2cmd(p, u))
+        d = fixed.rshift_round(np.abs(c) * k6.period, 15)
+        lim = (d < k6.duty_min) | (d > k6.duty_max)
+        d = fixed.clamp(d, k6.duty_min, k6.duty_max)
+        al = mode == M_ALIGN
+        pat = np.where(c > 0, np.where(al, P_ALIGN_POS, P_POS), np.where(al, P_ALIGN_NEG, P_NEG))
+        pat = np.where(c == 0, P_COAST, pat)
+        pat = np.where(mode == M_BRAKE, P_BRAKE, np.where(mode == M_COAST, P_COAST, pat))
+        w("pat", pat)
+        w("pub_duty", d)
+        w("pub_lim", lim.astype(np.int64))
+        w("pub_sec", np.where(aux == 0, ALIGN_SECTORS[0], ALIGN_SECTORS[1]))
+        fk = fast_constants(self.enc.k, k6)
+        e = st["elec_fast"] + st["corr"]
+        e = np.where(e >= p.cpr, e - p.cpr, e)
+        w("ang", publish_angle(fk, e, st["enc"]["last_raw"]))
+        w("cmd_age", np.zeros_like(st["cmd_age"]))
 
     def control_outputs(self, st) -> dict:
         """What the runner reports after a control step."""
