@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from models.eps_rack import EpsRack, EpsRackParams, Phase
+from models.eps_rack import DEG, TWO_PI, EpsRack, EpsRackParams, Phase, _mech_advance, _phase_currents, trapezoid
 
 # firmware phase state (codegen/reference/six_step.py: FLOAT 0, PWM 1, LOW 2) -> eps_rack Phase
 _PHASE = (Phase.FLOAT, Phase.PWM, Phase.LOW, Phase.FLOAT)
@@ -59,6 +59,11 @@ class CalibratedRack:
         self.t_ticks = 0
         self.t_edge = 0
         self.cnt = self.rack.encoder_count
+        p = self.p
+        h = self.dt / self.sub
+        # EpsRack._phase_loop's constants for this step length
+        self._loop = (self.sub, h, 1.0 + h * p.r_phase / p.l_phase, h / p.l_phase, self.rack._consts, p.pole_pairs,
+                      p.theta_e_offset_deg * DEG, p.ke_phase, p.encoder_cpr)
         self.torque = 0.0
 
     # --- state (ScalarRack's names) ----------------------------------------------
@@ -100,32 +105,50 @@ class CalibratedRack:
 
     # --- one fast period ----------------------------------------------------------
     def step(self, states: int, duty: int) -> tuple[bool, int]:
-        """Hold the phase outputs for dt; returns (index crossed, captured counter)."""
-        ph = (_PHASE[states & 3], _PHASE[(states >> 2) & 3], _PHASE[(states >> 4) & 3])
+        """Hold the phase outputs for dt; returns (index crossed, captured counter).
+
+        ``EpsRack.step_phases(states, duties, dt)`` operation for operation (its
+        ``_phase_loop`` with the outputs fixed, the same module functions in the same
+        order, so bit-identical: tests/codegen/test_drive_sim.py), with the encoder
+        count followed per PWM period for the edge timestamp."""
+        rk = self.rack
+        s = rk.state
+        st = [int(_PHASE[states & 3]), int(_PHASE[(states >> 2) & 3]), int(_PHASE[(states >> 4) & 3])]
         d = min(max(duty / self.period, 0.0), 1.0)
-        out = (ph, (d, d, d))
+        vb = self.p.v_bus
+        v = min(max(float(d), 0.0), 1.0) * vb
+        v_pwm = [v, v, v]
+        n, h, den, hl, c, pp, off, ke, k_cnt = self._loop
+        th, w, ths, ws, stuck = s.theta_m, s.omega_m, s.theta_s, s.omega_s, (s.stuck, s.motor_stuck)
+        ia, ib, ic = s.i_abc
+        tm = 0.0
         old = self.cnt
-        seen = [old, -1, 0]   # last count, PWM period of the last edge, PWM periods done
-
-        def commutate(rack: EpsRack):
-            j = seen[2]
-            if j:
-                c = rack.encoder_count
-                if c != seen[0]:
-                    seen[0], seen[1] = c, j
-            seen[2] = j + 1
-            return out
-
-        self.rack.run_commutated(commutate, self.dt)
-        new = self.rack.encoder_count
-        if new != seen[0]:
-            seen[1] = self.sub
+        cnt, edge = old, -1
+        floor = math.floor
+        for j in range(n):
+            te = pp * th + off
+            fa = trapezoid(te)
+            fb = trapezoid(te - 2.0943951023931953)
+            fc = trapezoid(te - 4.1887902047863905)
+            kw = ke * w
+            ia, ib, ic = _phase_currents(st, v_pwm, vb, (ia, ib, ic), (kw * fa, kw * fb, kw * fc), den, hl)
+            tm = ke * (fa * ia + fb * ib + fc * ic)
+            th, w, ths, ws, stuck = _mech_advance(th, w, ths, ws, stuck, tm, h, c)
+            k = floor(th / TWO_PI * k_cnt)
+            if k != cnt:
+                cnt, edge = k, j + 1
+        s.theta_m, s.omega_m, s.theta_s, s.omega_s = th, w, ths, ws
+        s.stuck, s.motor_stuck = stuck
+        s.i_abc = [ia, ib, ic]
+        rk.torque_m = tm
+        rk.t += n * h
         t0 = self.t_ticks
         self.t_ticks = (t0 + self.ticks) & 0xFFFFFFFF
-        if seen[1] >= 0:
-            self.t_edge = (t0 + self.sub_ticks[seen[1]]) & 0xFFFFFFFF
+        if edge >= 0:
+            self.t_edge = (t0 + self.sub_ticks[edge]) & 0xFFFFFFFF
+        new = cnt
         self.cnt = new
-        self.torque = self.rack.torque_m
+        self.torque = tm
         if not self.index:
             return False, 0
         a = (old - self.idx_at) // self.cpr
