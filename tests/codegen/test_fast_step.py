@@ -1,0 +1,126 @@
+"""The lean commutation step of a counter board (docs/timing.md): its angle arithmetic, its sector
+table, what it calls, and bit-exact closed loops on boards that take each arithmetic path."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+
+import numpy as np
+import pytest
+
+from codegen.checks.control_step import drive_vectors, trim_vectors
+from codegen.checks.encoder import EncoderCheck, EncoderParams
+from codegen.checks.six_step import SixStepParams
+from codegen.cli_codegen import generate_board
+from codegen.firmware import firmware_checks, plan_firmware
+from codegen.reference.commutation_step import ENTRY_BYTES, fast_angle, fast_constants, publish_angle
+from codegen.reference.encoder import EncoderReference
+from codegen.reference.six_step import SixStepReference
+from codegen.verify import run_checks
+from models.board import load_board
+from tests.codegen.test_board import SHIPPED_BOARD, board_text, write_board
+
+# (counts_per_rev, counter modulus, pole pairs, direction): each arithmetic path of the fast angle
+FORMS = [(4096, 65536, 4, 1), (4096, 4096, 4, -1), (4095, 65536, 4, -1), (2000, 2000, 7, 1), (6000, 65536, 5, 1),
+         (65536, 65536, 1, -1), (5, 5, 1, 1)]
+
+
+@pytest.mark.parametrize("cpr,mod,pp,dirn", FORMS)
+def test_fast_angle_is_the_encoders_electrical_angle(cpr, mod, pp, dirn):
+    """The angle word of the control step and a later counter reading give the electrical angle the
+    encoder block would compute after extending that reading, plus the correction (every form)."""
+    ep = EncoderParams(counts_per_rev=cpr, pole_pairs=pp, counter_modulus=mod, direction=dirn,
+                       align_offset=min(cpr - 1, 123))
+    fk = fast_constants(ep.constants(), SixStepParams(counts_per_rev=cpr, pwm_period=2400, dead_time=48).constants())
+    assert fk.pow2 == (cpr & (cpr - 1) == 0) and fk.form == ("abs" if fk.pow2 or mod == cpr else "delta")
+    enc = EncoderReference(ep)
+    rng = np.random.default_rng(cpr + mod)
+    n = 4000
+    st = enc.init_state(n)
+    raw0 = rng.integers(0, mod, n)
+    enc.update_counter(st, raw0)
+    enc.update_counter(st, (raw0 + rng.integers(-mod // 2 + 1, mod // 2, n)) % mod)   # move the count
+    corr = rng.integers(0, cpr, n)
+    e = (enc.elec_angle(st) + corr) % cpr
+    ang = publish_angle(fk, e, st["last_raw"])
+    # a reading within half the modulus of the control step's (mod 65536: of int16 range)
+    step = rng.integers(-(min(mod, 65536) // 2) + 1, min(mod, 65536) // 2, n)
+    raw = (st["last_raw"] + step) % mod
+    got = fast_angle(fk, ang, raw)
+    enc.update_counter(st, raw)
+    assert np.array_equal(got, (enc.elec_angle(st) + corr) % cpr)
+    assert got.min() >= 0 and got.max() < cpr
+
+
+@pytest.mark.parametrize("cpr", [4096, 4095, 2000, 6000, 17, 65536])
+def test_sector_table_gives_the_six_step_sector_at_every_angle(cpr):
+    """annfw_sec_tab (thr << 16 | hi * 16 << 8 | lo * 16) decodes to the six_step block's sector for
+    every electrical angle."""
+    k6 = SixStepParams(counts_per_rev=cpr, pwm_period=2400, dead_time=48).constants()
+    fk = fast_constants(EncoderParams(counts_per_rev=cpr, pole_pairs=1).constants(), k6)
+    e = np.arange(cpr)
+    w = np.array(fk.sec_tab, dtype=np.int64)[e >> fk.bucket_shift]
+    off = np.where(e >= (w >> 16), (w >> 8) & 0xFF, w & 0xFF)
+    assert np.all(off % ENTRY_BYTES == 0)
+    assert np.array_equal(off // ENTRY_BYTES, SixStepReference(SixStepParams(counts_per_rev=cpr, pwm_period=2400,
+                                                                              dead_time=48)).sector(e))
+
+
+def test_fast_step_calls_only_the_hal(tmp_path, have_arm_gcc):
+    """annfw_commutation_step reads the counter and the faults and writes the phases; the encoder, the
+    six_step block and any libcall stay out of it (they run at 400 Hz or not at all)."""
+    src = tmp_path / "src"
+    generate_board(str(SHIPPED_BOARD), str(src))
+    o = tmp_path / "d.o"
+    subprocess.run([have_arm_gcc, "-mcpu=cortex-m4", "-mthumb", "-std=c99", "-O2", "-ffunction-sections", "-c",
+                    str(src / "annfw_drive.c"), f"-I{src}", "-o", str(o)], check=True)
+    dump = subprocess.run(["arm-none-eabi-objdump", "-dr", "-j", ".text.annfw_commutation_step", str(o)],
+                          capture_output=True, text=True, check=True).stdout
+    called = set(re.findall(r"R_ARM_THM_(?:CALL|JUMP24)\s+(\w+)", dump))
+    assert called == {"annfw_hal_encoder_counter", "annfw_hal_faults", "annfw_hal_set_phases"}, called
+
+
+def test_commutation_vectors_are_exactly_n():
+    """--vectors N gives the commutation_step check exactly N fast steps (stale-command pauses turn
+    control events into fast ones; the last sequence is cut)."""
+    fw = plan_firmware(load_board(SHIPPED_BOARD))
+    fc = [c for c in firmware_checks(fw) if c.name == "commutation_step"][0]
+    fc.seq_ctrl = 100
+    for n in (1, 500, 1234):
+        sets = fc.vectors(n, 5)
+        assert sum(v.count(0) for v in sets) == n
+    sets = drive_vectors(fw, 300, 1, k_fast=12, seq_ctrl=100, stress=True)
+    cut = trim_vectors(sets, 2000, 0)
+    assert sum(v.count(0) for v in cut) == 2000
+    assert all(v.want.shape[:2] == v.rec.shape for v in cut)
+
+
+def test_encoder_bench_function_is_an_encoder_function():
+    assert EncoderCheck.bench_function == "encoder_update_counter"
+    assert "void encoder_update_counter(" in (SHIPPED_BOARD.parent.parent / "firmware_templates" /
+                                              "encoder.c.j2").read_text()
+
+
+@pytest.mark.parametrize("name,rep", [
+    ("delta", {"counts_per_rev": "counts_per_rev = 4095", "direction": "direction = -1"}),
+    ("abs_reciprocal", {"counts_per_rev": "counts_per_rev = 2000", "counter_modulus": "counter_modulus = 2000",
+                        "pole_pairs": "pole_pairs = 7", "index_window": "index_window = 100",
+                        "high_side_polarity": 'high_side_polarity = "active_low"'}),
+])
+def test_closed_loop_on_each_angle_path(tmp_path, name, rep):
+    """Bit-exact and right (the torque has the command's sign) on a board whose fast angle takes the
+    int16-delta form (4095 counts on a 16-bit counter) or the reciprocal reduction (ARR = 1999)."""
+    bp = write_board(tmp_path, board_text(**rep))
+    fw = plan_firmware(load_board(bp))
+    src = tmp_path / "src"
+    generate_board(str(bp), str(src))
+    checks = [c for c in firmware_checks(fw) if c.name in ("control_step", "commutation_step")]
+    for c in checks:
+        c.seq_ctrl = 300
+    s = run_checks(checks, src, 8 * 300, 4)
+    assert s["mismatches"] == 0, s["first_mismatch"]
+    cc = checks[0]   # the control step's vectors: 8 sequences of 300 periods (the fast steps interleaved)
+    agree = sum(int(v.real["torque_agree"].sum()) for v in cc.last_sets)
+    driven = sum(int(v.real["torque_driven"].sum()) for v in cc.last_sets)
+    assert driven > 1000 and agree / driven > 0.9, (agree, driven)
