@@ -28,6 +28,12 @@ def render_template(name: str, ctx: dict) -> str:
     return environment().get_template(name).render(dict(ctx, version=__version__))
 
 
+def render_block(block: str, ctx: dict) -> dict[str, tuple[str, str]]:
+    """{BLOCK.h: header, BLOCK.c: source} rendered from firmware_templates/BLOCK.{h,c}.j2."""
+    return {f"{block}.h": ("header", render_template(f"{block}.h.j2", ctx)),
+            f"{block}.c": ("source", render_template(f"{block}.c.j2", ctx))}
+
+
 def build_and_run(target, manifest, work: Path, runner_template: str, ctx: dict, exe_name: str,
                   stdin: bytes) -> bytes:
     """Render the block's runner into ``work``, build it with every source of the manifest, run it."""

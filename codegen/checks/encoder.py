@@ -20,7 +20,7 @@ from .. import fixed
 from ..errors import InputError
 from ..reference.encoder import (OP_COUNTER, OP_INDEX, OP_LEVELS, OP_SETPOS, OP_SPEED, OUT_FIELDS,
                                  EncoderReference)
-from . import build_and_run, check_size, first_mismatch, fixed_header, render_template
+from . import build_and_run, check_size, first_mismatch, fixed_header, render_block
 
 NAME = "encoder"
 QDEC_ILLEGAL = 2
@@ -171,10 +171,7 @@ def context(params: EncoderParams) -> dict:
 def render(params: EncoderParams) -> dict[str, tuple[str, str]]:
     """{file name: (role, text)}: encoder.h, encoder.c and the shared annfw_fixed.h."""
     ctx = context(params)
-    files = {
-        "encoder.h": ("header", render_template("encoder.h.j2", ctx)),
-        "encoder.c": ("source", render_template("encoder.c.j2", ctx)),
-    }
+    files = render_block("encoder", ctx)
     files.update(fixed_header())
     return files
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..reference.six_step import HALL_FIELDS, NO_SECTOR, HallReference
-from . import build_and_run, check_size, render_template
+from . import build_and_run, check_size, render_block
 from . import six_step as six
 
 NAME = "hall"
@@ -64,10 +64,7 @@ def context(params: HallParams) -> dict:
 def render(params: HallParams, six_params: six.SixStepParams | None = None) -> dict[str, tuple[str, str]]:
     """hall.h and hall.c; with ``six_params`` also the six_step files it calls."""
     ctx = context(params)
-    files = {
-        "hall.h": ("header", render_template("hall.h.j2", ctx)),
-        "hall.c": ("source", render_template("hall.c.j2", ctx)),
-    }
+    files = render_block("hall", ctx)
     if six_params is not None:
         files.update(six.render(six_params))
     return files

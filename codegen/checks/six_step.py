@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..reference.six_step import LOW, OUT_FIELDS, PWM, SixStepReference
-from . import build_and_run, check_size, first_mismatch, fixed_header, render_template
+from . import build_and_run, check_size, first_mismatch, fixed_header, render_block
 
 NAME = "six_step"
 U, V, W = 0, 1, 2
@@ -139,10 +139,7 @@ def context(params: SixStepParams) -> dict:
 def render(params: SixStepParams) -> dict[str, tuple[str, str]]:
     """{file name: (role, text)}: six_step.h, six_step.c and the shared annfw_fixed.h."""
     ctx = context(params)
-    files = {
-        "six_step.h": ("header", render_template("six_step.h.j2", ctx)),
-        "six_step.c": ("source", render_template("six_step.c.j2", ctx)),
-    }
+    files = render_block("six_step", ctx)
     files.update(fixed_header())
     return files
 
