@@ -63,7 +63,8 @@ def cmd_linearize(args) -> int:
 
 # -------------------------------------------------------------------- sim
 def make_controller(spec: str | None, use_float: bool, board=None):
-    """The float64 controller of ``--float`` named on the command line (default: the board's PID).
+    """The float64 controller of ``--float`` named on the command line: ``pid`` or a controller
+    model file (default: the board's controller).
 
     Any object with ``reset()`` and ``step(r_deg, y_meas_deg) -> u_volts``; without
     ``--float`` the composed firmware runs instead (:func:`_cmd_sim_firmware`).
@@ -72,13 +73,27 @@ def make_controller(spec: str | None, use_float: bool, board=None):
 
     if spec is None:
         spec = board.controller.kind if board is not None else "pid"
+        if spec == "ann":
+            spec = board.controller.model_path
+    if spec != "pid":
+        # a controller model file: its float64 network (eq. (13)-(14) of 000) with the same
+        # saturations as the firmware, fed back the command it applied
+        from models.training.loop import AnnController
+        from models.training.model_io import load_narx
+
+        u_max = 12.0
+        if board is not None:  # the board's roles, ranges and sample time, as the firmware checks them
+            from models.board import attach_model
+            from models.model_file import load_model
+
+            u_max = attach_model(board, load_model(spec)).controller.output_max
+        return AnnController(load_narx(spec), u_max=u_max)
     if spec == "pid":
         if board is not None and board.controller.pid is not None:
             g, c = board.controller.pid, board.controller
             return PidFloat(k1=g.k1, k2=g.k2, k3=g.k3, fs=board.loop_hz, u_min=c.output_min, u_max=c.output_max,
                             tau_d=g.tau_d_s)
         return PidFloat()
-    raise InputError(spec, "--controller", "expected 'pid' (ANN controller models are not wired into sim yet)")
 
 
 def cmd_sim(args) -> int:
