@@ -18,10 +18,17 @@ Fixed point (docs/pid.md):
 * ``r`` and ``y``: int32, steering angle ``q * 2^-angle_frac`` deg, clamped to
   +-2^20 on entry; ``e = r - y`` and ``dy = y - y_prev`` clamped to +-2^20.
 * ``u``: int16 volts ``q * 2^-u_frac``.
-* Every internal term is an int64 in the accumulator scale ``2^-ACC_FRAC`` V,
-  ``ACC_FRAC = u_frac + 20``: sub-LSB contributions are kept, which is what
-  lets K3 = 2.5e-6 V s/deg act at all (one angle LSB of motion in one sample
-  gives K3 fs 2^-9 = 1.95e-6 V = 0.004 output LSB, but 4194 accumulator LSB).
+* Every internal term lives in the accumulator scale ``2^-ACC_FRAC`` V below
+  the output LSB: sub-LSB contributions are kept, which is what lets
+  K3 = 2.5e-6 V s/deg act at all (one angle LSB of motion in one sample gives
+  K3 fs 2^-9 = 1.95e-6 V = 0.004 output LSB).  Two forms, chosen by the plan:
+  the *32-bit form*, ``ACC_FRAC = u_frac + ACC_EXTRA32`` (11; 8.2 accumulator
+  LSB for that motion), used when ``int32_bounds`` proves every intermediate of
+  the step and of the bumpless transfer below 2^31 for the board's gains and
+  limits (the C then uses int32 state and sums and 32x32->64 products); else
+  the *64-bit form*, ``ACC_FRAC = u_frac + ACC_EXTRA`` (20; 4194 accumulator
+  LSB), int64 throughout.  This reference computes in int64 either way: with
+  the bounds proven, the two agree bit for bit.
 * Each gain is an int32 mantissa with its own exponent, the mantissa in
   [2^29, 2^30) where the gain allows: ``K = m 2^-E``, relative error below
   2^-29, whatever the gain's size (K3 fs = 1e-3 gets E = 39).  The term is
@@ -39,7 +46,9 @@ import numpy as np
 from .. import fixed
 from ..errors import InputError
 
-ACC_EXTRA = 20          # accumulator bits below the output LSB
+ACC_EXTRA = 20          # accumulator bits below the output LSB, 64-bit form
+ACC_EXTRA32 = 11        # the same, 32-bit form (used when the plan proves int32 bounds)
+INT32_MARGIN = 1 << 16  # the proven bounds stay this far below 2^31 (rounding offsets, slack)
 Y_LIM = 1 << 20         # |r|, |y|, |e|, |dy| clamp (angle LSB)
 MANT_BITS = 30          # gain mantissas below 2^30
 FILT_BITS = 24          # derivative filter / back-calculation coefficient scale
@@ -72,6 +81,9 @@ class PidPlan:
     k: tuple[float, float, float]   # the real K1, K2, K3
     tau_d_s: float
     kb_real: float
+    acc_bits: int = 64   # 32: every state, sum and clamp is int32 (bounds proven); 64: int64
+    dt_clamp: bool = True  # False when |K3 fs dy| <= acc_abs is proven: the clamp of dt never acts
+    bounds: tuple = ()   # ((name, proven max |value| in accumulator LSB), ...) of the 32-bit proof
 
     @property
     def acc_shift(self) -> int:
@@ -119,25 +131,61 @@ def signal_frac(maxabs: float, limit: int = 32767) -> int:
     return f
 
 
+def _tmax(g: Gain, xmax: int) -> int:
+    """max |rshift_round(mant * x, shift)| over |x| <= xmax (the negative side rounds up to 1 more)."""
+    return ((g.mant * xmax) >> g.shift) + 1 if g.mant else 0
+
+
+def int32_bounds(kp: Gain, ki: Gain, kd: Gain, acc_abs: int, anti_windup: str) -> dict[str, int]:
+    """Interval analysis of every intermediate of pid_step / pid_bumpless (accumulator LSB).
+
+    I is clamped to +-acc_abs (and set clamped by pid_bumpless), the per-step limits a_lo/a_hi
+    lie inside +-acc_abs, D is a convex combination of 0 and the dt values (the filter adds
+    rshift_round((dt - D) b, 24) with 0 <= b < 2^24), so |D| <= min(|dt|max, acc_abs)."""
+    pm, im, dm = _tmax(kp, Y_LIM), _tmax(ki, Y_LIM), _tmax(kd, Y_LIM)
+    d = min(dm, acc_abs)
+    b = {"P": pm, "K2Ts e": im, "dt": dm, "D": d, "dt - D": 2 * d, "I": acc_abs,
+         "I + K2Ts e": acc_abs + im, "u_try = P + I_new + D": pm + acc_abs + im + d,
+         "limit - P - D": acc_abs + pm + d, "P + I + D": pm + acc_abs + d,
+         "bumpless u_now - P": acc_abs + pm}
+    if anti_windup == "back_calculation":
+        b["u_sat - u_try"] = acc_abs + b["u_try = P + I_new + D"]
+        b["I_new + Kb Ts (u_sat - u_try)"] = acc_abs + im + 2 * acc_abs
+    return b
+
+
 def plan_pid(k1: float, k2: float, k3: float, fs: float, u_min: float, u_max: float, angle_frac: int,
              tau_d_s: float = 0.005, anti_windup: str = "clamping", kb: float = 0.0,
              u_frac: int | None = None, path: str | None = None) -> PidPlan:
     """The fixed-point plan of eq. (1) with these gains at fs Hz."""
     if u_frac is None:
         u_frac = signal_frac(max(abs(u_min), abs(u_max)))
-    acc_frac = u_frac + ACC_EXTRA
     ts = 1.0 / fs
-    kp = _gain("kp", k1, angle_frac, acc_frac, path, "controller.k1")
-    ki = _gain("ki", k2 * ts, angle_frac, acc_frac, path, "controller.k2")
-    kd = _gain("kd", k3 * fs, angle_frac, acc_frac, path, "controller.k3")
+    u_lo, u_hi = math.ceil(u_min * 2.0**u_frac), math.floor(u_max * 2.0**u_frac)
+    # the 32-bit form when every intermediate provably fits int32, else the 64-bit one
+    for acc_bits, extra in ((32, ACC_EXTRA32), (64, ACC_EXTRA)):
+        acc_frac = u_frac + extra
+        try:
+            kp = _gain("kp", k1, angle_frac, acc_frac, path, "controller.k1")
+            ki = _gain("ki", k2 * ts, angle_frac, acc_frac, path, "controller.k2")
+            kd = _gain("kd", k3 * fs, angle_frac, acc_frac, path, "controller.k3")
+        except InputError:
+            if acc_bits == 64:
+                raise
+            continue
+        acc_abs = max(-u_lo, u_hi, 0) << extra
+        bounds = int32_bounds(kp, ki, kd, acc_abs, anti_windup)
+        if acc_bits == 64 or max(bounds.values()) < 2**31 - INT32_MARGIN:
+            break
+    dt_clamp = _tmax(kd, Y_LIM) > acc_abs
     b = ts / (tau_d_s + ts)
     filt_b = int(round(b * 2**FILT_BITS))
     kbq = int(round(min(kb * ts, 1.0) * 2**FILT_BITS)) if anti_windup == "back_calculation" else 0
-    u_lo, u_hi = math.ceil(u_min * 2.0**u_frac), math.floor(u_max * 2.0**u_frac)
     if not (-32768 <= u_lo <= 0 <= u_hi <= 32767):
         raise InputError(path, "controller", f"expected output limits around 0 that fit int16 at 2^-{u_frac}")
     return PidPlan(angle_frac, u_frac, acc_frac, fs, kp, ki, kd, filt_b, kbq, anti_windup, u_lo, u_hi,
-                   (k1, k2, k3), tau_d_s, kb)
+                   (k1, k2, k3), tau_d_s, kb, acc_bits, dt_clamp,
+                   tuple(bounds.items()) if acc_bits == 32 else ())
 
 
 def plan_pid_for_board(board, angle_frac: int) -> PidPlan:

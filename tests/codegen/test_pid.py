@@ -50,9 +50,29 @@ def test_k3_is_represented():
         assert 2**29 <= g.mant < 2**30
         assert abs(p.gain_value(g) / g.real - 1) < 2.0**-29
     assert p.kd.real == pytest.approx(0.0000025 * 400)
-    # one angle LSB per sample is 0.004 output LSB but thousands of accumulator LSB
+    # one angle LSB per sample is 0.004 output LSB but 8 accumulator LSB (32-bit form, 11 bits below the LSB)
     one = p.gain_value(p.kd) * 2.0**-p.angle_frac
-    assert one * 2**p.u_frac < 0.01 and one * 2**p.acc_frac > 4000
+    assert p.acc_bits == 32 and p.acc_shift == 11
+    assert one * 2**p.u_frac < 0.01 and one * 2**p.acc_frac > 8
+
+
+def test_int32_proof_and_fallback():
+    """The shipped board gets the 32-bit form (every proven bound below 2^31, the dt clamp proven idle);
+    a board whose P term can pass 2^31 falls back to the 64-bit form with 20 bits below the LSB."""
+    p = shipped_plan()
+    b = dict(p.bounds)
+    assert p.acc_bits == 32 and max(b.values()) < 2**31 and not p.dt_clamp
+    assert 0.9e9 < b["P"] < 1.0e9 and b["u_try = P + I_new + D"] < 1.1e9 and b["dt"] <= p.acc_abs
+    for aw in ("clamping", "back_calculation"):
+        assert shipped_plan(anti_windup=aw, kb=150.0).acc_bits == 32
+    q = shipped_plan(k1=0.3)
+    assert q.acc_bits == 64 and q.acc_shift == 20 and q.bounds == ()
+    # the bounds hold on the extremes: int64 reference never leaves int32 on the random vectors
+    tr: dict = {}
+    for v in pid_vectors(p, 20000, 3):
+        run_pid(p, v.r, v.y, v.lo, v.hi, v.reset, v.u_now, trace=tr)
+        for key in ("i", "d", "u_acc"):
+            assert np.abs(tr[key]).max() <= p.acc_abs
 
 
 def test_derivative_acts_on_the_measurement():
@@ -90,8 +110,9 @@ def test_bit_exact_and_error_vs_float(tmp_path, aw):
     res, c = check(p, write_pid(p, tmp_path), n=60000)
     assert res["mismatches"] == 0, res["first_mismatch"]
     assert res["vectors"] == 60000
-    # the only difference to float64 is the final rounding of the output (docs/pid.md)
-    assert res["max_lsb_error_vs_float"] <= 0.5 + 1e-3
+    # the final rounding of the output plus the accumulated 2^-12-LSB roundings of the 32-bit
+    # accumulator (docs/pid.md)
+    assert res["max_lsb_error_vs_float"] <= 0.65
     kinds = {k for k, _ in c.error_lsb}
     assert {"saturation", "windup", "sign", "reset", "closed_loop"} <= kinds
 
@@ -168,7 +189,7 @@ def test_catches_one_lsb_gain_and_patched_constant(tmp_path):
     # a patched constant in the generated C: the derivative filter coefficient
     src = write_pid(p, tmp_path / "patched")
     text = (src / "pid.c").read_text()
-    new = text.replace(f"* {p.filt_b}, PID_FILT_BITS", f"* {p.filt_b + 1}, PID_FILT_BITS", 1)
+    new = text.replace(f"pid_smull({p.filt_b}, ", f"pid_smull({p.filt_b + 1}, ", 1)
     assert new != text
     (src / "pid.c").write_text(new)
     res, _ = check(p, src, n=20000)
