@@ -36,39 +36,17 @@ from hil.transport import SerialMessageTransport, SerialTransport  # noqa: E402
 
 
 def reference_only(board: str, ref: np.ndarray) -> float:
-    """Seconds for the harness side of a period-framed run without a target."""
-    from codegen.checks.control_step import RackPlant
+    """Seconds for the harness side of a period-framed run without a target: the same
+    ``codegen.drive_sim.DrivePeriods`` (reference + calibrated rack) run_drive_pil runs."""
     from codegen.cli_codegen import load_board_and_model
-    from codegen.firmware import drive_reference, plan_firmware
-    from hil.drive_target import _ctrl_words, _fast_words
-    from hil.fast_rack import ScalarRack
+    from codegen.drive_sim import DrivePeriods
+    from codegen.firmware import plan_firmware
 
-    fw = plan_firmware(load_board_and_model(board, warn=False))
-    drv, fast = drive_reference(fw)
-    st = drv.init_state(1)
-    rack = ScalarRack(RackPlant(fw, np.random.default_rng(0), 1, 1.0 / fw.board.loop_hz / 4))
-    af = 2.0 ** fw.drive.angle_frac
-    one, no, zero = np.ones(1, bool), np.zeros(1, bool), np.zeros(1, np.int64)
-    arr = lambda v: np.array([v], dtype=np.int64)  # noqa: E731
-    pend, cap = False, 0
+    per = DrivePeriods(plan_firmware(load_board_and_model(board, warn=False)))
+    ref_q = per.quantise(ref)
     t0 = time.perf_counter()
-    for kc, r in enumerate(np.round(ref * af).astype(np.int64)):
-        for _ in range(4):
-            out = fast.step(st, {"counter": arr(rack.counter()), "idx_valid": one if pend else no,
-                                 "idx_cap": arr(cap), "faults": zero, "t_edge": arr(rack.t_edge),
-                                 "t_now": arr(rack.t_ticks)}, one)
-            _fast_words(out, int(st["cmd_age"][0]))
-            pend = False
-            c, cp = rack.step(int(out["states"][0]), int(out["duty"][0]))
-            if c:
-                pend, cap = True, cp
-        drv.set_reference(st, arr(int(r)), one)
-        drv.watchdog_feed(st, one)
-        drv.arm(st, np.array([kc >= 2]), one)
-        drv.brake(st, no, one)
-        drv.control_step(st, {"faults": zero, "cur_valid": one, "cur_ma": arr(rack.current_ma()),
-                              "abs_valid": one, "abs_angle": arr(rack.abs_q(af))}, one)
-        _ctrl_words(drv.control_outputs(st))
+    for kc, r in enumerate(ref_q):
+        per.prepare(kc, r)
     return time.perf_counter() - t0
 
 

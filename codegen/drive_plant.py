@@ -31,10 +31,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from models.eps_rack import DEG, TWO_PI, EpsRack, EpsRackParams, Phase, _mech_advance, _phase_currents, trapezoid
+from models.eps_rack import DEG, TWO_PI, EpsRack, EpsRackParams, Phase, _mech_advance
 
 # firmware phase state (codegen/reference/six_step.py: FLOAT 0, PWM 1, LOW 2) -> eps_rack Phase
 _PHASE = (Phase.FLOAT, Phase.PWM, Phase.LOW, Phase.FLOAT)
+_K6 = 6.0 / math.pi   # trapezoid()'s scale, the same double
 
 PLANTS = ("calibrated", "test")
 
@@ -117,7 +118,6 @@ class CalibratedRack:
         d = min(max(duty / self.period, 0.0), 1.0)
         vb = self.p.v_bus
         v = min(max(float(d), 0.0), 1.0) * vb
-        v_pwm = [v, v, v]
         n, h, den, hl, c, pp, off, ke, k_cnt = self._loop
         th, w, ths, ws, stuck = s.theta_m, s.omega_m, s.theta_s, s.omega_s, (s.stuck, s.motor_stuck)
         ia, ib, ic = s.i_abc
@@ -125,18 +125,153 @@ class CalibratedRack:
         old = self.cnt
         cnt, edge = old, -1
         floor = math.floor
+        s0, s1, s2 = st
+        rigid = not c[0]
+        if rigid:
+            g, kc_, kmax = c[1], c[5], c[6]
+            inv_j, tc_pos, tc_neg, ts, wss, b_v, lim, stribeck, exp_ = c[7]
+            rs = stuck[0]
+            tanh, copysign = math.tanh, math.copysign
+        vp = v
+        k6 = _K6
         for j in range(n):
             te = pp * th + off
-            fa = trapezoid(te)
-            fb = trapezoid(te - 2.0943951023931953)
-            fc = trapezoid(te - 4.1887902047863905)
+            # trapezoid() of the three phases, inlined
+            x = (te % TWO_PI) * k6
+            fa = x if x < 1.0 else 1.0 if x < 5.0 else 6.0 - x if x < 7.0 else -1.0 if x < 11.0 else x - 12.0
+            x = ((te - 2.0943951023931953) % TWO_PI) * k6
+            fb = x if x < 1.0 else 1.0 if x < 5.0 else 6.0 - x if x < 7.0 else -1.0 if x < 11.0 else x - 12.0
+            x = ((te - 4.1887902047863905) % TWO_PI) * k6
+            fc = x if x < 1.0 else 1.0 if x < 5.0 else 6.0 - x if x < 7.0 else -1.0 if x < 11.0 else x - 12.0
             kw = ke * w
-            ia, ib, ic = _phase_currents(st, v_pwm, vb, (ia, ib, ic), (kw * fa, kw * fb, kw * fc), den, hl)
+            e0, e1, e2 = kw * fa, kw * fb, kw * fc
+            # _phase_currents(st, v_pwm, vb, (ia, ib, ic), (e0, e1, e2), den, hl), inlined on scalars
+            o0 = o1 = o2 = False
+            if s0 == 2:
+                v0 = vp
+            elif s0 == 1 or ia > 0.0:
+                v0 = 0.0
+            elif ia < 0.0:
+                v0 = vb
+            else:
+                v0, o0 = 0.0, True
+            if s1 == 2:
+                v1 = vp
+            elif s1 == 1 or ib > 0.0:
+                v1 = 0.0
+            elif ib < 0.0:
+                v1 = vb
+            else:
+                v1, o1 = 0.0, True
+            if s2 == 2:
+                v2 = vp
+            elif s2 == 1 or ic > 0.0:
+                v2 = 0.0
+            elif ic < 0.0:
+                v2 = vb
+            else:
+                v2, o2 = 0.0, True
+            nopen = o0 + o1 + o2
+            full = True
+            if nopen == 1:
+                if o0:
+                    vx = 0.5 * (v1 + v2 - e1 - e2) + e0
+                elif o1:
+                    vx = 0.5 * (v0 + v2 - e0 - e2) + e1
+                else:
+                    vx = 0.5 * (v0 + v1 - e0 - e1) + e2
+                if vx > vb or vx < 0.0:
+                    vx = vb if vx > vb else 0.0
+                    if o0:
+                        v0 = vx
+                    elif o1:
+                        v1 = vx
+                    else:
+                        v2 = vx
+                else:
+                    full = False
+                    if o0:
+                        ip = (ib + hl * 0.5 * ((v1 - e1) - (v2 - e2))) / den
+                        if (s1 == 0 and ip * ib < 0.0) or (s2 == 0 and -ip * ic < 0.0):
+                            ip = 0.0
+                        ia, ib, ic = 0.0, ip, -ip
+                    elif o1:
+                        ip = (ia + hl * 0.5 * ((v0 - e0) - (v2 - e2))) / den
+                        if (s0 == 0 and ip * ia < 0.0) or (s2 == 0 and -ip * ic < 0.0):
+                            ip = 0.0
+                        ia, ib, ic = ip, 0.0, -ip
+                    else:
+                        ip = (ia + hl * 0.5 * ((v0 - e0) - (v1 - e1))) / den
+                        if (s0 == 0 and ip * ia < 0.0) or (s1 == 0 and -ip * ib < 0.0):
+                            ip = 0.0
+                        ia, ib, ic = ip, -ip, 0.0
+            elif nopen >= 2:
+                full = False
+                ia, ib, ic = 0.0, 0.0, 0.0
+            if full:
+                vn = (v0 + v1 + v2 - e0 - e1 - e2) / 3.0
+                n0 = (ia + hl * (v0 - vn - e0)) / den
+                n1 = (ib + hl * (v1 - vn - e1)) / den
+                n2 = (ic + hl * (v2 - vn - e2)) / den
+                b0 = s0 == 0 and n0 * ia <= 0.0
+                b1 = s1 == 0 and n1 * ib <= 0.0
+                b2 = s2 == 0 and n2 * ic <= 0.0
+                if b0 or b1 or b2:
+                    if b0:
+                        n0 = 0.0
+                    if b1:
+                        n1 = 0.0
+                    if b2:
+                        n2 = 0.0
+                    nf = 3 - (b0 + b1 + b2)
+                    if nf < 2:
+                        n0, n1, n2 = 0.0, 0.0, 0.0
+                    else:
+                        res = (n0 + n1 + n2) / nf
+                        if not b0:
+                            n0 -= res
+                        if not b1:
+                            n1 -= res
+                        if not b2:
+                            n2 -= res
+                ia, ib, ic = n0, n1, n2
             tm = ke * (fa * ia + fb * ib + fc * ic)
-            th, w, ths, ws, stuck = _mech_advance(th, w, ths, ws, stuck, tm, h, c)
+            if rigid:
+                # _mech_advance of a rigid rack with its _mech_substep, inlined
+                tq = tm - (kc_ * th if kmax == math.inf else kmax * tanh(kc_ * th / kmax))
+                if rs or w == 0.0:
+                    if abs(tq) <= ts:
+                        w = 0.0
+                        rs = True
+                    else:
+                        w = h * inv_j * (tq - copysign(ts, tq))
+                        rs = False
+                else:
+                    if w > 0.0:
+                        tf = tc_pos
+                    else:
+                        tf = tc_neg
+                    if stribeck:
+                        xs = w / wss
+                        tf = tf + (ts - tf) * exp_(-xs * xs)
+                    tf = copysign(tf, w) + b_v * w
+                    w_new = w + h * inv_j * (tq - tf)
+                    if w_new * w <= 0.0:
+                        w_new = 0.0
+                        rs = abs(tq) <= ts
+                    w = w_new
+                th = th + h * w
+                if th > lim:
+                    th, w, rs = lim, 0.0, tq >= 0.0 or abs(tq) <= ts
+                elif th < -lim:
+                    th, w, rs = -lim, 0.0, tq <= 0.0 or abs(tq) <= ts
+            else:
+                th, w, ths, ws, stuck = _mech_advance(th, w, ths, ws, stuck, tm, h, c)
             k = floor(th / TWO_PI * k_cnt)
             if k != cnt:
                 cnt, edge = k, j + 1
+        if rigid:
+            ths, ws, stuck = th / g, w / g, (rs, False)
         s.theta_m, s.omega_m, s.theta_s, s.omega_s = th, w, ths, ws
         s.stuck, s.motor_stuck = stuck
         s.i_abc = [ia, ib, ic]

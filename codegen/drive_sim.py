@@ -47,6 +47,14 @@ def fast_words(o: dict, cmd_age: int) -> tuple[int, ...]:
                                         v[8] & 0xFFFF, cmd_age & 0xFFFF))
 
 
+def _fast_words_int(o: dict, cmd_age: int) -> tuple[int, ...]:
+    """fast_words of a scalar fast step's outputs (plain ints)."""
+    return _WORDS.unpack(_FAST_FMT.pack(o["cmp0"] & 0xFFFF, o["cmp1"] & 0xFFFF, o["cmp2"] & 0xFFFF,
+                                        o["duty"] & 0xFFFF, o["states"] & 0xFF, o["pins"] & 0xFF,
+                                        o["sector"] & 0xFF, o["flags"] & 0xFF, o["elec"] & 0xFFFF,
+                                        cmd_age & 0xFFFF))
+
+
 def ctrl_words(o: dict) -> tuple[int, ...]:
     v = [int(o[f][0]) for f in ("cmd", "state", "fault", "corr", "pos", "steer", "cl")]
     return _WORDS.unpack(_CTRL_FMT.pack(v[0] & 0xFFFFFFFF, v[1] & 0xFF, v[2] & 0xFF, v[3] & 0xFFFF,
@@ -58,19 +66,26 @@ class DrivePeriods:
 
     ``fw``: ``codegen.firmware.plan_firmware(board)``; ``plant``: ``"calibrated"``,
     ``"test"`` or a rack object (``codegen.drive_plant.make_drive_plant``).
-    ``fast_step``: ``None`` (the numpy ``CommutationStepReference``) or a factory
+    ``fast_step``: ``"scalar"`` (default: ``codegen.reference.commutation_step.scalar_fast_step``,
+    the plain-int twin of the numpy reference, several times cheaper at batch size 1),
+    ``None`` (the numpy ``CommutationStepReference``) or a factory
     ``f(drive_reference) -> step(st, counter, idx_valid, idx_cap, faults, t_edge, t_now)``
     of a bit-identical scalar fast step returning the outputs as ints."""
 
     def __init__(self, fw: Any, k_fast: int = 4, plant: Any = "calibrated", seed: int = 0,
-                 fast_step: Any = None):
+                 fast_step: Any = "scalar"):
         from .drive_plant import make_drive_plant
         from .firmware import drive_reference
+        from .reference.commutation_step import scalar_fast_step
+
+        if fast_step == "scalar":
+            fast_step = scalar_fast_step
 
         self.fw, self.k_fast = fw, k_fast
         self.drv, self.fast = drive_reference(fw)
         self.st = self.drv.init_state(1)
         self.fast_step = fast_step(self.drv) if fast_step is not None else self._numpy_fast
+        self._scalar = fast_step is not None   # the fast step returns plain ints
         self.rack = make_drive_plant(fw, plant, 1.0 / fw.board.loop_hz / k_fast, seed)
         self.af = 2.0 ** fw.drive.angle_frac
         self.pend, self.pend_cap = False, 0
@@ -108,7 +123,7 @@ class DrivePeriods:
             pend = self.pend
             cap = self.pend_cap if pend else 0
             out = self.fast_step(st, counter, pend, self.pend_cap, 0, te, tn)
-            want.append(fast_words(out, int(st["cmd_age"][0])))
+            want.append((_fast_words_int if self._scalar else fast_words)(out, int(st["cmd_age"][0])))
             fast_in.append({"counter": counter, "cap": cap, "idx": int(pend), "te": te, "tn": tn})
             mask |= int(pend) << j
             words += [_s32(counter | cap << 16), 0, _s32(te), _s32(tn)]

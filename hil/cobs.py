@@ -14,28 +14,18 @@ class CobsError(ValueError):
 def encode(data: bytes | bytearray) -> bytes:
     """COBS-encode ``data`` (without the trailing 0x00 delimiter)."""
     out = bytearray()
-    data = bytes(data)
-    pos = 0
-    n = len(data)
-    while True:
-        # longest run of non-zero bytes, at most 254
-        end = pos
-        limit = min(n, pos + 254)
-        while end < limit and data[end] != 0:
-            end += 1
-        out.append(end - pos + 1)
-        out += data[pos:end]
-        if end == n:
-            break
-        if end - pos == 254:
-            pos = end  # block full, no zero consumed
-            if pos == n:
-                break
-        else:
-            pos = end + 1  # skip the zero
-            if pos == n:
-                out.append(1)  # data ended with a zero
-                break
+    segs = bytes(data).split(b"\x00")
+    last = len(segs) - 1
+    for k, seg in enumerate(segs):
+        n = len(seg)
+        pos = 0
+        while n - pos >= 254:   # full blocks: code 0xFF, no zero consumed
+            out.append(0xFF)
+            out += seg[pos:pos + 254]
+            pos += 254
+        if pos < n or k < last or n == 0:
+            out.append(n - pos + 1)
+            out += seg[pos:]
     return bytes(out)
 
 

@@ -225,3 +225,95 @@ class CommutationStepReference:
             st["six"][k] = np.where(m, st["six"][k], old[k])
         out["elec"] = e
         return out
+
+
+class ScalarCommutationStep:
+    """The counter board's fast step of :class:`CommutationStepReference` at batch size 1 with plain ints.
+
+    A PIL session or ``annfw sim eps`` runs one drive, where numpy's per-call overhead costs more
+    than the step.  This is :meth:`CommutationStepReference.step` operation for operation on
+    Python ints (the same angle reduction, the sector of ``SixStepReference.sector`` tabulated for
+    every angle 0..C-1, the published table entry, fault entry and dead-time guard), writing the
+    same state words in place; bit-identical by construction (tests/codegen/test_fast_step.py
+    steps both side by side).  ``step(st, counter, idx_valid, idx_cap, faults, t_edge, t_now)``
+    (the ``fast_step=`` signature of ``codegen.drive_sim.DrivePeriods``) returns the outputs as
+    ints.  A levels board falls back to the numpy reference."""
+
+    def __init__(self, drive: DriveReference):
+        self.ref = CommutationStepReference(drive)
+        p, fk, k6 = drive.plan, self.ref.fk, drive.six.k
+        self.levels = p.enc_input == "levels"
+        self.fk, self.cpr, self.timeout = fk, int(p.cpr), int(p.fast_timeout)
+        self.sector_lut = [int(x) for x in drive.six.sector(np.arange(fk.cpr, dtype=np.int64))]
+        tab = np.asarray(k6.table, dtype=np.int64)
+        self.tab = [[int(tab[n, s]) for s in range(6)] for n in range(2)]
+        self.hah, self.period, self.pol = bool(k6.high_active_high), int(k6.period), int(k6.pol_mask)
+        self._one = np.ones(1, dtype=bool)
+
+    def _numpy(self, st, counter, idx_valid, idx_cap, faults, t_edge, t_now) -> dict:
+        arr = lambda v: np.array([v], dtype=np.int64)  # noqa: E731
+        return self.ref.step(st, {"counter": arr(counter), "idx_valid": np.array([bool(idx_valid)]),
+                                  "idx_cap": arr(idx_cap), "faults": arr(faults), "t_edge": arr(t_edge),
+                                  "t_now": arr(t_now)}, self._one)
+
+    def __call__(self, st, counter, idx_valid, idx_cap, faults, t_edge, t_now) -> dict:
+        if self.levels:
+            return self._numpy(st, counter, idx_valid, idx_cap, faults, t_edge, t_now)
+        fk, tmo = self.fk, self.timeout
+        raw = counter & 0xFFFF
+        st["raw_in"][0] = raw
+        a_age = st["cmd_age"]
+        age = int(a_age[0])
+        a_age[0] = min(age + 1, tmo + 1)
+        fault = faults != 0 or age >= tmo
+        if fk.modulus < 65536 and raw >= fk.modulus:
+            fault = True
+        if fault:
+            ff = st["fast_faults"]
+            ff[0] = int(ff[0]) | faults
+        ang = int(st["ang"][0])
+        C = fk.cpr
+        if fk.form == "abs":
+            y = (ang + fk.ku * raw) & 0xFFFFFFFF
+        else:
+            dl = (raw - (ang & 0xFFFF)) & 0xFFFF
+            if dl >= 0x8000:
+                dl -= 0x10000
+            y = (ang >> 16) + fk.ks * dl + fk.bias
+        if fk.pow2:
+            e = y & fk.mask
+        else:
+            e = y - ((y * fk.recip) >> 32) * C
+            if e >= C:
+                e -= C
+        pat = int(st["pat"][0])
+        if pat >= P_POS:   # P_POS, P_NEG, P_ALIGN_POS, P_ALIGN_NEG: a drive entry
+            sec = int(st["pub_sec"][0]) if pat >= P_ALIGN_POS else self.sector_lut[e]
+            neg = 1 if pat == P_NEG or pat == P_ALIGN_NEG else 0
+            states = self.tab[neg][min(max(sec, 0), 5)]
+            flags = OUT_LIMIT if int(st["pub_lim"][0]) != 0 else 0
+            duty = int(st["pub_duty"][0])
+        elif pat == P_BRAKE:
+            sec, states, flags, duty = self.sector_lut[e], ALL_LOW, OUT_BRAKE, 0
+        else:
+            sec, states, flags, duty = self.sector_lut[e], 0, OUT_COAST, 0
+        if fault:
+            states, flags, sec, duty = 0, OUT_COAST | OUT_FAULT, NO_SECTOR, 0
+        prev = st["six"]["prev"]
+        x = states ^ int(prev[0])
+        if x & (x >> 1) & 0x15:
+            states, flags, sec, duty = 0, OUT_COAST | OUT_DT_GUARD, NO_SECTOR, 0
+        prev[0] = states
+        if self.hah:
+            on, off = duty, 0
+        else:
+            on, off = self.period - duty, self.period
+        return {"cmp0": on if states & 3 == PWM else off, "cmp1": on if (states >> 2) & 3 == PWM else off,
+                "cmp2": on if (states >> 4) & 3 == PWM else off, "states": states,
+                "pins": (states & 0x2A) ^ self.pol, "sector": sec, "flags": flags, "duty": duty,
+                "elec": (int(st["elec_fast"][0]) + int(st["corr"][0])) % self.cpr, "angle": e}
+
+
+def scalar_fast_step(drive: DriveReference) -> ScalarCommutationStep:
+    """The ``fast_step=`` factory of ``codegen.drive_sim.DrivePeriods``: the scalar fast step of ``drive``."""
+    return ScalarCommutationStep(drive)

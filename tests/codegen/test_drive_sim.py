@@ -93,3 +93,44 @@ def test_pid_firmware_on_the_calibrated_rack() -> None:
     for k, v in paper.items():
         avg = (figs[0][k] + figs[1][k]) / 2
         assert abs(avg - v) <= 0.25 * v, (k, avg, v)
+
+
+def test_calibrated_rack_is_step_phases_on_any_outputs(fw) -> None:
+    """The inlined phase path of CalibratedRack.step (trapezoid, diode clamps, open phases) is
+    EpsRack.step_phases bit for bit on every phase code (coast, brake, guard entries, one, two or three
+    phases floating) and random duties, from a spinning rack."""
+    dt = 1 / 1600
+    rack = CalibratedRack(fw, dt)
+    ref = EpsRack(EpsRackParams.from_board(fw.board))
+    rng = np.random.default_rng(11)
+    fw_to_phase = {0: Phase.FLOAT, 1: Phase.PWM, 2: Phase.LOW, 3: Phase.FLOAT}
+    codes = [1 | 2 << 2, 1 | 2 << 4, 1 << 2 | 2 << 4, 2 | 1 << 2, 2 | 1 << 4, 1 << 4 | 2 << 2]
+    stops = 0
+    for k in range(2400):
+        e = math.degrees(ref.electrical_angle_rad)
+        if k < 300 or rng.random() < 0.5 or k >= 1500:
+            code = codes[int(((e - 30) % 360) // 60)]
+        else:
+            code = int(rng.integers(0, 64))
+        duty = 2400 if 1500 <= k < 2000 else int(rng.integers(0, 2401))   # then into the end stop
+        if k >= 2200:
+            code = 2 | 2 << 2 | 2 << 4 if k < 2300 else 0    # brake off the stop, then coast
+        rack.step(code, duty)
+        ref.step_phases([fw_to_phase[(code >> 2 * x) & 3] for x in range(3)], [duty / 2400] * 3, dt)
+        s, r = rack.rack.state, ref.state
+        assert (s.theta_m, s.omega_m, s.theta_s, s.omega_s, s.stuck, s.motor_stuck, list(s.i_abc)) == \
+            (r.theta_m, r.omega_m, r.theta_s, r.omega_s, r.stuck, r.motor_stuck, list(r.i_abc)), k
+        assert rack.rack.torque_m == ref.torque_m and rack.rack.t == ref.t, k
+        stops += r.omega_m == 0.0
+    assert stops > 10
+
+
+@pytest.mark.parametrize("plant", ["calibrated", "test"])
+def test_scalar_fast_step_gives_the_numpy_records(fw, plant) -> None:
+    """DrivePeriods with its default scalar fast step and with the numpy reference (fast_step=None):
+    the same PIL period records and the same output records, period for period."""
+    ref, _ = scenario_reference("step:+10", fw.board.loop_hz, 0.5, 0.3)
+    a, b = DrivePeriods(fw, 4, plant, 2), DrivePeriods(fw, 4, plant, 2, fast_step=None)
+    for kc, r in enumerate(a.quantise(ref)):
+        ra, rb = a.prepare(kc, r), b.prepare(kc, r)
+        assert ra == rb, kc

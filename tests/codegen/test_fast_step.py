@@ -124,3 +124,64 @@ def test_closed_loop_on_each_angle_path(tmp_path, name, rep):
     agree = sum(int(v.real["torque_agree"].sum()) for v in cc.last_sets)
     driven = sum(int(v.real["torque_driven"].sum()) for v in cc.last_sets)
     assert driven > 1000 and agree / driven > 0.9, (agree, driven)
+
+
+def _same_state(a, b, path=""):
+    assert a.keys() == b.keys(), path
+    for k in a:
+        if isinstance(a[k], dict):
+            _same_state(a[k], b[k], f"{path}{k}.")
+        else:
+            assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), f"{path}{k}"
+
+
+@pytest.mark.parametrize("name,rep", [
+    ("shipped", {}),
+    ("delta", {"counts_per_rev": "counts_per_rev = 4095", "direction": "direction = -1"}),
+    ("abs_reciprocal", {"counts_per_rev": "counts_per_rev = 2000", "counter_modulus": "counter_modulus = 2000",
+                        "pole_pairs": "pole_pairs = 7", "index_window": "index_window = 100",
+                        "high_side_polarity": 'high_side_polarity = "active_low"'}),
+])
+def test_scalar_fast_step_is_the_numpy_reference(tmp_path, name, rep):
+    """The plain-int fast step of a PIL session / annfw sim eps (ScalarCommutationStep) gives every
+    output and every state word of CommutationStepReference.step, side by side in a closed loop with
+    faults, stale commands (skipped control steps), counter glitches and brake periods."""
+    import copy
+
+    from codegen.drive_plant import make_drive_plant
+    from codegen.firmware import drive_reference
+    from codegen.reference.commutation_step import scalar_fast_step
+
+    fw = plan_firmware(load_board(write_board(tmp_path, board_text(**rep))))
+    drv, fast = drive_reference(fw)
+    sc = scalar_fast_step(drv)
+    st = drv.init_state(1)
+    rack = make_drive_plant(fw, "test", 1.0 / fw.board.loop_hz / 4, 3)
+    rng = np.random.default_rng(7)
+    af = 2.0 ** fw.drive.angle_frac
+    arr = lambda v: np.array([v], dtype=np.int64)  # noqa: E731
+    one = np.ones(1, dtype=bool)
+    seen = set()
+    for kc in range(600):
+        for _ in range(4):
+            counter = rack.counter() if rng.random() > 0.02 else int(rng.integers(0, 65536))
+            faults = int(rng.integers(1, 8)) if rng.random() < 0.01 else 0
+            te, tn = rack.t_edge, rack.t_ticks
+            st2 = copy.deepcopy(st)
+            want = fast.step(st, {"counter": arr(counter), "idx_valid": np.zeros(1, bool), "idx_cap": arr(0),
+                                  "faults": arr(faults), "t_edge": arr(te), "t_now": arr(tn)}, one)
+            got = sc(st2, counter, False, 0, faults, te, tn)
+            assert {k: int(v[0]) for k, v in want.items()} == got, (kc, counter, faults)
+            _same_state(st, st2)
+            seen.add((got["flags"], got["sector"] == 0xFF))
+            rack.step(got["states"], got["duty"])
+        if rng.random() < 0.03:
+            continue   # a paused control loop: the command goes stale
+        drv.set_reference(st, arr(int(round(float(rng.uniform(-20, 20)) * af)) if kc > 150 else 0), one)
+        drv.watchdog_feed(st, one)
+        drv.arm(st, np.array([kc >= 2]), one)
+        drv.brake(st, np.array([400 <= kc < 420]), one)
+        drv.control_step(st, {"faults": arr(0), "cur_valid": one, "cur_ma": arr(rack.current_ma()),
+                              "abs_valid": one, "abs_angle": arr(rack.abs_q(af))}, one)
+    flags = {f for f, _ in seen}
+    assert len(flags) >= 4, seen   # drive, fault, guard and coast or brake entries were all compared
