@@ -157,12 +157,17 @@ def parse_frame(cmd: bytes) -> tuple[int, bytes, bool] | None:
         return None
 
 
-class SlcanServer:
-    """Serve one slcan client at a time on ``127.0.0.1:port`` (0 = any free port)."""
+class LoopbackCanServer:
+    """One client at a time on ``127.0.0.1:port`` (0 = any free port), bridged to a CanBackend.
+
+    Subclasses speak the protocol: ``_on_connect()``, ``_on_data(chunk)`` (raw bytes as they
+    arrive), ``_on_disconnect()`` and ``_from_bus(arb_id, data, extended)``; ``_send(bytes)``
+    writes to the client in one send (TCP_NODELAY is set on every accepted socket).
+    """
 
     def __init__(self, backend: CanBackend, host: str = "127.0.0.1", port: int = 0) -> None:
         if host not in ("127.0.0.1", "localhost", "::1"):
-            raise ValueError("the slcan emulator listens on loopback only")
+            raise ValueError("the CAN adapter emulators listen on loopback only")
         self.backend = backend
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -170,26 +175,24 @@ class SlcanServer:
         self.sock.listen(1)
         self.port: int = self.sock.getsockname()[1]
         self._client: socket.socket | None = None
-        self._open = False
         self._stop = threading.Event()
-        self._send_lock = threading.Lock()
+        self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self.frames_from_client = 0
-        self.frames_to_client = 0
         self.errors = 0
 
     @property
     def url(self) -> str:
         return f"socket://127.0.0.1:{self.port}"
 
-    def start(self) -> "SlcanServer":
+    def start(self):
         self.backend.start(self._from_bus)
         self._thread = threading.Thread(target=self._serve, daemon=True)
         self._thread.start()
         return self
 
-    def _reply(self, data: bytes) -> None:
-        with self._send_lock:
+    def _send(self, data: bytes) -> None:
+        with self._lock:
             c = self._client
             if c is not None:
                 try:
@@ -197,10 +200,91 @@ class SlcanServer:
                 except OSError:
                     pass
 
+    def _on_connect(self) -> None:
+        pass
+
+    def _on_data(self, chunk: bytes) -> None:
+        raise NotImplementedError
+
+    def _on_disconnect(self) -> None:
+        pass
+
+    def _from_bus(self, arb_id: int, data: bytes, extended: bool) -> None:
+        raise NotImplementedError
+
+    def _serve(self) -> None:
+        self.sock.settimeout(0.2)
+        while not self._stop.is_set():
+            try:
+                conn, _ = self.sock.accept()
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            with self._lock:
+                self._client = conn
+            self._on_connect()
+            while not self._stop.is_set():
+                r, _, _ = select.select([conn], [], [], 0.2)
+                if not r:
+                    continue
+                try:
+                    chunk = conn.recv(65536)
+                except OSError:
+                    break
+                if not chunk:
+                    break
+                self._on_data(chunk)
+            with self._lock:
+                self._client = None
+            self._on_disconnect()
+            conn.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+        self.backend.close()
+
+
+class SlcanServer(LoopbackCanServer):
+    """An slcan adapter (what a USB-CAN dongle speaks) on ``127.0.0.1:port``."""
+
+    def __init__(self, backend: CanBackend, host: str = "127.0.0.1", port: int = 0) -> None:
+        super().__init__(backend, host, port)
+        self._open = False
+        self._buf = b""
+        self.frames_to_client = 0
+
+    def _on_connect(self) -> None:
+        self._open = False
+        self._buf = b""
+
+    def _on_disconnect(self) -> None:
+        self._open = False
+
+    def _on_data(self, chunk: bytes) -> None:
+        buf = self._buf + chunk
+        replies = b""
+        while b"\r" in buf:
+            cmd, buf = buf.split(b"\r", 1)
+            replies += self._command(cmd.strip(b"\n"))
+        if len(buf) > 64:  # garbage without CR
+            buf = b""
+            replies += b"\a"
+        self._buf = buf
+        if replies:
+            self._send(replies)
+
     def _from_bus(self, arb_id: int, data: bytes, extended: bool) -> None:
         if self._open:
             self.frames_to_client += 1
-            self._reply(format_frame(arb_id, data, extended) + b"\r")
+            self._send(format_frame(arb_id, data, extended) + b"\r")
 
     def _command(self, cmd: bytes) -> bytes:
         if not cmd:
@@ -238,54 +322,6 @@ class SlcanServer:
         self.errors += 1
         return b"\a"
 
-    def _serve(self) -> None:
-        self.sock.settimeout(0.2)
-        while not self._stop.is_set():
-            try:
-                conn, addr = self.sock.accept()
-            except socket.timeout:
-                continue
-            except OSError:
-                return
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            with self._send_lock:
-                self._client = conn
-            self._open = False
-            buf = b""
-            while not self._stop.is_set():
-                r, _, _ = select.select([conn], [], [], 0.2)
-                if not r:
-                    continue
-                try:
-                    chunk = conn.recv(65536)
-                except OSError:
-                    break
-                if not chunk:
-                    break
-                buf += chunk
-                replies = b""
-                while b"\r" in buf:
-                    cmd, buf = buf.split(b"\r", 1)
-                    replies += self._command(cmd.strip(b"\n"))
-                if len(buf) > 64:  # garbage without CR
-                    buf = b""
-                    replies += b"\a"
-                if replies:
-                    self._reply(replies)
-            with self._send_lock:
-                self._client = None
-            self._open = False
-            conn.close()
-
-    def stop(self) -> None:
-        self._stop.set()
-        try:
-            self.sock.close()
-        except OSError:
-            pass
-        if self._thread is not None:
-            self._thread.join(timeout=2)
-        self.backend.close()
 
 
 def wait_port(port: int, timeout: float = 5.0) -> None:
