@@ -59,3 +59,29 @@ def first_mismatch(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) -> t
 def check_size(raw: bytes, expected: int, what: str) -> None:
     if len(raw) != expected:
         raise BuildError(f"{what} runner returned {len(raw)} bytes, expected {expected}")
+
+
+def compare_sets(ref_run, sets, got_all: np.ndarray, fields, res, inputs: dict[str, str]) -> None:
+    """Compare every field of every step of ``sets`` (runner records ``got_all``, in order) with
+    ``ref_run(vector_set)``; count into ``res`` (a BlockResult) and keep its first mismatch.
+    ``inputs`` maps the names reported for a mismatch to the vector sets' attributes.
+    ``ref_run`` may keep what it needs from its result (e.g. float twins)."""
+    pos, seq_base = 0, 0
+    for v in sets:
+        n_seq, steps = v.shape
+        want = ref_run(v)
+        g = got_all[pos:pos + v.steps].reshape(n_seq, steps)
+        pos += v.steps
+        got = {f: g[f].astype(np.int64) for f in fields}
+        nbad, where = first_mismatch(got, {f: want[f] for f in fields})
+        res.vectors += v.steps
+        res.mismatches += nbad
+        if where and res.first_mismatch is None:
+            q, k = where
+            res.first_mismatch = {
+                "sequence": seq_base + q, "kind": v.kind, "step": k,
+                "inputs": {nm: int(getattr(v, a)[q, k]) for nm, a in inputs.items()},
+                "expected": {f: int(want[f][q, k]) for f in fields},
+                "got": {f: int(got[f][q, k]) for f in fields},
+            }
+        seq_base += n_seq

@@ -20,7 +20,7 @@ from .. import fixed
 from ..errors import InputError
 from ..reference.encoder import (OP_COUNTER, OP_INDEX, OP_LEVELS, OP_SETPOS, OP_SPEED, OUT_FIELDS,
                                  EncoderReference)
-from . import build_and_run, check_size, first_mismatch, fixed_header, render_block
+from . import build_and_run, check_size, compare_sets, fixed_header, render_block
 
 NAME = "encoder"
 QDEC_ILLEGAL = 2
@@ -380,31 +380,17 @@ class EncoderCheck:
                             "encoder_runner", encode(sets))
         total = sum(v.steps for v in sets)
         check_size(raw, total * OUT_DTYPE.itemsize, "encoder")
-        got_all = np.frombuffer(raw, dtype=OUT_DTYPE)
-        pos, seq_base = 0, 0
-        lsb_err = 0.0
-        for v in sets:
-            n_seq, steps = v.shape
+        lsb_err = [0.0]
+
+        def ref_run(v):
             want = self.ref.run(v.op, v.a, v.b, v.c, v.init_pos)
-            g = got_all[pos:pos + v.steps].reshape(n_seq, steps)
-            pos += v.steps
-            got = {f: g[f].astype(np.int64) for f in OUT_FIELDS}
-            nbad, where = first_mismatch(got, {f: want[f] for f in OUT_FIELDS})
-            res.vectors += v.steps
-            res.mismatches += nbad
-            if where and res.first_mismatch is None:
-                q, k = where
-                res.first_mismatch = {
-                    "sequence": seq_base + q, "kind": v.kind, "step": k,
-                    "inputs": {"op": int(v.op[q, k]), "a": int(v.a[q, k]), "b": int(v.b[q, k]),
-                               "c": int(v.c[q, k])},
-                    "expected": {f: int(want[f][q, k]) for f in OUT_FIELDS},
-                    "got": {f: int(got[f][q, k]) for f in OUT_FIELDS},
-                }
-            lsb_err = max(lsb_err, float(np.max(np.abs(want["steer"] - want["steer_float"]))))
-            seq_base += n_seq
+            lsb_err[0] = max(lsb_err[0], float(np.max(np.abs(want["steer"] - want["steer_float"]))))
+            return want
+
+        compare_sets(ref_run, sets, np.frombuffer(raw, dtype=OUT_DTYPE), OUT_FIELDS, res,
+                     {"op": "op", "a": "a", "b": "b", "c": "c"})
         k = self.params.constants()
-        res.max_lsb_error_vs_float = lsb_err
-        res.max_abs_error_vs_float = lsb_err * 2.0 ** -k.steer_frac
+        res.max_lsb_error_vs_float = lsb_err[0]
+        res.max_abs_error_vs_float = lsb_err[0] * 2.0 ** -k.steer_frac
         res.seconds = time.perf_counter() - t0
         return res

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..reference.six_step import LOW, OUT_FIELDS, PWM, SixStepReference
-from . import build_and_run, check_size, first_mismatch, fixed_header, render_block
+from . import build_and_run, check_size, compare_sets, fixed_header, render_block
 
 NAME = "six_step"
 U, V, W = 0, 1, 2
@@ -312,25 +312,8 @@ def decode(raw: bytes, dtype=OUT_DTYPE) -> np.ndarray:
 
 
 def compare(ref_run, sets, got_all, fields, res, input_names=("elec", "cmd", "flags")):
-    pos, seq_base = 0, 0
-    for v in sets:
-        n_seq, steps = v.shape
-        want = ref_run(v)
-        g = got_all[pos:pos + v.steps].reshape(n_seq, steps)
-        pos += v.steps
-        got = {f: g[f].astype(np.int64) for f in fields}
-        nbad, where = first_mismatch(got, {f: want[f] for f in fields})
-        res.vectors += v.steps
-        res.mismatches += nbad
-        if where and res.first_mismatch is None:
-            q, k = where
-            res.first_mismatch = {
-                "sequence": seq_base + q, "kind": v.kind, "step": k,
-                "inputs": {nm: int(getattr(v, a)[q, k]) for nm, a in zip(input_names, ("elec", "cmd", "flags"))},
-                "expected": {f: int(want[f][q, k]) for f in fields},
-                "got": {f: int(got[f][q, k]) for f in fields},
-            }
-        seq_base += n_seq
+    """:func:`codegen.checks.compare_sets` with the six-step vectors' inputs (elec, cmd, flags)."""
+    compare_sets(ref_run, sets, got_all, fields, res, dict(zip(input_names, ("elec", "cmd", "flags"))))
     return res
 
 
