@@ -207,10 +207,16 @@ SETTLE_S = 1.0          # default time at 0 deg before the scenario ...
 SETTLE_HOLD_S = 0.5     # ... and at least this long in RUN after arming, alignment and homing
 
 
+def run_period(board: Any) -> int:
+    """The control period from which the drive of :class:`DrivePeriods` is in RUN on a board
+    homing on the absolute angle (arming at period 2, ``align_ms``, homing, one spare)."""
+    return 2 + board.align_steps + 2
+
+
 def default_settle_s(board: Any) -> float:
     """The default settle time of a board: 1 s, or longer when the drive needs it to
     reach RUN and hold 0 deg for 0.5 s (arming at period 2, ``align_ms``, homing)."""
-    need = (2 + board.align_steps + 2) / board.loop_hz + SETTLE_HOLD_S
+    need = run_period(board) / board.loop_hz + SETTLE_HOLD_S
     return max(SETTLE_S, math.ceil(need * 10) / 10)
 
 

@@ -43,6 +43,18 @@ CTRL_FIELDS = OUT_CTRL.names
 R_PHASE, KE_PHASE, J_MOTOR, J_RACK = 0.025, 0.02865, 1.5e-4, 0.05
 
 
+ARM_AT_MAX = 12   # a sequence of drive_vectors arms at control step 0 .. ARM_AT_MAX - 1
+
+
+def run_lead(fw) -> int:
+    """The control step from which every sequence of :func:`drive_vectors` that arms and stays healthy is
+    in RUN, on a board homing on the absolute angle: arming (step 0 .. ARM_AT_MAX - 1), the board's
+    alignment (``align_ms``: ``fw.drive.align_steps``), one homing step.  Sequences of
+    ``run_lead(fw) + N`` control steps exercise the controller for N periods whatever the board's
+    ``align_ms``; the late scenarios (watchdog starvation, faults, disarm, pauses) start from here on."""
+    return ARM_AT_MAX + fw.drive.align_steps
+
+
 @dataclass
 class DriveVectors:
     kind: str
@@ -202,8 +214,9 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
     # scenario per sequence (times in control steps, fault pulses in events): every batch of 8
     # sequences has each of these once, on top of random current sense, brake and missed feeds
     kind = (np.arange(n) + rng.integers(0, 8)) % 8
-    arm_at = rng.integers(0, 12, n)
-    late = rng.integers(max(1, steps // 3), max(2, steps), n)
+    arm_at = rng.integers(0, ARM_AT_MAX, n)
+    late_lo = min(max(1, steps // 3, run_lead(fw)), max(1, steps - 1))   # in RUN (after the alignment)
+    late = rng.integers(late_lo, max(late_lo + 1, steps), n)
     wd_stop = np.where(kind == 1, late, steps + 1)
     fault_at = np.where(kind == 2, late * ev_per + rng.integers(0, ev_per, n), -(10**9))
     fault_len = rng.integers(1, 3 * ev_per, n)

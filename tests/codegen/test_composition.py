@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from codegen.checks.commutation_step import CommutationStepCheck
-from codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, ControlStepCheck, drive_vectors
+from codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, ControlStepCheck, drive_vectors, run_lead
 from codegen.cli_codegen import generate_board
 from codegen.firmware import drive_reference, plan_firmware
 from codegen.reference.control_step import ALIGN, DISARMED, F_WATCHDOG, FAULT, M_COAST, RUN
@@ -34,13 +34,22 @@ def shipped(tmp_path_factory):
     return d, plan_firmware(load_board(SHIPPED_BOARD))
 
 
-def short(check, seq=300):
-    check.seq_ctrl = seq
+# closed-loop sequences are sized as run_lead(fw) (arming + the board's align_ms) + the periods that
+# exercise the drive after it (208: 300 control steps at align_ms = 200), whatever the board's align_ms
+RUN_PERIODS = 208
+
+
+def seq_len(fw, run=RUN_PERIODS):
+    return run_lead(fw) + run
+
+
+def short(check, run=RUN_PERIODS):
+    check.seq_ctrl = seq_len(check.fw, run)
     return check
 
 
-def drive_checks(fw, seq=300):
-    return [short(ControlStepCheck(fw), seq), short(CommutationStepCheck(fw), seq)]
+def drive_checks(fw, run=RUN_PERIODS):
+    return [short(ControlStepCheck(fw), run), short(CommutationStepCheck(fw), run)]
 
 
 def control_records(sets):
@@ -88,7 +97,10 @@ def test_ann_controller_board_bit_exact(tmp_path):
     assert man["inputs"]["model"]["sha256"] == board.controller.model.sha256
     assert {x["name"] for x in man["blocks"]} == BLOCKS - {"pid"} | {"ann_ctrl"}
     from codegen.verify import MlpCheck
-    s = run_checks([MlpCheck(fw.mlp), *drive_checks(fw, 250)], src, 1500, 4)
+    cc, fc = drive_checks(fw, 158)
+    # 6 sequences of the control step; the commutation step's fast steps reach 33 periods of RUN
+    n = max(6 * cc.seq_ctrl, fc.k_fast * seq_len(fw, 33))
+    s = run_checks([MlpCheck(fw.mlp), cc, fc], src, n, 4)
     assert s["mismatches"] == 0, s["first_mismatch"]
     assert set(s["blocks"]) == {"ann_ctrl", "control_step", "commutation_step"}
     # MODEL on the command line replaces the board's PID as the controller, under the same rules
@@ -107,13 +119,13 @@ def test_ann_controller_board_bit_exact(tmp_path):
 @pytest.fixture(scope="module")
 def loop(shipped):
     """The shipped firmware verified once over closed-loop runs: 8 sequences (every scenario of
-    codegen.checks.control_step once) of 300 control steps for the control step, of 200 for the
-    commutation step (12 fast steps each)."""
+    codegen.checks.control_step once) of run_lead (arming + alignment) + 208 control steps for the
+    control step, of run_lead + 108 for the commutation step (12 fast steps each)."""
     src, fw = shipped
-    cc, fc = drive_checks(fw, 300)
-    fc.seq_ctrl = 200
-    s1 = run_checks([cc], src, 8 * 300, 7)
-    s2 = run_checks([fc], src, 8 * 200 * fc.k_fast, 8)
+    cc, fc = drive_checks(fw)
+    short(fc, 108)
+    s1 = run_checks([cc], src, 8 * cc.seq_ctrl, 7)
+    s2 = run_checks([fc], src, 8 * fc.seq_ctrl * fc.k_fast, 8)
     return s1, s2, cc.last_sets, fc.last_sets
 
 
@@ -209,7 +221,8 @@ def test_current_limit_folds_back(shipped, loop):
 def test_homing_finds_the_steering_zero(tmp_path, homing):
     text = board_text(homing=f'homing = "{homing}"')
     fw = plan_firmware(load_board(write_board(tmp_path, text)))
-    sets = drive_vectors(fw, 8 * 500, 3, k_fast=4, seq_ctrl=500)
+    n = seq_len(fw, 408)
+    sets = drive_vectors(fw, 8 * n, 3, k_fast=4, seq_ctrl=n)
     checked = 0
     for v in sets:
         st, y = v.real["state"], v.real["steer_deg"]
@@ -315,8 +328,10 @@ def test_scalar_drive_model_replays_the_vectors(shipped, loop):
 
 def test_levels_input_board(tmp_path):
     """encoder.input = "levels": the HAL gives A/B/I levels, the fast step decodes them (K = 32 per period)."""
+    # its own 200 ms alignment: 32 fast steps per period make the shipped board's 1 s of alignment the
+    # larger part of the run (the sequences are sized from it either way: run_lead)
     text = board_text(counter_modulus='input = "levels"', output_min="output_min = -1.0",
-                      output_max="output_max = 1.0")
+                      output_max="output_max = 1.0", align_ms="align_ms = 200.0")
     bp = write_board(tmp_path, text)
     fw = plan_firmware(load_board(bp))
     assert fw.drive.enc_input == "levels" and fw.drive.align_u == 32767   # 2 V, above the 1 V output limit
@@ -327,8 +342,8 @@ def test_levels_input_board(tmp_path):
     from codegen.firmware import firmware_checks
     cc = [c for c in firmware_checks(fw) if c.name == "control_step"][0]
     assert cc.k_fast == 32
-    short(cc, 160)
-    s = run_checks([cc], src, 8 * 160, 6)
+    short(cc, 68)
+    s = run_checks([cc], src, 8 * cc.seq_ctrl, 6)
     assert s["mismatches"] == 0, s["first_mismatch"]
     agree = sum(int(v.real["torque_agree"].sum()) for v in cc.last_sets)
     driven = sum(int(v.real["torque_driven"].sum()) for v in cc.last_sets)
@@ -347,8 +362,8 @@ def test_model_with_pid_board_keeps_the_pid_as_a_bumpless_fallback(tmp_path):
     src = tmp_path / "src"
     generate_board(str(SHIPPED_BOARD), str(src), str(tmp_path / "m.json"))
     assert "annfw_select_controller" in (src / "annfw_drive.h").read_text()
-    cc = short(ControlStepCheck(fw), 300)
-    s = run_checks([cc], src, 8 * 300, 3)
+    cc = short(ControlStepCheck(fw))
+    s = run_checks([cc], src, 8 * cc.seq_ctrl, 3)
     assert s["mismatches"] == 0, s["first_mismatch"]
     to_pid = []
     for v in cc.last_sets:

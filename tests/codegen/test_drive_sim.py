@@ -12,7 +12,7 @@ import pytest
 
 from codegen.cli_codegen import load_board_and_model
 from codegen.drive_plant import CalibratedRack, make_drive_plant
-from codegen.drive_sim import DrivePeriods, drive_metrics, scenario_reference, simulate_drive
+from codegen.drive_sim import DrivePeriods, default_settle_s, drive_metrics, scenario_reference, simulate_drive
 from codegen.firmware import plan_firmware
 from models.closed_loop import PAPER_TABLE3
 from models.eps_rack import EpsRack, EpsRackParams, Phase
@@ -76,18 +76,20 @@ def test_the_trajectory_is_the_period_records(fw) -> None:
         assert rec["steer"] == tr.steer_deg[kc] and rec["state"] == tr.state[kc]
 
 
-def test_pid_firmware_on_the_calibrated_rack() -> None:
+def test_pid_firmware_on_the_calibrated_rack(fw) -> None:
     """The bit-exact PID firmware on the calibrated rack: aligned, homed and in RUN before the step; rise and
     settling time within +-25 % of Table 3 (the overshoot and the steady-state error: docs/plants.md)."""
     paper = {k: (PAPER_TABLE3["step:+10"][k] + PAPER_TABLE3["step:-10"][k]) / 2
              for k in ("rise_time_s", "settling_time_s")}
     figs = []
+    settle = default_settle_s(fw.board)   # the board's alignment + 0.5 s in RUN (1 s at align_ms = 200)
+    k = int(round(settle * 400.0))
     for spec in ("step:+10", "step:-10"):
-        ref, sc = scenario_reference(spec, 400.0, 1.0)
+        ref, sc = scenario_reference(spec, 400.0, settle)
         tr = simulate_drive(BOARD, None, ref)
-        assert (tr.state[300:] == 3).all()
-        assert abs(tr.steer_deg[399]) < 0.5
-        m = drive_metrics(tr, sc, 400.0, 1.0)
+        assert (tr.state[k - 100:] == 3).all()
+        assert abs(tr.steer_deg[k - 1]) < 0.5
+        m = drive_metrics(tr, sc, 400.0, settle)
         assert 0 < m["steady_state_error_pct"] < 10 and m["overshoot_pct"] < 6
         figs.append(m)
     for k, v in paper.items():

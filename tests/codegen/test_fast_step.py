@@ -9,7 +9,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from codegen.checks.control_step import drive_vectors, trim_vectors
+from codegen.checks.control_step import drive_vectors, run_lead, trim_vectors
 from codegen.checks.encoder import EncoderCheck, EncoderParams
 from codegen.checks.six_step import SixStepParams
 from codegen.cli_codegen import generate_board
@@ -116,11 +116,12 @@ def test_closed_loop_on_each_angle_path(tmp_path, name, rep):
     src = tmp_path / "src"
     generate_board(str(bp), str(src))
     checks = [c for c in firmware_checks(fw) if c.name in ("control_step", "commutation_step")]
+    seq = run_lead(fw) + 208   # arming and the board's alignment, then 208 periods (300 at align_ms = 200)
     for c in checks:
-        c.seq_ctrl = 300
-    s = run_checks(checks, src, 8 * 300, 4)
+        c.seq_ctrl = seq
+    s = run_checks(checks, src, 8 * seq, 4)
     assert s["mismatches"] == 0, s["first_mismatch"]
-    cc = checks[0]   # the control step's vectors: 8 sequences of 300 periods (the fast steps interleaved)
+    cc = checks[0]   # the control step's vectors: 8 sequences of seq periods (the fast steps interleaved)
     agree = sum(int(v.real["torque_agree"].sum()) for v in cc.last_sets)
     driven = sum(int(v.real["torque_driven"].sum()) for v in cc.last_sets)
     assert driven > 1000 and agree / driven > 0.9, (agree, driven)
@@ -162,10 +163,14 @@ def test_scalar_fast_step_is_the_numpy_reference(tmp_path, name, rep):
     arr = lambda v: np.array([v], dtype=np.int64)  # noqa: E731
     one = np.ones(1, dtype=bool)
     seen = set()
-    for kc in range(600):
+    # the schedule below is for align_ms = 200 (80 steps); a longer alignment adds t0 clean periods first
+    # (no glitches, faults or pauses), so that from kc = t0 on it is the same run, RUN from kc = 83 + t0
+    t0 = max(0, fw.board.align_steps - 80)
+    for kc in range(600 + t0):
+        noisy = kc >= t0
         for _ in range(4):
-            counter = rack.counter() if rng.random() > 0.02 else int(rng.integers(0, 65536))
-            faults = int(rng.integers(1, 8)) if rng.random() < 0.01 else 0
+            counter = rack.counter() if not noisy or rng.random() > 0.02 else int(rng.integers(0, 65536))
+            faults = int(rng.integers(1, 8)) if noisy and rng.random() < 0.01 else 0
             te, tn = rack.t_edge, rack.t_ticks
             st2 = copy.deepcopy(st)
             want = fast.step(st, {"counter": arr(counter), "idx_valid": np.zeros(1, bool), "idx_cap": arr(0),
@@ -175,12 +180,12 @@ def test_scalar_fast_step_is_the_numpy_reference(tmp_path, name, rep):
             _same_state(st, st2)
             seen.add((got["flags"], got["sector"] == 0xFF))
             rack.step(got["states"], got["duty"])
-        if rng.random() < 0.03:
+        if noisy and rng.random() < 0.03:
             continue   # a paused control loop: the command goes stale
-        drv.set_reference(st, arr(int(round(float(rng.uniform(-20, 20)) * af)) if kc > 150 else 0), one)
+        drv.set_reference(st, arr(int(round(float(rng.uniform(-20, 20)) * af)) if kc > 150 + t0 else 0), one)
         drv.watchdog_feed(st, one)
         drv.arm(st, np.array([kc >= 2]), one)
-        drv.brake(st, np.array([400 <= kc < 420]), one)
+        drv.brake(st, np.array([400 + t0 <= kc < 420 + t0]), one)
         drv.control_step(st, {"faults": arr(0), "cur_valid": one, "cur_ma": arr(rack.current_ma()),
                               "abs_valid": one, "abs_angle": arr(rack.abs_q(af))}, one)
     flags = {f for f, _ in seen}

@@ -7,13 +7,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from codegen.drive_sim import run_period
 from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
 from hil.link import ExpectedIdentity, LinkSession
 from hil.simtarget import SimTarget
 from hil.transport import SerialMessageTransport, SerialTransport
+from models.board import load_board
 
 ROOT = Path(__file__).resolve().parents[2]
 BOARD = ROOT / "models" / "eps_rack.toml"
+# the periods before RUN (arming, the board's alignment, homing): 84 at align_ms = 200
+RUN_AT = run_period(load_board(BOARD))
 
 
 @pytest.fixture(scope="module")
@@ -27,15 +31,15 @@ def _pil(exe: Path, steps: int):
         try:
             ident = s.handshake(ExpectedIdentity(bytes(32), board_identity(BOARD)))
             assert (len(ident.inputs), len(ident.outputs)) == (8, 4)
-            ref = np.where(np.arange(steps) >= 120, 10.0, 0.0)
+            ref = np.where(np.arange(steps) >= RUN_AT + 36, 10.0, 0.0)
             return run_drive_pil(s, BOARD, ref), s.summary()
         finally:
             s.close()
 
 
 def test_closed_loop_pil_is_bit_exact(sim_drive) -> None:
-    res, link = _pil(sim_drive, 200)
-    assert res.events == 200 * 5
+    res, link = _pil(sim_drive, RUN_AT + 116)
+    assert res.events == (RUN_AT + 116) * 5
     assert res.mismatches == 0, res.first_mismatch
     assert link["crc_errors"] == 0 and link["timeouts"] == 0
     assert 3 in res.state  # the supervisor reached RUN (aligned, homed) through the link

@@ -10,15 +10,18 @@ import pytest
 
 from codegen.checks.control_step import RackPlant
 from codegen.cli_codegen import load_board_and_model
+from codegen.drive_sim import run_period
 from codegen.firmware import plan_firmware
 from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
 from hil.fast_rack import ScalarRack
 from hil.link import ExpectedIdentity, LinkSession
 from hil.simtarget import SimTarget
 from hil.transport import SerialMessageTransport, SerialTransport
+from models.board import load_board
 
 ROOT = Path(__file__).resolve().parents[2]
 BOARD = ROOT / "models" / "eps_rack.toml"
+RUN_AT = run_period(load_board(BOARD))   # arming, the board's alignment, homing: 84 at align_ms = 200
 # six-step conduction patterns (PWM/LOW pairs), brake (all LOW), coast, and odd ones
 STATES = [0b000110, 0b001001, 0b011000, 0b100100, 0b100001, 0b010010, 0b101010, 0, 0b010101, 0b011001]
 
@@ -66,11 +69,12 @@ def _pil(exe: Path, ref, **kw):
 
 
 def test_period_records_give_the_event_trajectory(sim_drive) -> None:
-    ref = np.where(np.arange(200) >= 100, 10.0, 0.0)
+    n = RUN_AT + 116
+    ref = np.where(np.arange(n) >= RUN_AT + 16, 10.0, 0.0)
     ev, ev_link = _pil(sim_drive, ref, frames="event")
     per, per_link = _pil(sim_drive, ref, frames="period")
     assert ev.mismatches == 0 and per.mismatches == 0, (ev.first_mismatch, per.first_mismatch)
-    assert per.events == ev.events == 200 * 5
+    assert per.events == ev.events == n * 5
     assert per_link["frames_sent"] < ev_link["frames_sent"] / 4     # one PIL_STEP per control period
     assert per.steer_deg == ev.steer_deg and per.state == ev.state
     assert 3 in per.state

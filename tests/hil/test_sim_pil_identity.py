@@ -9,14 +9,16 @@ from pathlib import Path
 import pytest
 
 from codegen.cli import main
-from codegen.drive_sim import scenario_reference, simulate_drive
+from codegen.drive_sim import default_settle_s, scenario_reference, simulate_drive
 from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
 from hil.link import ExpectedIdentity, LinkSession
 from hil.simtarget import SimTarget
 from hil.transport import SerialMessageTransport, SerialTransport
+from models.board import load_board
 
 ROOT = Path(__file__).resolve().parents[2]
 BOARD = ROOT / "models" / "eps_rack.toml"
+SETTLE = default_settle_s(load_board(BOARD))   # the board's alignment + 0.5 s in RUN (1 s at align_ms = 200)
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +38,7 @@ def _pil(exe: Path, ref, **kw):
 
 @pytest.mark.parametrize("plant", ["calibrated", "test"])
 def test_pil_trajectory_is_the_sim_trajectory(sim_drive, plant) -> None:
-    ref, _ = scenario_reference("step:+10", 400.0, 1.0, 0.3 if plant == "calibrated" else 0.1)
+    ref, _ = scenario_reference("step:+10", 400.0, SETTLE, 0.3 if plant == "calibrated" else 0.1)
     pil = _pil(sim_drive, ref, plant=plant)
     sim = simulate_drive(BOARD, None, ref, plant=plant)
     assert pil.mismatches == 0, pil.first_mismatch
@@ -52,6 +54,6 @@ def test_annfw_sim_equals_annfw_hil_pil(capsys) -> None:
     sim = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert main(["hil", "--sim", "--mode", "pil", *args]) == 0
     pil = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert pil["mismatches"] == 0 and pil["steps"] == 560
+    assert pil["mismatches"] == 0 and pil["steps"] == round((SETTLE + 0.4) * 400)
     assert sim["rise_time_s"] is not None
     assert {k: pil[k] for k in sim} == sim
