@@ -90,9 +90,8 @@ def make_controller(spec: str | None, use_float: bool, board=None):
         return AnnController(load_narx(spec), u_max=u_max)
     if spec == "pid":
         if board is not None and board.controller.pid is not None:
-            g, c = board.controller.pid, board.controller
-            return PidFloat(k1=g.k1, k2=g.k2, k3=g.k3, fs=board.loop_hz, u_min=c.output_min, u_max=c.output_max,
-                            tau_d=g.tau_d_s)
+            g, (lo, hi) = board.controller.pid, board.controller.pid_limits   # output_limit_v where set
+            return PidFloat(k1=g.k1, k2=g.k2, k3=g.k3, fs=board.loop_hz, u_min=lo, u_max=hi, tau_d=g.tau_d_s)
         return PidFloat()
 
 

@@ -93,19 +93,18 @@ def plan_firmware(board: Board) -> Firmware:
     hall = hall_mod.HallParams(board.hall_code_to_sector) if board.hall_code_to_sector else hall_mod.HallParams()
     pid = mlp = None
     uf = signal_frac(max(-c.output_min, c.output_max))
-    if c.kind == "pid":
+    # the drive's command limits and format: the controller's range; the PID (the controller or the
+    # ANN's fallback) clamps to its own limits inside it (controller.pid_limits: output_limit_v where set)
+    u_lo, u_hi = math.ceil(c.output_min * 2.0**uf), math.floor(c.output_max * 2.0**uf)
+    if c.pid is not None:
         g = c.pid
-        pid = plan_pid(g.k1, g.k2, g.k3, board.loop_hz, c.output_min, c.output_max, fa, g.tau_d_s, g.anti_windup,
-                       g.kb, u_frac=uf, path=board.path)
-        u_lo, u_hi = pid.u_lo, pid.u_hi
+        p_lo, p_hi = c.pid_limits
+        pid = plan_pid(g.k1, g.k2, g.k3, board.loop_hz, p_lo, p_hi, fa, g.tau_d_s, g.anti_windup, g.kb,
+                       u_frac=uf, path=board.path)
+    if c.kind == "pid":
         shifts = (0, 0, 0)
     else:
         mlp = plan_model(c.model)
-        u_lo, u_hi = math.ceil(c.output_min * 2.0**uf), math.floor(c.output_max * 2.0**uf)
-        if c.pid is not None:   # the fallback PID, on the same limits
-            g = c.pid
-            pid = plan_pid(g.k1, g.k2, g.k3, board.loop_hz, c.output_min, c.output_max, fa, g.tau_d_s,
-                           g.anti_windup, g.kb, u_frac=uf, path=board.path)
         sig = mlp.signals
         shifts = (sig[c.roles.reference].frac - fa, sig[c.roles.measured].frac - fa, uf - sig[c.roles.command].frac)
     uabs = max(u_hi, -u_lo)

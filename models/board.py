@@ -15,7 +15,7 @@ from __future__ import annotations
 import hashlib
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,13 @@ class PidGains:
     tau_d_s: float = 0.005      # derivative first-order filter time constant
     anti_windup: str = "clamping"
     kb: float = 0.0             # back-calculation gain (1/s), only for "back_calculation"
+    output_limit_v: float | None = None  # the PID's own symmetric command limit (V); None: the controller's range
+
+    def limits(self, lo: float, hi: float) -> tuple[float, float]:
+        """The PID's output limits (V) inside the controller's range [lo, hi]: +-output_limit_v where set."""
+        if self.output_limit_v is None:
+            return lo, hi
+        return max(lo, -self.output_limit_v), min(hi, self.output_limit_v)
 
 
 @dataclass(frozen=True)
@@ -63,6 +70,14 @@ class Controller:
     model_path: str | None = None
     board_output_min: float = 0.0   # the board's own limits, before any tightening
     board_output_max: float = 0.0
+
+    @property
+    def pid_limits(self) -> tuple[float, float]:
+        """The output limits (V) of the PID (kind "pid": the controller; kind "ann": the fallback):
+        its ``output_limit_v`` where set, always inside the controller's effective range."""
+        if self.pid is None:
+            raise ValueError("this controller has no PID")
+        return self.pid.limits(self.output_min, self.output_max)
 
 
 @dataclass(frozen=True)
@@ -277,7 +292,17 @@ def attach_model(board: Board, model: Model) -> Board:
                                            board.loop_hz, board.steer_min_deg, board.steer_max_deg)
     # the board's PID (or its ANN's fallback PID) stays in the build as the fallback controller
     new = Controller("ann", lo, hi, c.roles, c.pid, model, model.path, c.board_output_min, c.board_output_max)
-    return board.with_controller(new, warns)
+    return board.with_controller(new, warns + _fallback_limit_warnings(new, board.path))
+
+
+def _fallback_limit_warnings(c: Controller, path: str | None) -> list[str]:
+    """A fallback PID limit wider than the ANN-tightened range is cut to that range: say so."""
+    g = c.pid
+    if g is None or g.output_limit_v is None or (-g.output_limit_v >= c.output_min and g.output_limit_v <= c.output_max):
+        return []
+    lo, hi = c.pid_limits
+    return [f"{path}: the PID's output_limit_v = {g.output_limit_v:g} V is wider than the controller's output range "
+            f"[{c.output_min:g}, {c.output_max:g}] V (tightened by its model); the PID uses [{lo:g}, {hi:g}] V"]
 
 
 # ---------------------------------------------------------------------- parse
@@ -375,8 +400,8 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
                              f"expected 8 integers, -1 for the invalid codes 0 and 7 and sectors 0..5 once each, got {v!r}")
         hall_map = tuple(None if x == -1 else x for x in v)
 
-    ct = top.table("controller", ("kind", "output_min", "output_max", "model", "roles", "k1", "k2", "k3", "tau_d_s",
-                                  "anti_windup", "kb", "fallback_pid"))
+    pid_keys = ("k1", "k2", "k3", "tau_d_s", "anti_windup", "kb", "output_limit_v")
+    ct = top.table("controller", ("kind", "output_min", "output_max", "model", "roles", *pid_keys, "fallback_pid"))
     kind = ct.choice("kind", CONTROLLER_KINDS)
     omin = ct.num("output_min", -supply, 0.0)
     omax = ct.num("output_max", 0.0, supply)
@@ -394,6 +419,16 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
                      t.num("kb", 0.0, loop_hz, 0.0 if aw == "clamping" else 100.0))
         if aw == "back_calculation" and g.kb == 0.0:
             raise InputError(path, t.f("kb"), "expected a back-calculation gain > 0 (1/s)")
+        if t.has("output_limit_v"):
+            # symmetric, inside the controller's range: a PID can be calibrated to a tighter command than the drive
+            lim = t.num("output_limit_v")
+            mag = min(-omin, omax)
+            if not 0.0 < lim <= mag:
+                raise InputError(path, t.f("output_limit_v"),
+                                 f"expected a symmetric limit in volts, > 0 and <= {mag:g} (the smaller magnitude of "
+                                 f"controller.output_min = {omin:g} V and controller.output_max = {omax:g} V), "
+                                 f"got {lim:g}")
+            g = replace(g, output_limit_v=lim)
         return g
 
     if kind == "pid":
@@ -402,7 +437,7 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
                 raise InputError(path, f"controller.{k}", "not used by kind = 'pid' (remove it, or set kind = 'ann')")
         controller = Controller("pid", omin, omax, roles, pid_gains(ct), None, None, omin, omax)
     else:
-        for k in ("k1", "k2", "k3", "tau_d_s", "anti_windup", "kb"):
+        for k in pid_keys:
             if ct.has(k):
                 raise InputError(path, f"controller.{k}", "not used by kind = 'ann' (remove it, or set kind = 'pid')")
         rel = ct.str("model")
@@ -412,8 +447,9 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
         warnings += w
         fb = None
         if ct.has("fallback_pid"):
-            fb = pid_gains(ct.table("fallback_pid", ("k1", "k2", "k3", "tau_d_s", "anti_windup", "kb")))
+            fb = pid_gains(ct.table("fallback_pid", pid_keys))
         controller = Controller("ann", lo, hi, roles, fb, model, str(mpath), omin, omax)
+        warnings += _fallback_limit_warnings(controller, path)
 
     return Board(name, path, sha256, pole_pairs, cpr, enc_input, modulus, index_present, index_count, index_window,
                  index_bad_limit, align, direction, gear, smin, smax, band, homing, home_v, home_off,

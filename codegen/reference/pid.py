@@ -189,10 +189,13 @@ def plan_pid(k1: float, k2: float, k3: float, fs: float, u_min: float, u_max: fl
 
 
 def plan_pid_for_board(board, angle_frac: int) -> PidPlan:
+    """The board's PID (its ``output_limit_v`` where set), the command format sized by the controller's range
+    as in codegen.firmware.plan_firmware."""
     g = board.controller.pid
     c = board.controller
-    return plan_pid(g.k1, g.k2, g.k3, board.loop_hz, c.output_min, c.output_max, angle_frac, g.tau_d_s,
-                    g.anti_windup, g.kb, path=board.path)
+    lo, hi = c.pid_limits
+    return plan_pid(g.k1, g.k2, g.k3, board.loop_hz, lo, hi, angle_frac, g.tau_d_s,
+                    g.anti_windup, g.kb, u_frac=signal_frac(max(-c.output_min, c.output_max)), path=board.path)
 
 
 def _term(g: Gain, x):
