@@ -41,6 +41,9 @@ def register(sub) -> None:
     i.add_argument("--starts", type=int, default=4, help="random starts of the best identifier")
     i.add_argument("--hidden", type=int, default=5, help="hidden neurons of the best identifier (paper: 5)")
     i.add_argument("--bias", action="store_true", help="give the best identifier biases (paper: none)")
+    i.add_argument("--regressors", default="r0,r1,r2,y1,y2",
+                   help="inputs of the best identifier, signal and lag (default: the paper's r0,r1,r2,y1,y2); "
+                        "e.g. r0,r1,y1,y2,y3")
     i.add_argument("--no-grid", action="store_true", help="skip the grid")
     i.add_argument("--no-best", action="store_true", help="skip the best identifier")
     i.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -97,6 +100,14 @@ def cmd_data(args) -> int:
     return 0
 
 
+def _rel(p: Path) -> str:
+    """``p`` relative to the repository when inside it (reports must not name this checkout)."""
+    try:
+        return Path(p).resolve().relative_to(REPO).as_posix()
+    except ValueError:
+        return str(p)
+
+
 def _fmt(x: float) -> str:
     return "nan" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.2f}"
 
@@ -105,9 +116,13 @@ def cmd_identifier(args) -> int:
     from models import datasets as ds
     from models.training import grid as gr
     from models.training import reports
-    from models.training.identifier import train_identifier
+    from models.training.identifier import parse_regressors, train_identifier
     from models.training.progress import Progress
 
+    try:
+        regressors = parse_regressors(args.regressors)
+    except ValueError as exc:
+        raise InputError(None, "--regressors", str(exc)) from None
     recs = _load_records(args.data, args.data == MODELS / "data", args.quiet)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     summary: dict = {}
@@ -118,11 +133,14 @@ def cmd_identifier(args) -> int:
     if not args.no_best:
         t0 = time.monotonic()
         with Progress(args.starts, "identifier LM+NOE", enabled=not args.quiet) as p:
-            res = train_identifier(recs, starts=args.starts, hidden=args.hidden, bias=args.bias, progress=p)
+            res = train_identifier(recs, starts=args.starts, hidden=args.hidden, bias=args.bias,
+                                   regressors=regressors, progress=p)
         res.model.save(args.model)
         best_fits = res.fits
         reports.plot_identifier(args.out_dir / "identifier_free_run.png", res.model, recs, base["TFE"]["_model"])
-        summary["best"] = {"model": str(args.model), "fits": res.fits, "seconds": time.monotonic() - t0}
+        summary["best"] = {"model": _rel(args.model), "regressors": args.regressors, "hidden": args.hidden,
+                           "bias": args.bias, "starts": args.starts, "fits": res.fits,
+                           "seconds": time.monotonic() - t0}
     if not args.no_grid:
         rng = ds.scaling_ranges(recs["train"])
         train = ds.scaled(recs["train"], rng)
@@ -136,7 +154,7 @@ def cmd_identifier(args) -> int:
         reports.write_grid_csv(csv_path, rows, base, best_fits)
         reports.plot_grid(png_path, rows, base, best_fits)
         bg = reports.best_of_grid(rows)
-        summary["grid"] = {"csv": str(csv_path), "png": str(png_path), "seconds": el, "mode": args.bp_mode,
+        summary["grid"] = {"csv": _rel(csv_path), "png": _rel(png_path), "seconds": el, "mode": args.bp_mode,
                            "best": {t: {k: {"fit": v[0], "row": v[1].no, "lr": v[1].lr}
                                         for k, v in bg[t].items()} for t in bg}}
         print(f"grid ({args.bp_mode} BP, {el:.1f} s): {csv_path}, {png_path}")
