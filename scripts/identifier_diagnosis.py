@@ -19,12 +19,16 @@ Re-runnable after the rack is recalibrated (``annfw train data`` first):
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
-from models import datasets as ds
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
+
+from models import datasets as ds  # noqa: E402
 from models.fit import fit_percent, regressor_matrix
 from models.training.identifier import parse_regressors
 from models.training.linear import fit_arx
@@ -94,7 +98,7 @@ def main() -> None:
     s = {n: ds.scaled(r, rng) for n, r in recs.items()}
     timing_floor(recs)
     print("2. linear OE (free run %, sine/square/triangle): trained on train | fitted on each test")
-    for na, nb in [(2, 3), (3, 4), (4, 5), (6, 7)]:
+    for na, nb in [(2, 3), (3, 4), (4, 5), (6, 7), (8, 9)]:
         tr = linear_oe(s, na, nb, ["train"])
         orc = {n: linear_oe(s, na, nb, [n])[n] for n in T}
         print(f"   na={na} nb={nb}: " + " / ".join(f"{tr[n]:.2f}" for n in T) + "  |  "
