@@ -304,17 +304,22 @@ STEP_KEYS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_er
 
 
 def calibration_figures(params: EpsRackParams | None = None,
-                        controller_factory: Callable[[], Controller] | None = None) -> dict[str, dict[str, float]]:
-    """Table 3 figures (each direction and their average) and the 0.5 Hz sine lag on the rack."""
+                        controller_factory: Callable[[], Controller] | None = None,
+                        six_step: bool = False) -> dict[str, dict[str, float]]:
+    """Table 3 figures (each direction and their average) and the 0.5 Hz sine lag on the rack.
+
+    ``six_step`` drives the rack through its six-step phase path (ideal commutation at 20 kHz)
+    instead of the averaged drive.
+    """
     if controller_factory is None:
         from .pid_float import PidFloat
 
         controller_factory = PidFloat
     out: dict[str, dict[str, float]] = {}
     for sc in PAPER_TABLE3:
-        out[sc] = run_scenario(sc, controller_factory(), params=params)[1]
+        out[sc] = run_scenario(sc, controller_factory(), params=params, six_step=six_step)[1]
     out["average"] = {k: (out["step:+10"][k] + out["step:-10"][k]) / 2 for k in STEP_KEYS}
-    out["sine:0.5:10"] = run_scenario("sine:0.5:10", controller_factory(), params=params)[1]
+    out["sine:0.5:10"] = run_scenario("sine:0.5:10", controller_factory(), params=params, six_step=six_step)[1]
     return out
 
 

@@ -97,7 +97,7 @@ def test_float_twin_is_models_pid_float():
     r = np.round(np.cumsum(rng.normal(0, 2, 600)) * 2**9).astype(np.int64)
     y = np.round(np.cumsum(rng.normal(0, 2, 600)) * 2**9).astype(np.int64)
     f64 = PidFloat64(p, 1)
-    ref = PidFloat()
+    ref = PidFloat(u_min=-12.0, u_max=12.0)  # shipped_plan() limits
     for k in range(600):
         a = f64.step(r[k:k + 1], y[k:k + 1], np.array([p.u_lo]), np.array([p.u_hi]))[0]
         b = ref.step(r[k] / 512, y[k] / 512)
