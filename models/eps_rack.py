@@ -103,6 +103,11 @@ class EpsRackParams:
     # --- centring (tie rods and tyres, or the testbed's load) ----------------
     centring_nm_per_rad: float = 464.0  # N m/rad at the steering axis, restoring torque about 0 deg
     centring_max_nm: float = 150.0  # N m, saturation: T = T_max tanh(K theta / T_max) (tyre aligning torque)
+    # optional peak (0 = off): beyond +-centring_peak_deg the centring torque falls from its value there
+    # towards centring_fall of it over centring_fall_deg (a tyre's aligning moment past its peak slip angle)
+    centring_peak_deg: float = 0.0
+    centring_fall: float = 1.0
+    centring_fall_deg: float = 5.0
     # --- drive-train compliance (HTD belt, gears, column) between the motor
     # (where the encoder sits) and the rack; 0 = rigid ------------------------
     belt_nm_per_rad: float = 0.0  # N m/rad at the steering axis
@@ -294,11 +299,19 @@ class EpsRack:
             tsm = p.motor_static_nm if p.stribeck else p.motor_coulomb_nm
             fm = (1.0 / p.j_motor, p.motor_coulomb_nm, p.motor_coulomb_nm, max(tsm, p.motor_coulomb_nm),
                   p.stribeck_rad_s * g, 0.0, math.inf, p.stribeck, math.exp)
-            return (True, g, fm, p.belt_nm_per_rad, p.belt_damping_nms, p.centring_nm_per_rad, p.centring_max_nm, fr)
+            return (True, g, fm, p.belt_nm_per_rad, p.belt_damping_nms, p.centring_nm_per_rad, p.centring_max_nm,
+                    fr) + self._peak(1.0)
         # rigid: one mass at the motor shaft
         fr = (1.0 / p.j_total, p.coulomb_pos_nm / g, p.coulomb_neg_nm / g, ts / g, p.stribeck_rad_s * g,
               p.viscous_nms / (g * g), lim * g, p.stribeck, math.exp)
-        return (False, g, 0.0, 0.0, 0.0, p.centring_nm_per_rad / (g * g), p.centring_max_nm / g, fr)
+        return (False, g, 0.0, 0.0, 0.0, p.centring_nm_per_rad / (g * g), p.centring_max_nm / g, fr) + self._peak(g)
+
+    def _peak(self, scale: float) -> tuple:
+        """The centring peak in the mechanics' angle units (``scale`` = gear on the rigid motor side), or ()."""
+        p = self.p
+        if p.centring_peak_deg <= 0.0:
+            return ()
+        return (p.centring_peak_deg * DEG * scale, p.centring_fall, p.centring_fall_deg * DEG * scale)
 
     # ------------------------------------------------------------ fast path
     def step_voltage(self, v_cmd: float, dt: float) -> None:
@@ -379,17 +392,27 @@ class EpsRack:
 
 def _mech_advance(th, w, ths, ws, stuck, tm, h, c):
     """One mechanical sub-step under motor torque ``tm``: rigid, or motor and rack coupled by the belt."""
-    compliant, g, fm, kb, cb, kc, kmax, fr = c
+    compliant, g, fm, kb, cb, kc, kmax, fr = c[:8]
     if not compliant:
-        tc = kc * th if kmax == math.inf else kmax * math.tanh(kc * th / kmax)
+        tc = _centring(kc, kmax, th, c[8:])
         th, w, rs = _mech_substep(th, w, stuck[0], tm - tc, h, *fr)
         return th, w, th / g, w / g, (rs, False)
     rack_stuck, motor_stuck = stuck
     tb = kb * (th / g - ths) + cb * (w / g - ws)  # belt torque at the steering axis
     th, w, motor_stuck = _mech_substep(th, w, motor_stuck, tm - tb / g, h, *fm)
-    tc = kc * ths if kmax == math.inf else kmax * math.tanh(kc * ths / kmax)
+    tc = _centring(kc, kmax, ths, c[8:])
     ths, ws, rack_stuck = _mech_substep(ths, ws, rack_stuck, tb - tc, h, *fr)
     return th, w, ths, ws, (rack_stuck, motor_stuck)
+
+
+def _centring(kc: float, kmax: float, th: float, peak: tuple) -> float:
+    """Centring torque at angle ``th``: ``K th``, saturating as ``T_max tanh(K th / T_max)``, and past an
+    optional peak angle falling towards ``fall`` of its peak value (``peak = (angle, fall, width)``)."""
+    if not peak or abs(th) <= peak[0]:
+        return kc * th if kmax == math.inf else kmax * math.tanh(kc * th / kmax)
+    at, fall, width = peak
+    top = kc * at if kmax == math.inf else kmax * math.tanh(kc * at / kmax)
+    return math.copysign(top * (fall + (1.0 - fall) * math.exp(-(abs(th) - at) / width)), th)
 
 
 def _mech_substep(th, w, stuck, tm, h, inv_j, tc_pos, tc_neg, ts, ws, b, lim, stribeck, exp):

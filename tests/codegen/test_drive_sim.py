@@ -136,3 +136,22 @@ def test_scalar_fast_step_gives_the_numpy_records(fw, plant) -> None:
     for kc, r in enumerate(a.quantise(ref)):
         ra, rb = a.prepare(kc, r), b.prepare(kc, r)
         assert ra == rb, kc
+
+
+def test_calibrated_rack_with_a_centring_peak_is_step_phases(fw) -> None:
+    """A centring peak is not inlined: CalibratedRack then takes EpsRack's mechanics, still bit for bit."""
+    from dataclasses import replace
+
+    p = replace(EpsRackParams.from_board(fw.board), centring_peak_deg=2.0, centring_fall=0.5, centring_fall_deg=3.0)
+    dt = 1 / 1600
+    rack, ref = CalibratedRack(fw, dt, params=p), EpsRack(p)
+    code = 1 | 2 << 2
+    for k in range(1200):
+        e = math.degrees(ref.electrical_angle_rad)
+        codes = [1 | 2 << 2, 1 | 2 << 4, 1 << 2 | 2 << 4, 2 | 1 << 2, 2 | 1 << 4, 1 << 4 | 2 << 2]
+        code = codes[int(((e - 30) % 360) // 60)]
+        rack.step(code, 900)
+        ref.step_phases([{0: Phase.FLOAT, 1: Phase.PWM, 2: Phase.LOW}[(code >> 2 * x) & 3] for x in range(3)],
+                        [900 / 2400] * 3, dt)
+        assert (rack.rack.state.theta_m, rack.rack.state.omega_m) == (ref.state.theta_m, ref.state.omega_m), k
+    assert abs(ref.steering_angle_deg) > 2.0   # the rack went past the peak

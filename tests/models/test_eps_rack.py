@@ -257,3 +257,17 @@ def test_compliant_drive_train_deflects_by_torque_over_stiffness():
     assert deflection == pytest.approx(p.coulomb_pos_nm / kb, rel=0.02)
     # the encoder reads the motor side
     assert rack.measured_angle_deg == pytest.approx(math.degrees(s.theta_m / p.gear), abs=p.deg_per_count)
+
+
+def test_centring_peak_falls_past_the_peak_and_is_off_by_default():
+    from models.eps_rack import _centring
+
+    k, kmax = 49.4, float("inf")
+    at = math.radians(10.0)
+    assert _centring(k, kmax, 0.1, ()) == k * 0.1
+    peak = (at, 0.6, math.radians(5.0))
+    assert _centring(k, kmax, 0.5 * at, peak) == k * 0.5 * at                       # unchanged below the peak
+    assert _centring(k, kmax, at + 1e-9, peak) == pytest.approx(k * at, rel=1e-6)   # continuous at it
+    far = _centring(k, kmax, math.radians(40.0), peak)
+    assert far == pytest.approx(0.6 * k * at, rel=3e-3) and _centring(k, kmax, -math.radians(40.0), peak) == -far
+    assert EpsRackParams().centring_peak_deg == 0.0
