@@ -88,6 +88,8 @@ class DrivePeriods:
         self._scalar = fast_step is not None   # the fast step returns plain ints
         self.rack = make_drive_plant(fw, plant, 1.0 / fw.board.loop_hz / k_fast, seed)
         self.af = 2.0 ** fw.drive.angle_frac
+        # the timer's index latch (docs/hil-protocol.md, period records): set at an index edge during any
+        # fast step of the period, read and cleared by the control step
         self.pend, self.pend_cap = False, 0
         self._one = np.ones(1, dtype=bool)
         self._no = np.zeros(1, dtype=bool)
@@ -102,7 +104,7 @@ class DrivePeriods:
     def restart_drive(self) -> None:
         """The drive from init (a target reset); the rack carries on."""
         self.st = self.drv.init_state(1)
-        self.pend = False
+        self.pend, self.pend_cap = False, 0
 
     def quantise(self, ref_deg: Any) -> list[int]:
         """The reference per control step in the drive's angle format."""
@@ -118,18 +120,18 @@ class DrivePeriods:
         want: list[tuple[int, ...]] = []
         fast_in: list[dict[str, int]] = []
         mask = 0
+        new, new_cap = False, 0   # an index edge in the fast period before this event (its record's capture)
         for j in range(self.k_fast):
             counter, te, tn = rack.counter(), rack.t_edge, rack.t_ticks
-            pend = self.pend
-            cap = self.pend_cap if pend else 0
-            out = self.fast_step(st, counter, pend, self.pend_cap, 0, te, tn)
+            cap = new_cap if new else 0
+            out = self.fast_step(st, counter, new, new_cap, 0, te, tn)
             want.append((_fast_words_int if self._scalar else fast_words)(out, int(st["cmd_age"][0])))
-            fast_in.append({"counter": counter, "cap": cap, "idx": int(pend), "te": te, "tn": tn})
-            mask |= int(pend) << j
+            fast_in.append({"counter": counter, "cap": cap, "idx": int(new), "te": te, "tn": tn})
+            mask |= int(new) << j
             words += [_s32(counter | cap << 16), 0, _s32(te), _s32(tn)]
-            self.pend = False
             cross, c = rack.step(_int(out["states"]), _int(out["duty"]))
-            if cross:
+            new, new_cap = cross, c if cross else 0
+            if cross:   # the timer's index latch: the count at the edge, held until the control step reads it
                 self.pend, self.pend_cap = True, c
         app = 1 | 32 | 4 | 16 | (2 if kc >= 2 else 0)   # reference, feed, arm from step 2
         drv.set_reference(st, arr(ref_q), one)
@@ -137,10 +139,15 @@ class DrivePeriods:
         drv.arm(st, np.array([kc >= 2]), one)
         drv.brake(st, no, one)
         cur_ma, a_q = rack.current_ma(), rack.abs_q(self.af)
+        # the control step reads the latch (annfw_hal_encoder_index) and clears it: a pulse anywhere in
+        # the period's fast steps is seen once, with the count the timer captured at its edge
         drv.control_step(st, {"faults": zero, "cur_valid": one, "cur_ma": arr(cur_ma), "abs_valid": one,
-                              "abs_angle": arr(a_q)}, one)
+                              "abs_angle": arr(a_q), "idx_valid": one if self.pend else no,
+                              "idx_cap": arr(self.pend_cap)}, one)
+        self.pend, self.pend_cap = False, 0
         want.append(ctrl_words(drv.control_outputs(st)))
-        words = [2 | app << 8, HAL_BITS << 16 | mask << 24, 0, cur_ma, a_q & 0xFFFF, ref_q] + words
+        words = [2 | app << 8, (new_cap if new else 0) | (HAL_BITS | int(new)) << 16 | mask << 24, 0, cur_ma,
+                 a_q & 0xFFFF, ref_q] + words
         meas = rack.measured_deg() if hasattr(rack, "measured_deg") else rack.steer_deg()
         return {"kc": kc, "words": words, "want": want, "fast_in": fast_in, "app": app, "cur": cur_ma,
                 "abs": a_q, "steer": rack.steer_deg(), "meas": meas, "state": int(st["state"][0]),

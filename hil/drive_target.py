@@ -54,6 +54,7 @@ def _plant_macros(fw: Any) -> str:
         "CAPTURE_HZ": b.capture_hz, "LOOP_HZ": b.loop_hz, "K_FAST": 4,
         "J": J_MOTOR + J_RACK / gear**2, "TC": 0.3, "R": R_PHASE, "KE": KE_PHASE,
         "ANGLE_FRAC": fw.drive.angle_frac, "U_FRAC": fw.drive.u_frac,
+        "INDEX": int(bool(b.index_present)), "IDX_AT": b.index_count,
     }
     return "".join(f"#define ANNFW_SIM_{k} ({float(v)!r})\n" if isinstance(v, float) else
                    f"#define ANNFW_SIM_{k} ({int(v)})\n" for k, v in vals.items())
@@ -274,7 +275,10 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
     ref_q = np.round(ref_deg * af).astype(np.int64)
     hal_bits = 2 | 4  # current sense and absolute angle present
     one = np.ones(1, dtype=bool)
+    # pend: an index edge in the fast period before this event (the event's record carries its capture);
+    # latch: the timer's index latch, set by such a record, read and cleared by the control step
     pend, pend_cap = np.zeros(1, dtype=bool), np.zeros(1, dtype=np.int64)
+    latch, latch_cap = np.zeros(1, dtype=bool), np.zeros(1, dtype=np.int64)
     last_out = {"states": np.zeros(1, dtype=np.int64), "duty": np.zeros(1, dtype=np.int64)}
     res = DrivePilResult()
     session.set_watchdog(5000)
@@ -302,7 +306,7 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
             counter = np.array([rack.counter()], dtype=np.int64)
             cur_ma = np.array([rack.current_ma()], dtype=np.int64)
             a_q = np.array([rack.abs_q(af)], dtype=np.int64)
-            idx = (~np.array([ctrl])) & pend
+            idx = pend.copy()
             r["counter"], r["cur"], r["abs"] = counter, cur_ma, a_q
             r["cap"] = np.where(idx, pend_cap, 0)
             r["hal"] = hal_bits | np.where(idx, 1, 0)
@@ -321,15 +325,21 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
                 session.set_mode(Mode.PIL)
                 st = drv.init_state(1)
                 pend = np.zeros(1, dtype=bool)
+                latch = np.zeros(1, dtype=bool)
                 if recording is not None:
                     recording.mark_gap("reset" if isinstance(exc, TargetReset) else "idle", step=kc)
                 lost_period = True
                 ev += 1
                 break
             got_b = np.array(got, dtype="<i4").view(np.uint8)
+            if idx[0]:
+                latch, latch_cap = one.copy(), pend_cap.copy()
+            pend = pend & ~one
             if ctrl:
                 drv.control_step(st, {"faults": np.zeros(1, dtype=np.int64), "cur_valid": one,
-                                      "cur_ma": cur_ma, "abs_valid": one, "abs_angle": a_q}, one)
+                                      "cur_ma": cur_ma, "abs_valid": one, "abs_angle": a_q,
+                                      "idx_valid": latch.copy(), "idx_cap": latch_cap.copy()}, one)
+                latch = np.zeros(1, dtype=bool)
                 o = drv.control_outputs(st)
                 want = np.zeros(1, dtype=OUT_CTRL)
                 for f in CTRL_FIELDS:
@@ -340,7 +350,6 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
                                      "t_now": np.array([rack.t_ticks])}, one)
                 want = _pack_fast(out, 1)
                 want["cmd_age"] = st["cmd_age"]
-                pend = pend & ~one
             want_b = want.view(np.uint8).reshape(16)
             bad = not np.array_equal(got_b, want_b)
             if bad:

@@ -10,13 +10,20 @@
  *   valid), u8 0, u32 faults, i32 current mA, i16 absolute angle, i16 0, i32 reference,
  *   u32 t_edge, u32 t_now.
  * The HAL functions return those inputs; the application calls happen before the step.
+ * The index capture is the timer's latch, as on hardware and in the verify drive runner: a
+ * record with bit0 (index valid) latches its capture (a later one overwrites an unread one),
+ * annfw_hal_encoder_index (the control step) returns it once and clears it.  So a pulse at any
+ * commutation step of a period reaches the 400 Hz control step.  MODE_SET clears the latch.
  * PIL_RESULT: 4 int32 words = the runner's 16-byte output record of that event.
- * MODE_SET(PIL) starts from annfw_drive_init.
+ * MODE_SET(PIL) starts from annfw_drive_init.  PARAM_GET: 0 supervisor state, 1 fault bits,
+ * 2 reference, 3 encoder flags (ENCODER_F_HOMED: an index pulse homed the angle), 4 index
+ * pulses accepted, 5 index pulses rejected.
  *
  * Stream: MODE_SET(STREAM) starts from annfw_drive_init and arms; the process then runs the
  * drive's own 400 Hz loop in real time against a rack model in this process (the drive
  * check's RackPlant with nominal parameters, ANNFW_SIM_* in annfw_identity.h): per period
- * ANNFW_SIM_K_FAST commutation steps, each advancing the rack, then one control step.
+ * ANNFW_SIM_K_FAST commutation steps, each advancing the rack, then one control step.  An
+ * index edge of the rack (ANNFW_SIM_IDX_AT) sets the index latch the control step reads.
  * SETPOINT word 0 is the steering reference (deg * 2^angle_frac); every valid host frame
  * feeds the drive's watchdog; TELEMETRY every period: tick, encoder steering angle, command
  * u, supervisor state, fault bits, true rack steering angle (deg * 2^angle_frac), reference.
@@ -54,6 +61,8 @@
 
 typedef struct {
     uint16_t counter, cap, abs_u;
+    uint16_t latch;           /* the timer's index capture register ... */
+    uint8_t latched;          /* ... and its flag: set by a record with an index, cleared when read */
     uint8_t hal;
     uint32_t faults, te, tn, cur_u;
     six_step_out_t out;
@@ -71,8 +80,11 @@ static int32_t s32(uint32_t u) { return u <= 0x7FFFFFFFu ? (int32_t)u : -(int32_
 uint16_t annfw_hal_encoder_counter(void) { return hal_now()->counter; }
 int annfw_hal_encoder_index(uint16_t *captured)
 {
-    *captured = hal_now()->cap;
-    return (hal_now()->hal & 1u) != 0u;
+    sim_hal_t *h = hal_now();
+    if (!h->latched) return 0;
+    *captured = h->latch;
+    h->latched = 0u;
+    return 1;
 }
 void annfw_hal_encoder_times(uint32_t *t_edge, uint32_t *t_now)
 {
@@ -168,6 +180,32 @@ static void rack_step(sim_rack_t *r, const six_step_out_t *out, double dt)
     if (r->cnt != old) r->t_edge = r->t_ticks - ticks / 3u;
 }
 
+static int64_t floordiv(int64_t a, int64_t b)
+{
+    int64_t q = a / b;
+    return (a % b != 0 && ((a < 0) != (b < 0))) ? q - 1 : q;
+}
+
+/* An index edge between counts old and r->cnt (the index at count ANNFW_SIM_IDX_AT modulo the
+ * counts per revolution, as ScalarRack): the timer latches the counter value at the edge. */
+static void rack_index(const sim_rack_t *r, int64_t old, sim_hal_t *h)
+{
+#if ANNFW_SIM_INDEX
+    const int64_t a = floordiv(old - ANNFW_SIM_IDX_AT, ANNFW_SIM_CPR);
+    const int64_t b = floordiv(r->cnt - ANNFW_SIM_IDX_AT, ANNFW_SIM_CPR);
+    if (a != b) {
+        const int64_t bc = ANNFW_SIM_IDX_AT + (int64_t)ANNFW_SIM_CPR * (a > b ? a : b);
+        const int64_t m = ((ANNFW_SIM_DIRN > 0 ? bc : -bc) + r->c0) % (int64_t)ANNFW_SIM_MODULUS;
+        h->latch = (uint16_t)(m < 0 ? m + ANNFW_SIM_MODULUS : m);
+        h->latched = 1u;
+    }
+#else
+    (void)r;
+    (void)old;
+    (void)h;
+#endif
+}
+
 static int32_t rack_steer_q(const sim_rack_t *r)
 {
     double q = r->th / ANNFW_SIM_GEAR * 180.0 / SIM_PI * (double)(1L << ANNFW_SIM_ANGLE_FRAC);
@@ -200,6 +238,7 @@ static uint8_t app_set_mode(void *ctx, uint8_t mode)
     sim_app_t *a = (sim_app_t *)ctx;
     if (mode == ANNFW_MODE_PIL || mode == ANNFW_MODE_STREAM) {
         annfw_drive_init(&a->drive);
+        hal_now()->latched = 0u;
     }
     if (mode == ANNFW_MODE_STREAM) {
         a->reference = 0;
@@ -227,6 +266,10 @@ static void run_event(sim_app_t *a, const uint32_t *w, uint8_t *o)
     h->abs_u = (uint16_t)(w[4] & 0xFFFFu);
     h->te = w[6];
     h->tn = w[7];
+    if (h->hal & 1u) {   /* the index edge of the fast period before this event: the timer latches it */
+        h->latch = h->cap;
+        h->latched = 1u;
+    }
     if (app & 1u) annfw_set_reference(d, s32(w[5]));
     if (app & 4u) annfw_arm(d, (app & 2u) != 0u);
     if (app & 16u) annfw_brake(d, (app & 8u) != 0u);
@@ -284,7 +327,10 @@ static void put_record(const uint8_t *o, int32_t *out)
  * with type 2 and, in the pad byte (word 1 bits 24..31), bit j = index valid at fast step j;
  * then per fast step j: counter | index capture << 16, faults, t_edge, t_now.  Each fast
  * step sees the control record's HAL flags with bit 0 from the mask; the application calls
- * happen after the fast steps, before the control step, as with single events.
+ * happen after the fast steps, before the control step, as with single events.  An index
+ * valid bit means an index edge in the fast period just before that event (bit j: before
+ * fast step j, word 1 bit 16 with the capture in word 1 bits 0..15: after the last fast
+ * step); it sets the latch, which the control step reads and clears.
  */
 static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t n_in, int32_t *out,
                             uint8_t *n_out)
@@ -362,11 +408,13 @@ static void stream_period(sim_app_t *a, annfw_link_t *l, uint32_t tick)
     h->faults = 0;
     h->hal = 2u | 4u;
     for (j = 0; j < ANNFW_SIM_K_FAST; j++) {
+        const int64_t old = a->rack.cnt;
         h->counter = rack_counter(&a->rack);
         h->te = a->rack.t_edge;
         h->tn = a->rack.t_ticks;
         annfw_commutation_step(d);
         rack_step(&a->rack, &h->out, dt);
+        rack_index(&a->rack, old, h);
     }
     h->cur_u = (uint32_t)lround(fabs(a->rack.i) * 1000.0);
     h->abs_u = (uint16_t)(rack_steer_q(&a->rack) & 0xFFFF);
@@ -387,6 +435,11 @@ static uint8_t app_param_get(void *ctx, uint8_t id, int32_t *value)
     case 0: *value = (int32_t)annfw_drive_state(&a->drive); return ANNFW_OK;
     case 1: *value = (int32_t)annfw_drive_fault(&a->drive); return ANNFW_OK;
     case 2: *value = (int32_t)a->drive.reference; return ANNFW_OK;
+    /* the encoder block's index bookkeeping (read-only): flags (ENCODER_F_HOMED ...), pulses
+     * accepted, pulses rejected */
+    case 3: *value = (int32_t)a->drive.enc.flags; return ANNFW_OK;
+    case 4: *value = (int32_t)a->drive.enc.index_good; return ANNFW_OK;
+    case 5: *value = (int32_t)a->drive.enc.index_bad; return ANNFW_OK;
     default: return ANNFW_ERR_BAD_PARAM;
     }
 }
