@@ -1,22 +1,25 @@
-"""Calibration of the EPS rack: Table 3 and the 0.5 Hz sine lag of 000 with the paper's PID.
+"""The lag variant of the EPS rack: Table 3 *and* the 0.5 Hz sine lag of 000, with a PID command limit.
 
-A linear loop cannot have both Table 3's step figures and the paper's
-0.0425 s lag on the 0.5 Hz +-10 deg sine: a rise time of 0.155 s with a few
-percent of overshoot means a slow loop, and a slow loop lags (docs/plants.md).
-What reconciles them is a command limit on the PID: a +-10 deg step rides
-the limit (rate-limited; the conditional integration keeps the overshoot
-small) while the sine, whose command stays inside it, is tracked by a fast
-loop.  With a linear centring torque such a limit could hold the rack only
-to about +-11 deg, so the centring torque peaks at 10 deg and falls past it
-(like a tyre's aligning moment past its peak slip angle): the rack then
-steers its full range.
+The shipped rack (``EpsRackParams()``) reproduces the four Table 3 figures but
+lags the 0.5 Hz +-10 deg sine by about 0.14 s, not the paper's 0.0425 s
+(docs/plants.md).  A linear loop cannot have both: a rise time of 0.155 s
+with a few percent of overshoot means a slow loop, and a slow loop lags.
+The one mechanism found that reconciles them is a command limit on the
+PID: a +-10 deg step is then rate-limited by the limit (and the conditional
+integration keeps the overshoot small), while the sine, whose command stays
+inside it, is tracked by a fast loop.  :data:`LAG_VARIANT` is such a rack
+and limit; it reproduces all five figures within +-25 % on the six-step
+phase path.  Its price, and why it is not the shipped rack: at +-1.05 V the
+PID holds the rack only up to about +-11 deg against its centring torque,
+so larger steps stall (a saturating centring torque and a command slew-rate
+limit instead of the amplitude limit were searched as well, without a point
+inside the band).
 
-``python -m models.calibrate`` prints the figures of the shipped rack and PID
-limit; ``python -m models.calibrate --search [--maxiter N] [--seed S]`` runs a
-differential-evolution search over the design parametrisation below (about
-20 minutes per 30 generations on one core; the shipped point was found that
-way without the peak, then refined with it by Nelder-Mead on the six-step
-path, with full-range steps of +35 and -40 deg as a constraint).
+``python -m models.calibrate`` prints the variant's figures;
+``python -m models.calibrate --search [--maxiter N] [--seed S]`` repeats a
+differential-evolution search for such a point (about 20 minutes per 30
+generations on one core; the shipped point was then refined by Nelder-Mead on
+the six-step path).
 
 Why a design parametrisation.  The step figures and the sine lag depend on
 the rack only through a few loop quantities, so the search runs over those
@@ -104,9 +107,17 @@ def score(fig: dict[str, float]) -> float:
     return float(dev.max() + 0.3 * math.sqrt(float(np.mean(dev**2))))
 
 
-# the shipped point (Nelder-Mead on the six-step path; EpsRackParams() rounds it to three digits)
-SHIPPED = Design(a=2174.917, c=19.40187, d=212.71467, fc=40.06352, fst=185.89117, vs=0.26427, u_pid=1.04535)
-SHIPPED_PEAK = dict(centring_peak_deg=10.0, centring_fall=0.71, centring_fall_deg=5.0)
+# Nelder-Mead optimum on the six-step path, rounded to three digits in the physical parameters
+LAG_VARIANT = Design(a=2163.33, c=19.2695, d=211.966, fc=39.6961, fst=184.357, vs=0.26185, u_pid=1.04851)
+LAG_VARIANT_PARAMS = dict(ke_phase=0.00981, r_phase=0.029, j_rack=0.132, centring_nm_per_rad=49.4, viscous_nms=0.01,
+                          coulomb_pos_nm=0.161, coulomb_neg_nm=0.161, static_nm=0.75, stribeck_rad_s=0.262)
+LAG_VARIANT_U_PID = 1.05  # V
+
+
+def lag_variant() -> tuple[EpsRackParams, PidFloat]:
+    """The lag-variant rack and its limited float PID (see the module docstring)."""
+    return (replace(EpsRackParams(), **LAG_VARIANT_PARAMS),
+            PidFloat(u_max=LAG_VARIANT_U_PID, u_min=-LAG_VARIANT_U_PID))
 
 
 def search(maxiter: int = 30, seed: int = 2) -> Design:  # pragma: no cover - a long run
@@ -137,9 +148,7 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a report
         print(json.dumps(x.__dict__))
         fig = figures(params_from_design(x), x.u_pid)
     else:
-        from .pid_float import PID_OUTPUT_LIMIT_V
-
-        fig = figures(EpsRackParams(), PID_OUTPUT_LIMIT_V)
+        fig = figures(lag_variant()[0], LAG_VARIANT_U_PID)
     for k, t in TARGETS.items():
         print(f"{k:24} {fig[k]:10.4g}  paper {t:8.4g}  {100 * (fig[k] / t - 1):+6.1f} %")
     print(f"score {score(fig):.4f}")

@@ -86,27 +86,27 @@ class EpsRackParams:
     v_limit: float = 12.0  # V, largest |average line voltage| the drive applies
     # --- motor (600 W, 8 poles, 2000 rpm; R, L, k_e assumed for that class) --
     pole_pairs: int = 4
-    r_phase: float = 0.029  # ohm per phase (line-to-line 0.058)
-    l_phase: float = 25e-6  # H per phase (L/R = 0.86 ms)
-    ke_phase: float = 0.00983  # V s/rad per phase (flat top); 560 W out at 2000 rpm on 12 V
+    r_phase: float = 0.023  # ohm per phase (line-to-line 0.046)
+    l_phase: float = 25e-6  # H per phase (L/R = 1.1 ms)
+    ke_phase: float = 0.0222  # V s/rad per phase (flat top); 600 W out at 1950 rpm on 12 V
     j_motor: float = 1.5e-4  # kg m^2, rotor
     # --- gear and rack (26:1 motor to wheel, 000 Sec. II-A) ------------------
     gear: float = 26.0
-    j_rack: float = 0.131  # kg m^2 at the steering axis (rack, pinion, pulley, tie rods, wheels)
+    j_rack: float = 2.06  # kg m^2 at the steering axis (rack, pinion, pulley, tie rods, wheels)
     # --- friction at the steering axis --------------------------------------
-    coulomb_pos_nm: float = 0.162  # N m, Coulomb level while turning clockwise (+)
-    coulomb_neg_nm: float = 0.162  # N m, Coulomb level while turning counter-clockwise (-)
-    static_nm: float = 0.753  # N m, Stribeck peak (breakaway) torque
-    stribeck_rad_s: float = 0.264  # rad/s at the steering axis, Stribeck velocity
-    viscous_nms: float = 0.01  # N m s/rad at the steering axis
+    coulomb_pos_nm: float = 2.65  # N m, Coulomb level while turning clockwise (+)
+    coulomb_neg_nm: float = 2.65  # N m, Coulomb level while turning counter-clockwise (-)
+    static_nm: float = 5.44  # N m, Stribeck peak (breakaway) torque
+    stribeck_rad_s: float = 0.25  # rad/s at the steering axis, Stribeck velocity
+    viscous_nms: float = 0.61  # N m s/rad at the steering axis
     stribeck: bool = True  # False: no Stribeck term, breakaway = Coulomb
     # --- centring (tie rods and tyres, or the testbed's load) ----------------
-    centring_nm_per_rad: float = 49.4  # N m/rad at the steering axis, restoring torque about 0 deg
+    centring_nm_per_rad: float = 464.0  # N m/rad at the steering axis, restoring torque about 0 deg
     centring_max_nm: float = 150.0  # N m, saturation: T = T_max tanh(K theta / T_max) (tyre aligning torque)
     # optional peak (0 = off): beyond +-centring_peak_deg the centring torque falls from its value there
     # towards centring_fall of it over centring_fall_deg (a tyre's aligning moment past its peak slip angle)
-    centring_peak_deg: float = 10.0  # deg (0 = no peak)
-    centring_fall: float = 0.71
+    centring_peak_deg: float = 0.0
+    centring_fall: float = 1.0
     centring_fall_deg: float = 5.0
     # --- drive-train compliance (HTD belt, gears, column) between the motor
     # (where the encoder sits) and the rack; 0 = rigid ------------------------

@@ -8,12 +8,7 @@ Units (the paper gives none; chosen here, see docs/plants.md):
 * error ``e = r - y`` in degrees of steering angle;
 * output ``u`` in volts: the signed average line voltage the six-step drive
   applies to the motor (the paper's "voltage reference for the BLDCM
-  switching device", Sec. IV).  The drive can apply +-12 V, the supply; the
-  PID's own command limit is +-:data:`PID_OUTPUT_LIMIT_V` (the board's
-  ``output_limit_v``), calibrated with the rack (the paper gives none): a
-  +-10 deg step rides the limit while the 0.5 Hz sine stays inside it, which
-  is how Table 3's rise time and the 0.0425 s sine lag are both reproduced
-  (docs/plants.md).
+  switching device", Sec. IV), limited to +-12 V, the supply.
 
 So K1 is in V/deg, K2 in V/(deg s), K3 in V s/deg.
 
@@ -38,7 +33,6 @@ from dataclasses import dataclass
 K1_PAPER = 0.113
 K2_PAPER = 2.016
 K3_PAPER = 0.0000025
-PID_OUTPUT_LIMIT_V = 1.05  # V, the PID's command limit (calibrated with the rack; models/eps_rack.toml)
 
 
 @dataclass
@@ -49,8 +43,8 @@ class PidFloat:
     k2: float = K2_PAPER
     k3: float = K3_PAPER
     fs: float = 400.0
-    u_max: float = PID_OUTPUT_LIMIT_V
-    u_min: float = -PID_OUTPUT_LIMIT_V
+    u_max: float = 12.0
+    u_min: float = -12.0
     tau_d: float = 0.005  # s, derivative filter time constant (two samples)
 
     def __post_init__(self) -> None:
