@@ -59,6 +59,17 @@ def register(sub) -> None:
     c.add_argument("--refmodel-iter", type=int, default=15,
                    help="LM iterations of refmodel stage 2: all 70 weights, nominal plant")
     c.add_argument("--wn", type=float, default=55.0, help="reference model natural frequency (rad/s)")
+    c.add_argument("--current-limit", default="none", metavar="none|board|AMPS",
+                   help="train the refmodel for the firmware's current-limit foldback: 'board' "
+                        "(models/eps_rack.toml's current_limit_a), a limit in A, or 'none' (default); the "
+                        "network goes to eps_controller_6-10-1_refmodel_<A>A.json (start it with --init)")
+    c.add_argument("--foldback-iter", type=int, default=FOLDBACK_ITER,
+                   help="with --current-limit: LM iterations after stage 2 behind the foldback itself "
+                        "(stage 2 is on the penalty alone: through the foldback LM stalls)")
+    c.add_argument("--current-weight", default=CURRENT_WEIGHTS,
+                   help="with --current-limit: weights of the penalty on current above the limit "
+                        "(deg^2/A^2 per period), one stage 2 of --refmodel-iter per weight, comma-separated "
+                        f"(default {CURRENT_WEIGHTS})")
     c.add_argument("--robust-iter", type=int, default=0,
                    help="LM iterations of a second refmodel stage whose objective adds perturbed plants "
                         "(extra delay, inertia +20%%, friction -20%%); default 0 (it costs nominal settling)")
@@ -175,13 +186,57 @@ def cmd_identifier(args) -> int:
     return 0
 
 
+CURRENT_WEIGHTS = "0.01"        # deg^2 per A^2 of current above the limit, per period; one stage each
+FOLDBACK_ITER = 4         # LM iterations behind the foldback after the penalty stage
+
+
+def _current_limit(text: str):
+    from models.training.loop import CurrentLimit, board_current_limit
+
+    if text == "none":
+        return None
+    if text == "board":
+        lim = board_current_limit()
+        if lim is None:
+            raise InputError(None, "--current-limit", "the board file has no current_limit_a")
+        return lim
+    try:
+        a = float(text)
+    except ValueError:
+        a = math.nan
+    if not (math.isfinite(a) and a > 0):
+        raise InputError(None, "--current-limit", f"expected none, board or a limit in A, got {text!r}")
+    base = board_current_limit() or CurrentLimit(a)
+    return CurrentLimit(a, base.v_per_a_step, base.u_max)
+
+
+def controller_files(out_dir: Path) -> dict[str, Path]:
+    """The controller files of ``out_dir`` the report covers, by report name."""
+    files = {"ANN imitation": out_dir / "eps_controller_6-10-1.json",
+             "ANN refmodel": out_dir / "eps_controller_6-10-1_refmodel.json"}
+    for f in sorted(out_dir.glob("eps_controller_6-10-1_refmodel_*A.json")):
+        files[f"ANN refmodel {f.stem.rsplit('_', 1)[1][:-1]} A"] = f
+    return files
+
+
 def cmd_controller(args) -> int:
     from models.training import controller as ct
     from models.training.controller_report import evaluate_all
     from models.training.loop import AnnController
+    from models.training.model_io import load_narx
     from models.training.progress import Progress
 
     args.out_dir.mkdir(parents=True, exist_ok=True)
+    limit = _current_limit(args.current_limit)
+    wn = args.wn
+    try:
+        cws = [0.0] if limit is None else [float(x) for x in str(args.current_weight).split(",")]
+    except ValueError:
+        raise InputError(None, "--current-weight", f"expected comma-separated numbers, got {args.current_weight!r}")
+    if not cws or any(not (math.isfinite(x) and x >= 0) for x in cws):
+        raise InputError(None, "--current-weight", f"expected weights >= 0, got {args.current_weight!r}")
+    cw = cws[-1]
+    lim_kw = {"current_limit": limit, "current_weight": cws[0], "foldback": limit is None}
     t0 = time.monotonic()
     imi = ct.train_imitation()
     print(f"imitation: LM {imi.info['lm_iterations']} it ({imi.info['lm_stop']}), "
@@ -204,22 +259,37 @@ def cmd_controller(args) -> int:
         elif args.linear_iter > 0:
             t0 = time.monotonic()
             with Progress(args.linear_iter, "refmodel LM, linear stage", enabled=not args.quiet) as p:
-                start, stages["linear_stage"] = ct.train_linear_start(wn=args.wn, max_iter=args.linear_iter,
-                                                                      progress=p)
+                start, stages["linear_stage"] = ct.train_linear_start(
+                    wn=wn, max_iter=args.linear_iter, progress=p, **lim_kw)
             li = stages["linear_stage"]
             print(f"refmodel stage 1 (linear controller, 6 coefficients): LM {li['lm_iterations']} it "
                   f"({li['lm_stop']}), {time.monotonic() - t0:.1f} s, cost {li['cost_start']:.4g} -> {li['cost_end']:.4g}")
-        t0 = time.monotonic()
-        with Progress(args.refmodel_iter, "refmodel LM", enabled=not args.quiet) as p:
-            ref = ct.train_refmodel(start, wn=args.wn, max_iter=args.refmodel_iter, progress=p)
-        stages["nominal_stage"] = ref.info
-        print(f"refmodel stage 2 (all weights, nominal plant): LM {ref.info['lm_iterations']} it ({ref.info['lm_stop']}), "
-              f"{time.monotonic() - t0:.1f} s, cost {ref.info['cost_start']:.4g} -> {ref.info['cost_end']:.4g}")
+        ref = None
+        for j, w in enumerate(cws):
+            t0 = time.monotonic()
+            with Progress(args.refmodel_iter, "refmodel LM", enabled=not args.quiet) as p:
+                ref = ct.train_refmodel(start if ref is None else ref.model, wn=wn, max_iter=args.refmodel_iter,
+                                        progress=p, **dict(lim_kw, current_weight=w))
+            stages["nominal_stage" if j == 0 else f"nominal_stage_{j + 1}"] = ref.info
+            what = "" if limit is None else f", penalty {w:g} deg^2/A^2 on current above {limit.limit_a:g} A"
+            print(f"refmodel stage 2 (all weights, nominal plant{what}): LM {ref.info['lm_iterations']} it "
+                  f"({ref.info['lm_stop']}), {time.monotonic() - t0:.1f} s, "
+                  f"cost {ref.info['cost_start']:.4g} -> {ref.info['cost_end']:.4g}")
+        if limit is not None and args.foldback_iter > 0:
+            t0 = time.monotonic()
+            with Progress(args.foldback_iter, "refmodel LM, behind the foldback", enabled=not args.quiet) as p:
+                ref = ct.train_refmodel(ref.model, wn=wn, max_iter=args.foldback_iter, progress=p,
+                                        current_limit=limit, current_weight=cw, foldback=True)
+            stages["foldback_stage"] = ref.info
+            print(f"refmodel stage 2b (behind the {limit.limit_a:g} A foldback, same penalty): LM "
+                  f"{ref.info['lm_iterations']} it ({ref.info['lm_stop']}), {time.monotonic() - t0:.1f} s, "
+                  f"cost {ref.info['cost_start']:.4g} -> {ref.info['cost_end']:.4g}")
         if args.robust_iter > 0:
             t0 = time.monotonic()
             with Progress(args.robust_iter, "refmodel LM, robust", enabled=not args.quiet) as p:
-                ref = ct.train_refmodel(ref.model, wn=args.wn, max_iter=args.robust_iter,
-                                        variants=ct.ROBUST_VARIANTS, progress=p)
+                ref = ct.train_refmodel(ref.model, wn=wn, max_iter=args.robust_iter,
+                                        variants=ct.ROBUST_VARIANTS, progress=p,
+                                        **dict(lim_kw, current_weight=cw))
             print(f"refmodel stage 3 (nominal + 3 perturbed plants): LM {ref.info['lm_iterations']} it "
                   f"({ref.info['lm_stop']}), {time.monotonic() - t0:.1f} s, "
                   f"cost {ref.info['cost_start']:.4g} -> {ref.info['cost_end']:.4g}")
@@ -228,17 +298,40 @@ def cmd_controller(args) -> int:
             "annfw train controller --method refmodel: LM through the simulated rack on a closed-loop "
             "reference-model objective; stage 1 a linear controller started from the PID and embedded in "
             "the network, stage 2 all weights on the nominal plant, stage 3 with perturbed plants")
-        path = args.out_dir / "eps_controller_6-10-1_refmodel.json"
+        path, name = args.out_dir / "eps_controller_6-10-1_refmodel.json", "ANN refmodel"
+        if limit is not None:
+            path, name = args.out_dir / f"eps_controller_6-10-1_refmodel_{limit.limit_a:g}A.json", \
+                f"ANN refmodel {limit.limit_a:g} A"
+            ref.model.name = f"eps_controller_refmodel_{limit.limit_a:g}A"
+            ref.model.description = (
+                f"6-10-1 tanh ANN controller (structure of 000 eq. (13)-(14), no biases) trained by annfw with "
+                f"Levenberg-Marquardt on a closed-loop reference-model objective through the simulated rack, "
+                f"behind the firmware's current-limit foldback ({limit.limit_a:g} A, {limit.v_per_a_step:g} V "
+                f"per A of excess per step): a penalty on current above the limit, then behind the foldback.")
+            ref.model.metadata["training"] = (
+                f"annfw train controller --method refmodel --current-limit {args.current_limit}: "
+                + ref.model.metadata["training"][len("annfw train controller --method refmodel: "):]
+                + f"; {limit.limit_a:g} A: stage 2 with the penalty weights {','.join(f'{x:g}' for x in cws)} "
+                  f"deg^2/A^2, stage 2b behind the firmware's foldback, wn {wn:g} rad/s"
+                  + ("" if args.init is None else f", started from {Path(args.init).name}"))
         ref.model.save(path)
-        models["ANN refmodel"] = (ref.model, path)
+        models[name] = (ref.model, path)
     for name, (_, path) in models.items():
         print(f"{name} -> {path}")
+    # the report covers every shipped controller: those not trained in this run from their files
+    for name, path in controller_files(args.out_dir).items():
+        if name not in models and path.exists():
+            models[name] = (load_narx(path), path)
+    models = {k: models[k] for k in sorted(models, key=lambda k: (k != "ANN imitation", k))}
     if not args.no_eval:
         out = evaluate_all({k: AnnController(m) for k, (m, _) in models.items()}, args.report_dir,
                            progress=not args.quiet)
         for name, (m, path) in models.items():     # the nominal figures travel with the model
             m.metadata["figures"] = out[name]["nominal"]["scenarios"]
             m.metadata["pid_figures"] = out["PID"]["nominal"]["scenarios"]
+            lim_case = next((k for k in out[name] if k.startswith("nominal, ")), None)
+            if lim_case is not None:
+                m.metadata["figures_current_limit"] = {"case": lim_case, "scenarios": out[name][lim_case]["scenarios"]}
             m.save(path)
     return 0
 

@@ -21,10 +21,21 @@ the controller's one-sample input delay.  Scenarios: 2 s steps of +10 and
 -10 deg (errors after 0.3 s weighted ``late_weight``) and a 1 Hz +/-10 deg
 sine, optionally on perturbed plants too (``variants``).  The Jacobian is by
 forward differences through the simulator (one closed-loop run per weight).
+
+With ``current_limit`` (:class:`.loop.CurrentLimit`, the board's: 60 A and the
+firmware's foldback of 0.1 V per A of excess per step) the objective gets
+``sqrt(current_weight) * max(0, |i(k)| - limit)`` per period (A, the plant's
+current at the control instant), and with ``foldback`` the network also runs
+behind the firmware's foldback in every closed-loop run of the objective.
+LM through the foldback alone stalls (the command clipped to zero after a
+spike, and the hold at 10 deg needs about the limit, so the rack sticks and
+slips with the foldback's state): ``annfw train controller --current-limit``
+trains on the penalty first, then fine-tunes behind the foldback.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -33,7 +44,8 @@ import numpy as np
 from ..closed_loop import ROBUSTNESS_CASES, Perturbation, run_scenario
 from ..fit import regressor_matrix
 from .lm import levenberg_marquardt, train_mlp_lm
-from .loop import TS, U_MAX, AnnController, PidController, default_params, run_loop
+from .loop import (TS, U_MAX, AnnController, CurrentLimit, PidController, default_params, run_loop,
+                   run_scenario_limited)
 from .mlp import Mlp, init_nguyen_widrow
 from .model_io import NarxModel, Range
 
@@ -120,8 +132,12 @@ LATE_FROM_S = 0.15   # step errors after this weighted by late_weight (Table 4's
 
 
 def _objective(wn: float, rho: float, late_weight: float, step_s: float,
-               variants: tuple[Perturbation, ...], late_from_s: float = LATE_FROM_S):
+               variants: tuple[Perturbation, ...], late_from_s: float = LATE_FROM_S,
+               current_limit: CurrentLimit | None = None, current_weight: float = 0.0,
+               foldback: bool = True):
     """Residual builder: net -> closed-loop residual vector over scenarios and plants."""
+    if current_limit is not None and not foldback:     # the current recorded, the command never folded back
+        current_limit = dataclasses.replace(current_limit, v_per_a_step=0.0)
     scen = training_scenarios(step_s)
     refs = [reference_model(r, wn) for r in scen]
     weights = []
@@ -137,9 +153,11 @@ def _objective(wn: float, rho: float, late_weight: float, step_s: float,
         out = []
         for cfg in plants:
             for r, yr, w in zip(scen, refs, weights):
-                rec = run_loop(ctrl, r, cfg)
+                rec = run_loop(ctrl, r, cfg, current_limit=current_limit)
                 out.append(w * (rec["y"] - yr))   # true angle: smooth in the weights
                 out.append(np.sqrt(rho) * np.diff(rec["u"]))
+                if current_limit is not None and current_weight > 0:
+                    out.append(np.sqrt(current_weight) * np.maximum(rec["i"] - current_limit.limit_a, 0.0))
         return np.concatenate(out)
 
     return residual_of
@@ -204,7 +222,9 @@ def from_pid_coords(q: np.ndarray) -> np.ndarray:
 
 def train_linear_start(*, wn: float = 55.0, rho: float = 0.02, max_iter: int = 40, fd_step: float = 1e-3,
                        late_weight: float = 5.0, step_s: float = 2.0, seed: int = 5,
-                       gains: tuple[float, ...] = (1.0, 2.0, 4.0), progress=None) -> tuple[Mlp, dict]:
+                       gains: tuple[float, ...] = (1.0, 2.0, 4.0), progress=None,
+                       current_limit: CurrentLimit | None = None, current_weight: float = 0.0,
+                       foldback: bool = True) -> tuple[Mlp, dict]:
     """Stage 1 of ``refmodel``: the best *linear* controller on the same inputs, by LM.
 
     Starts from the paper's PID in incremental form on the network's (one
@@ -213,7 +233,8 @@ def train_linear_start(*, wn: float = 55.0, rho: float = 0.02, max_iter: int = 4
     (:func:`linear_net`).
     """
     theta0 = pid_theta()
-    residual_of = _objective(wn, rho, late_weight, step_s, ())
+    residual_of = _objective(wn, rho, late_weight, step_s, (), current_limit=current_limit,
+                             current_weight=current_weight, foldback=foldback)
     rng = np.random.default_rng(seed)
     zero = linear_net(np.zeros(len(REGRESSORS)), rng=rng)
     zero.w1[1:] = 0.0
@@ -254,19 +275,28 @@ def train_linear_start(*, wn: float = 55.0, rho: float = 0.02, max_iter: int = 4
 
 def train_refmodel(init: NarxModel | Mlp, *, wn: float = 55.0, rho: float = 0.02, max_iter: int = 30,
                    fd_step: float = 1e-3, late_weight: float = 5.0, step_s: float = 2.0,
-                   variants: tuple[Perturbation, ...] = (), progress=None) -> ControllerResult:
+                   variants: tuple[Perturbation, ...] = (), progress=None,
+                   current_limit: CurrentLimit | None = None, current_weight: float = 0.0,
+                   foldback: bool = True) -> ControllerResult:
     """Closed-loop LM of all the controller's weights through the simulated rack.
 
     ``late_weight`` multiplies the step errors after 0.3 s (steady state);
-    ``variants`` adds perturbed plants (robust training) to the nominal one.
+    ``variants`` adds perturbed plants (robust training) to the nominal one;
+    ``current_limit`` / ``current_weight``: the board's foldback in the loop, the
+    penalty on current above the limit, ``foldback`` whether the runs are behind
+    the foldback too (see the module docstring).
     """
     net0 = init.net if isinstance(init, NarxModel) else init
-    residual_of = _objective(wn, rho, late_weight, step_s, tuple(variants))
+    residual_of = _objective(wn, rho, late_weight, step_s, tuple(variants), current_limit=current_limit,
+                             current_weight=current_weight, foldback=foldback)
     res = _fd_lm(lambda p: residual_of(net0.with_params(p)), net0.params(), max_iter=max_iter,
                  fd_step=fd_step, progress=progress, fd_floor=1e-2)
     net = net0.with_params(res.params)
     info = {"wn_rad_s": wn, "rho": rho, "late_weight": late_weight,
             "variants": [v.name for v in variants], "lm_iterations": res.iterations, "lm_stop": res.stop,
+            "current_limit": None if current_limit is None else {
+                "limit_a": current_limit.limit_a, "v_per_a_step": current_limit.v_per_a_step,
+                "u_max": current_limit.u_max, "current_weight": current_weight, "foldback": foldback},
             "cost_start": res.history[0], "cost_end": res.cost}
     model = _model(net, "eps_controller_refmodel",
                    "6-10-1 tanh ANN controller (structure of 000 eq. (13)-(14), no biases) trained by "
@@ -285,12 +315,18 @@ ROBUST_VARIANTS = (Perturbation("one extra sample of delay", extra_delay=1),
 SCENARIOS = ("step:+10", "step:-10", "sine:0.25:10", "sine:0.5:10", "sine:1:10")
 
 
-def evaluate(ctrl, cfg: Perturbation | None = None) -> dict[str, dict[str, float]]:
+def evaluate(ctrl, cfg: Perturbation | None = None,
+             current_limit: CurrentLimit | None = None) -> dict[str, dict[str, float]]:
     """Table 4 figures (+/-10 deg steps, 2 s) and sine figures (0.25/0.5/1 Hz, +/-10 deg).
 
     Through :func:`models.closed_loop.run_scenario` on the board's rack, so the
-    figures are those ``annfw sim eps`` reports (measured angle, default durations).
+    figures are those ``annfw sim eps --float`` reports (measured angle, default
+    durations); with ``current_limit`` behind the firmware's foldback
+    (:func:`.loop.run_scenario_limited`).
     """
+    if current_limit is not None:
+        return {sc: run_scenario_limited(sc, ctrl, current_limit, params=default_params(), perturbation=cfg)[1]
+                for sc in SCENARIOS}
     return {sc: run_scenario(sc, ctrl, params=default_params(), perturbation=cfg)[1] for sc in SCENARIOS}
 
 

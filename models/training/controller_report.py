@@ -1,4 +1,9 @@
-"""Closed-loop figures of the controllers vs Table 4 and the PID, nominal and robust."""
+"""Closed-loop figures of the controllers vs Table 4 and the PID, nominal and robust.
+
+Every case twice: as ``annfw sim eps --float`` runs it (no current limit), and
+behind the board's current-limit foldback (``CASE, 60 A current limit``:
+:class:`.loop.CurrentLimited`, the firmware's law in float on the fast path).
+"""
 
 from __future__ import annotations
 
@@ -11,7 +16,7 @@ import numpy as np
 
 from ..closed_loop import ROBUSTNESS_CASES
 from .controller import SCENARIOS, evaluate, meets_table4
-from .loop import PidController, run_loop
+from .loop import CurrentLimit, PidController, board_current_limit, run_loop
 from .progress import Progress
 from .reports import plot_controller
 
@@ -25,24 +30,40 @@ def step_average(fig: Mapping[str, Mapping[str, float]]) -> dict[str, float]:
     return {k: float(np.mean([abs(fig[s][k]) for s in ("step:+10", "step:-10")])) for k in STEP_KEYS}
 
 
+def limited_case(case_name: str, limit: CurrentLimit) -> str:
+    """The report's name of a robustness case run behind the current limit."""
+    return f"{case_name}, {limit.name}"
+
+
 def evaluate_all(controllers: Mapping[str, object], report_dir: Path, *, progress: bool = True,
-                 cases=ROBUSTNESS_CASES) -> dict:
-    """Run PID and each controller on every scenario and robustness case; write JSON, MD, PNG."""
+                 cases=ROBUSTNESS_CASES, current_limit: CurrentLimit | None | str = "board") -> dict:
+    """Run PID and each controller on every scenario and robustness case; write JSON, MD, PNG.
+
+    ``current_limit``: also every case behind this foldback ("board": the board
+    file's, :func:`.loop.board_current_limit`; None: not)."""
+    if current_limit == "board":
+        current_limit = board_current_limit()
     ctrls = {"PID": PidController(), **controllers}
+    limits = (None,) if current_limit is None else (None, current_limit)
     out: dict = {}
-    with Progress(len(ctrls) * len(cases), "closed-loop evaluation", enabled=progress) as p:
+    with Progress(len(ctrls) * len(cases) * len(limits), "closed-loop evaluation", enabled=progress) as p:
         for name, c in ctrls.items():
             out[name] = {}
-            for case in cases:
-                fig = evaluate(c, case)
-                out[name][case.name] = {"scenarios": fig, "step_average": step_average(fig),
-                                        "table4": meets_table4(fig)}
-                p.update()
+            for lim in limits:
+                for case in cases:
+                    fig = evaluate(c, case, lim)
+                    key = case.name if lim is None else limited_case(case.name, lim)
+                    out[name][key] = {"scenarios": fig, "step_average": step_average(fig),
+                                      "table4": meets_table4(fig)}
+                    p.update()
     report_dir.mkdir(parents=True, exist_ok=True)
     (report_dir / "controller_figures.json").write_text(json.dumps(out, indent=2, default=_nan) + "\n")
     (report_dir / "controller_figures.md").write_text(markdown(out))
     recs = {name: {sc: run_loop(c, _ref(sc)) for sc in ("step:+10", "sine:1:10")}
             for name, c in ctrls.items()}
+    if current_limit is not None:
+        for name, c in ctrls.items():
+            recs[name][f"step:+10, {current_limit.name}"] = run_loop(c, _ref("step:+10"), current_limit=current_limit)
     plot_controller(report_dir / "controller_response.png",
                     {n: {sc: {"t": r["t"], "r": r["r"], "y": r["y_meas"]} for sc, r in v.items()}
                      for n, v in recs.items()})

@@ -72,3 +72,45 @@ def test_linear_net_is_the_incremental_pid():
     k = 10
     expect = u[k - 1] + (0.113 + 2.016 * ct.TS) * e[k - 1] - 0.113 * e[k - 2]
     assert u[k] == pytest.approx(expect, abs=2e-3)
+
+
+def test_current_limit_is_the_firmwares_foldback():
+    """The float foldback of the training loop: the board's limit, the firmware's law and constants."""
+    from types import SimpleNamespace
+
+    from codegen.cli_codegen import load_board_and_model
+    from codegen.firmware import plan_firmware
+    from models.training.loop import BOARD, CurrentLimited, board_current_limit
+
+    lim = board_current_limit()
+    drive = plan_firmware(load_board_and_model(str(BOARD), None, warn=False)).drive
+    assert lim.limit_a * 1000 == drive.ilim_ma
+    assert lim.v_per_a_step == pytest.approx(drive.cl_k / 2.0 ** (drive.u_frac + 16) * 1000, rel=1e-3)
+    assert lim.u_max == max(drive.u_hi, -drive.u_lo) / 2.0 ** drive.u_frac
+
+    class Full:          # asks for the whole supply; records the limits it was given
+        def reset(self):
+            self.seen = []
+
+        def step(self, r, y, lo, hi):
+            self.seen.append((lo, hi))
+            return hi
+
+    plant = SimpleNamespace(state=SimpleNamespace(i_line=0.0))
+    c = CurrentLimited(Full(), plant, lim)
+    c.reset()
+    u = []
+    for i in [80.0, -80.0, 80.0, 50.0, 0.0, 0.0, 200.0]:
+        plant.state.i_line = i
+        u.append(c.step(0.0, 0.0))
+    # cl: +2, +2, +2 V (20 A over), -1 V (10 A under), -6 V, clipped at 0, then 14 V clipped at 12
+    assert u == pytest.approx([10.0, 8.0, 6.0, 7.0, 12.0, 12.0, 0.0])
+    assert c.ctrl.seen[0] == (-10.0, 10.0) and c.currents[1] == 80.0
+
+
+def test_ann_controller_takes_step_limits(imitation):
+    m = imitation.model
+    a, b = AnnController(m), AnnController(m, u_max=0.3)
+    for k in range(20):
+        r, y = 10.0 * np.sin(k / 3.0), 5.0 * np.cos(k / 4.0)
+        assert a.step(r, y, -0.3, 0.3) == pytest.approx(b.step(r, y))

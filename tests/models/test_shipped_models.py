@@ -81,3 +81,32 @@ def test_refmodel_controller_bit_exact_network_meets_table4():
 
     fig = {sc: run_scenario(sc, Fixed(), params=default_params())[1] for sc in ("step:+10", "step:-10")}
     assert all(meets_table4(fig).values()), fig
+
+
+
+def _firmware_steps(model):
+    from codegen.drive_sim import default_settle_s, drive_metrics, scenario_reference, simulate_drive
+    from models.board import load_board
+
+    board = load_board(MODELS / "eps_rack.toml")
+    settle = default_settle_s(board)
+    fig = {}
+    for sc in ("step:+10", "step:-10"):
+        ref, scen = scenario_reference(sc, board.loop_hz, settle)
+        tr = simulate_drive(board.path, None if model is None else str(model), ref)
+        fig[sc] = drive_metrics(tr, scen, board.loop_hz, settle)
+    return board, fig
+
+
+def test_refmodel_60a_controller_in_the_board_firmware():
+    """The controller trained behind the 60 A foldback, in the composed firmware (``annfw sim eps``) with the
+    shipped board: no fold-back collapse (the unlimited refmodel: rise 0.196 s, SSE 6 %), overshoot and
+    steady-state error near Table 4; the rise stays above 0.07 s, which the 60 A limit does not allow."""
+    from models.training.controller import meets_table4
+
+    board, fig = _firmware_steps(_need(MODELS / "eps_controller_6-10-1_refmodel_60A.json"))
+    assert board.current_limit_a == 60.0
+    ok = meets_table4(fig)
+    assert ok["overshoot<=6.3"], fig
+    for f in fig.values():
+        assert 0.07 < f["rise_time_s"] < 0.12 and f["settling_time_s"] < 0.25 and abs(f["steady_state_error_pct"]) < 2.0
