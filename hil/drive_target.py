@@ -262,7 +262,8 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
     from codegen.firmware import drive_reference, plan_firmware
 
     from .link import LinkNack, TargetReset
-    from .protocol import Mode, Result
+    from .protocol import Mode
+    from .session import resync_pil
 
     fw = plan_firmware(load_board_and_model(str(board_path), model_path, warn=False))
     b, p = fw.board, fw.drive
@@ -315,14 +316,7 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
             try:
                 got = session.pil_step(ev, words).values
             except (TargetReset, LinkNack) as exc:
-                if isinstance(exc, LinkNack) and exc.code != Result.WRONG_MODE:
-                    raise
-                if res.resyncs >= max_resyncs:
-                    raise
-                res.resyncs += 1
-                session.handshake(attempts=5)
-                session.set_watchdog(5000)
-                session.set_mode(Mode.PIL)
+                resync_pil(session, exc, res, max_resyncs, 5000)
                 st = drv.init_state(1)
                 pend = np.zeros(1, dtype=bool)
                 latch = np.zeros(1, dtype=bool)
@@ -400,7 +394,8 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
     from codegen.firmware import plan_firmware
 
     from .link import LinkNack, TargetReset
-    from .protocol import Mode, Result
+    from .protocol import Mode
+    from .session import resync_pil
 
     if not 1 <= k_fast <= 4:
         raise ValueError("period records carry 1..4 commutation steps")
@@ -442,14 +437,7 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
         try:
             got = session.pil_step(kc, cur["words"], overlap=ahead if _OVERLAP else None).values
         except (TargetReset, LinkNack) as exc:
-            if isinstance(exc, LinkNack) and exc.code != Result.WRONG_MODE:
-                raise
-            if res.resyncs >= max_resyncs:
-                raise
-            res.resyncs += 1
-            session.handshake(attempts=5)
-            session.set_watchdog(5000)
-            session.set_mode(Mode.PIL)
+            resync_pil(session, exc, res, max_resyncs, 5000)
             # the reference restarts from init with the target; the next period computed ahead
             # (from the old state) is dropped too, its rack motion is part of the gap
             periods.restart_drive()

@@ -71,6 +71,18 @@ def _enter(s: LinkSession, mode: Mode, watchdog_ms: int) -> None:
     s.set_mode(mode)
 
 
+def resync_pil(s: LinkSession, exc: Exception, res: Any, max_resyncs: int, watchdog_ms: int) -> None:
+    """Recover a PIL run from a target reset or a WRONG_MODE NACK: re-handshake and re-enter PIL.
+
+    Anything else, or more than ``max_resyncs`` recoveries (counted in ``res.resyncs``), re-raises."""
+    if isinstance(exc, LinkNack) and exc.code != Result.WRONG_MODE:
+        raise exc
+    if res.resyncs >= max_resyncs:
+        raise exc
+    res.resyncs += 1
+    _enter(s, Mode.PIL, watchdog_ms)
+
+
 def run_pil(s: LinkSession, steps: int, plant: Plant,
             reference_factory: Callable[[], Reference] | None = None,
             recording: Recording | None = None, watchdog_ms: int | None = None,
@@ -87,12 +99,7 @@ def run_pil(s: LinkSession, steps: int, plant: Plant,
         try:
             out = s.pil_step(k, ins).values
         except (TargetReset, LinkNack) as exc:
-            if isinstance(exc, LinkNack) and exc.code != Result.WRONG_MODE:
-                raise
-            if res.resyncs >= max_resyncs:
-                raise
-            res.resyncs += 1
-            _enter(s, Mode.PIL, wd)
+            resync_pil(s, exc, res, max_resyncs, wd)
             ref = reference_factory() if reference_factory else None
             if recording is not None:
                 recording.mark_gap("reset" if isinstance(exc, TargetReset) else "watchdog", step=k)
