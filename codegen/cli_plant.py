@@ -124,12 +124,18 @@ def cmd_sim(args) -> int:
     if not args.json:
         print(f"scenario {scenario.text}: {len(res.t)} samples at {res.fs:g} Hz "
               f"({'six-step phase drive' if args.six_step else 'averaged voltage drive'})")
-        for k, v in m.items():
-            print(f"  {k:<24} {'-' if not math.isfinite(v) else f'{v:.4g}'}")
-        if args.plot:
-            print(f"wrote {args.plot}")
-    else:
+    return _report(args, m)
+
+
+def _report(args, m: dict) -> int:
+    """The metrics: one per line after the header the caller printed, or one JSON object with --json."""
+    if args.json:
         print(json.dumps(_json_safe(m)))
+        return 0
+    for key, v in m.items():
+        print(f"  {key:<24} {'-' if not math.isfinite(v) else f'{v:.4g}'}")
+    if args.plot:
+        print(f"wrote {args.plot}")
     return 0
 
 
@@ -174,13 +180,7 @@ def _cmd_sim_firmware(args, scenario, board) -> int:
         print(f"scenario {scenario.text}: {len(ref) - k} samples at {fs:g} Hz after {args.settle:g} s of "
               f"alignment, homing and settling; bit-exact composed firmware ({ctrl}, {args.k_fast} commutation "
               f"steps per period) on the calibrated rack")
-        for key, v in m.items():
-            print(f"  {key:<24} {'-' if not math.isfinite(v) else f'{v:.4g}'}")
-        if args.plot:
-            print(f"wrote {args.plot}")
-    else:
-        print(json.dumps(_json_safe(m)))
-    return 0
+    return _report(args, m)
 
 
 def _default_board() -> str:
