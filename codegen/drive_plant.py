@@ -126,7 +126,7 @@ class CalibratedRack:
         cnt, edge = old, -1
         floor = math.floor
         s0, s1, s2 = st
-        rigid = not c[0] and len(c) == 8  # inlined: the plain centring law (a peak goes through _mech_advance)
+        rigid = not c[0] and not c[8]  # inlined: the plain centring law (a peak goes through _mech_advance)
         if rigid:
             g, kc_, kmax = c[1], c[5], c[6]
             inv_j, tc_pos, tc_neg, ts, wss, b_v, lim, stribeck, exp_ = c[7]

@@ -307,11 +307,12 @@ class EpsRack:
         return (False, g, 0.0, 0.0, 0.0, p.centring_nm_per_rad / (g * g), p.centring_max_nm / g, fr) + self._peak(g)
 
     def _peak(self, scale: float) -> tuple:
-        """The centring peak in the mechanics' angle units (``scale`` = gear on the rigid motor side), or ()."""
+        """(peak,): the centring peak in the mechanics' angle units (``scale`` = gear on the rigid motor
+        side), or ((),) without one."""
         p = self.p
         if p.centring_peak_deg <= 0.0:
-            return ()
-        return (p.centring_peak_deg * DEG * scale, p.centring_fall, p.centring_fall_deg * DEG * scale)
+            return ((),)
+        return ((p.centring_peak_deg * DEG * scale, p.centring_fall, p.centring_fall_deg * DEG * scale),)
 
     # ------------------------------------------------------------ fast path
     def step_voltage(self, v_cmd: float, dt: float) -> None:
@@ -392,15 +393,18 @@ class EpsRack:
 
 def _mech_advance(th, w, ths, ws, stuck, tm, h, c):
     """One mechanical sub-step under motor torque ``tm``: rigid, or motor and rack coupled by the belt."""
-    compliant, g, fm, kb, cb, kc, kmax, fr = c[:8]
+    compliant, g, fm, kb, cb, kc, kmax, fr, peak = c
     if not compliant:
-        tc = _centring(kc, kmax, th, c[8:])
+        if peak:
+            tc = _centring(kc, kmax, th, peak)
+        else:
+            tc = kc * th if kmax == math.inf else kmax * math.tanh(kc * th / kmax)
         th, w, rs = _mech_substep(th, w, stuck[0], tm - tc, h, *fr)
         return th, w, th / g, w / g, (rs, False)
     rack_stuck, motor_stuck = stuck
     tb = kb * (th / g - ths) + cb * (w / g - ws)  # belt torque at the steering axis
     th, w, motor_stuck = _mech_substep(th, w, motor_stuck, tm - tb / g, h, *fm)
-    tc = _centring(kc, kmax, ths, c[8:])
+    tc = _centring(kc, kmax, ths, peak)
     ths, ws, rack_stuck = _mech_substep(ths, ws, rack_stuck, tb - tc, h, *fr)
     return th, w, ths, ws, (rack_stuck, motor_stuck)
 
