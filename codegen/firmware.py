@@ -26,7 +26,7 @@ from .checks.pid import render as render_pid
 from .errors import InputError
 from .plan import MlpPlan, plan_model
 from .reference.control_step import ALIGN_SECTORS, CL_BITS, SOFT_BITS, DrivePlan, mantissa
-from .reference.pid import PidPlan, plan_pid, signal_frac
+from .reference.pid import PidPlan, plan_pid_for_board, signal_frac
 from .render import mlp_context, render_mlp
 
 HOME_WINDOW_S = 0.1       # no motion for this long means "at the end stop"
@@ -97,10 +97,7 @@ def plan_firmware(board: Board) -> Firmware:
     # ANN's fallback) clamps to its own limits inside it (controller.pid_limits: output_limit_v where set)
     u_lo, u_hi = math.ceil(c.output_min * 2.0**uf), math.floor(c.output_max * 2.0**uf)
     if c.pid is not None:
-        g = c.pid
-        p_lo, p_hi = c.pid_limits
-        pid = plan_pid(g.k1, g.k2, g.k3, board.loop_hz, p_lo, p_hi, fa, g.tau_d_s, g.anti_windup, g.kb,
-                       u_frac=uf, path=board.path)
+        pid = plan_pid_for_board(board, fa)
     if c.kind == "pid":
         shifts = (0, 0, 0)
     else:

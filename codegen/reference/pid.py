@@ -156,8 +156,11 @@ def int32_bounds(kp: Gain, ki: Gain, kd: Gain, acc_abs: int, anti_windup: str) -
 
 def plan_pid(k1: float, k2: float, k3: float, fs: float, u_min: float, u_max: float, angle_frac: int,
              tau_d_s: float = 0.005, anti_windup: str = "clamping", kb: float = 0.0,
-             u_frac: int | None = None, path: str | None = None) -> PidPlan:
-    """The fixed-point plan of eq. (1) with these gains at fs Hz."""
+             u_frac: int | None = None, path: str | None = None, table: str = "controller") -> PidPlan:
+    """The fixed-point plan of eq. (1) with these gains at fs Hz.
+
+    ``table`` is the board table errors name (``controller`` or ``controller.fallback_pid``).
+    """
     if u_frac is None:
         u_frac = signal_frac(max(abs(u_min), abs(u_max)))
     ts = 1.0 / fs
@@ -166,9 +169,9 @@ def plan_pid(k1: float, k2: float, k3: float, fs: float, u_min: float, u_max: fl
     for acc_bits, extra in ((32, ACC_EXTRA32), (64, ACC_EXTRA)):
         acc_frac = u_frac + extra
         try:
-            kp = _gain("kp", k1, angle_frac, acc_frac, path, "controller.k1")
-            ki = _gain("ki", k2 * ts, angle_frac, acc_frac, path, "controller.k2")
-            kd = _gain("kd", k3 * fs, angle_frac, acc_frac, path, "controller.k3")
+            kp = _gain("kp", k1, angle_frac, acc_frac, path, f"{table}.k1")
+            ki = _gain("ki", k2 * ts, angle_frac, acc_frac, path, f"{table}.k2")
+            kd = _gain("kd", k3 * fs, angle_frac, acc_frac, path, f"{table}.k3")
         except InputError:
             if acc_bits == 64:
                 raise
@@ -182,7 +185,7 @@ def plan_pid(k1: float, k2: float, k3: float, fs: float, u_min: float, u_max: fl
     filt_b = int(round(b * 2**FILT_BITS))
     kbq = int(round(min(kb * ts, 1.0) * 2**FILT_BITS)) if anti_windup == "back_calculation" else 0
     if not (-32768 <= u_lo <= 0 <= u_hi <= 32767):
-        raise InputError(path, "controller", f"expected output limits around 0 that fit int16 at 2^-{u_frac}")
+        raise InputError(path, table, f"expected output limits around 0 that fit int16 at 2^-{u_frac}")
     return PidPlan(angle_frac, u_frac, acc_frac, fs, kp, ki, kd, filt_b, kbq, anti_windup, u_lo, u_hi,
                    (k1, k2, k3), tau_d_s, kb, acc_bits, dt_clamp,
                    tuple(bounds.items()) if acc_bits == 32 else ())
@@ -195,7 +198,8 @@ def plan_pid_for_board(board, angle_frac: int) -> PidPlan:
     c = board.controller
     lo, hi = c.pid_limits
     return plan_pid(g.k1, g.k2, g.k3, board.loop_hz, lo, hi, angle_frac, g.tau_d_s,
-                    g.anti_windup, g.kb, u_frac=signal_frac(max(-c.output_min, c.output_max)), path=board.path)
+                    g.anti_windup, g.kb, u_frac=signal_frac(max(-c.output_min, c.output_max)), path=board.path,
+                    table="controller" if c.kind == "pid" else "controller.fallback_pid")
 
 
 def _term(g: Gain, x):

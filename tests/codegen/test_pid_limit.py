@@ -132,6 +132,22 @@ def test_fallback_pid_of_an_ann_board(tmp_path):
     assert any("output_limit_v" in w for w in b.warnings)
 
 
+@pytest.mark.parametrize("gain", ["k1", "k2", "k3"])
+def test_fallback_gain_too_large_names_the_fallback_table(tmp_path, gain):
+    # in range for the board reader, too large for the fixed-point plan: the plan's error names the table
+    big = {"k1": "1e4", "k2": "1e6", "k3": "1e4"}[gain]
+    gains = {"k1": "0.113", "k2": "2.016", "k3": "0.0000025", gain: big}
+    extra = "\n[controller.fallback_pid]\n" + "".join(f"{k} = {v}\n" for k, v in gains.items())
+    b = load_board(ann_board(tmp_path, controller_doc(), extra))
+    with pytest.raises(InputError) as ei:
+        plan_firmware(b)
+    assert ei.value.field == f"controller.fallback_pid.{gain}" and "expected a gain below" in ei.value.expected
+    pid = load_board(write_board(tmp_path, board_text(**{gain: f"{gain} = {big}"}), "pid.toml"))
+    with pytest.raises(InputError) as ei:
+        plan_firmware(pid)
+    assert ei.value.field == f"controller.{gain}"
+
+
 # ------------------------------------------------------------------------ the plan and the pid block
 def test_plan_limits_the_pid_not_the_drive(limited):
     _, src, fw = limited
