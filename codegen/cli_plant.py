@@ -91,7 +91,8 @@ def make_controller(spec: str | None, use_float: bool, board=None):
     if spec == "pid":
         if board is not None and board.controller.pid is not None:
             g, (lo, hi) = board.controller.pid, board.controller.pid_limits   # output_limit_v where set
-            return PidFloat(k1=g.k1, k2=g.k2, k3=g.k3, fs=board.loop_hz, u_min=lo, u_max=hi, tau_d=g.tau_d_s)
+            return PidFloat(k1=g.k1, k2=g.k2, k3=g.k3, fs=board.loop_hz, u_min=lo, u_max=hi, tau_d=g.tau_d_s,
+                            r_rate_dps=g.reference_rate_dps)   # reference_rate_dps where set
         return PidFloat()
 
 

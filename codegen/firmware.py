@@ -94,7 +94,8 @@ def plan_firmware(board: Board) -> Firmware:
     pid = mlp = None
     uf = signal_frac(max(-c.output_min, c.output_max))
     # the drive's command limits and format: the controller's range; the PID (the controller or the
-    # ANN's fallback) clamps to its own limits inside it (controller.pid_limits: output_limit_v where set)
+    # ANN's fallback) clamps to its own limits inside it (controller.pid_limits: output_limit_v where set);
+    # its reference rate limit (reference_rate_dps) is the pid block's own too (plan_pid_for_board)
     u_lo, u_hi = math.ceil(c.output_min * 2.0**uf), math.floor(c.output_max * 2.0**uf)
     if c.pid is not None:
         pid = plan_pid_for_board(board, fa)

@@ -51,6 +51,7 @@ class PidGains:
     anti_windup: str = "clamping"
     kb: float = 0.0             # back-calculation gain (1/s), only for "back_calculation"
     output_limit_v: float | None = None  # the PID's own symmetric command limit (V); None: the controller's range
+    reference_rate_dps: float | None = None  # slew-rate limit of the PID's reference (deg/s); None: off
 
     def limits(self, lo: float, hi: float) -> tuple[float, float]:
         """The PID's output limits (V) inside the controller's range [lo, hi]: +-output_limit_v where set."""
@@ -400,7 +401,7 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
                              f"expected 8 integers, -1 for the invalid codes 0 and 7 and sectors 0..5 once each, got {v!r}")
         hall_map = tuple(None if x == -1 else x for x in v)
 
-    pid_keys = ("k1", "k2", "k3", "tau_d_s", "anti_windup", "kb", "output_limit_v")
+    pid_keys = ("k1", "k2", "k3", "tau_d_s", "anti_windup", "kb", "output_limit_v", "reference_rate_dps")
     ct = top.table("controller", ("kind", "output_min", "output_max", "model", "roles", *pid_keys, "fallback_pid"))
     kind = ct.choice("kind", CONTROLLER_KINDS)
     omin = ct.num("output_min", -supply, 0.0)
@@ -429,6 +430,13 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
                                  f"controller.output_min = {omin:g} V and controller.output_max = {omax:g} V), "
                                  f"got {lim:g}")
             g = replace(g, output_limit_v=lim)
+        if t.has("reference_rate_dps"):
+            # a setpoint rate limiter: the PID follows r at most this fast (docs/pid.md)
+            rate = t.num("reference_rate_dps")
+            if not rate > 0.0:
+                raise InputError(path, t.f("reference_rate_dps"),
+                                 f"expected a reference slew rate in deg/s, > 0 and finite, got {rate:g}")
+            g = replace(g, reference_rate_dps=rate)
         return g
 
     if kind == "pid":

@@ -23,6 +23,11 @@ Discretisation (Ts = 1/fs):
   ``D = a D + (1 - a) (-K3 (y - y_prev) / Ts)``, ``a = tau_d / (tau_d + Ts)``;
 * ``u = clamp(K1 e + I + D)``.
 
+Optional reference slew-rate limit ``r_rate_dps`` (deg/s, board key
+``reference_rate_dps``, docs/pid.md): the error is ``r_lim - y`` where
+``r_lim`` starts at the measurement on the first step after a reset and
+then moves toward ``r`` by at most ``r_rate_dps Ts`` per step.
+
 The fixed-point firmware PID is compared against this class.
 """
 
@@ -46,6 +51,7 @@ class PidFloat:
     u_max: float = 12.0
     u_min: float = -12.0
     tau_d: float = 0.005  # s, derivative filter time constant (two samples)
+    r_rate_dps: float | None = None  # deg/s, reference slew-rate limit; None: off
 
     def __post_init__(self) -> None:
         if self.fs <= 0:
@@ -59,11 +65,19 @@ class PidFloat:
         self.integral = 0.0
         self.d_term = 0.0
         self._y_prev: float | None = None
+        self.r_lim: float | None = None  # the rate-limited reference (deg), with r_rate_dps
         self.u = 0.0
 
     def step(self, r_deg: float, y_meas_deg: float) -> float:
         """One sample: reference and measured steering angle (deg) -> command (V)."""
         ts = 1.0 / self.fs
+        if self.r_rate_dps is not None:   # the ramp starts at y on the first step since reset
+            if self._y_prev is None:
+                self.r_lim = y_meas_deg
+            else:
+                dr = self.r_rate_dps * ts
+                self.r_lim += min(max(r_deg - self.r_lim, -dr), dr)
+            r_deg = self.r_lim
         e = r_deg - y_meas_deg
         if self._y_prev is None:
             self._y_prev = y_meas_deg

@@ -34,6 +34,10 @@ Fixed point (docs/pid.md):
   2^-29, whatever the gain's size (K3 fs = 1e-3 gets E = 39).  The term is
   ``rshift_round(m * x, E + angle_frac - ACC_FRAC)``.
 * ``rshift_round`` is codegen.fixed's (round half up); clamps saturate.
+* Optional reference rate limit (``reference_rate_dps``, plan ``r_step`` angle LSB per
+  sample, 0: off): the error is ``r_lim - y``; ``r_lim = y`` on the first step and on a
+  bumpless transfer, else ``r_lim += clamp(r - r_lim, -r_step, r_step)``.  ``r_lim`` stays
+  within +-2^20 (it moves toward the clamped r without passing it), so the bounds above hold.
 """
 
 from __future__ import annotations
@@ -84,6 +88,8 @@ class PidPlan:
     acc_bits: int = 64   # 32: every state, sum and clamp is int32 (bounds proven); 64: int64
     dt_clamp: bool = True  # False when |K3 fs dy| <= acc_abs is proven: the clamp of dt never acts
     bounds: tuple = ()   # ((name, proven max |value| in accumulator LSB), ...) of the 32-bit proof
+    r_step: int = 0      # reference rate limit, angle LSB per sample (0: off)
+    r_rate_dps: float | None = None  # the board's reference_rate_dps it was planned from
 
     @property
     def acc_shift(self) -> int:
@@ -156,10 +162,12 @@ def int32_bounds(kp: Gain, ki: Gain, kd: Gain, acc_abs: int, anti_windup: str) -
 
 def plan_pid(k1: float, k2: float, k3: float, fs: float, u_min: float, u_max: float, angle_frac: int,
              tau_d_s: float = 0.005, anti_windup: str = "clamping", kb: float = 0.0,
-             u_frac: int | None = None, path: str | None = None, table: str = "controller") -> PidPlan:
+             u_frac: int | None = None, path: str | None = None, table: str = "controller",
+             r_rate_dps: float | None = None) -> PidPlan:
     """The fixed-point plan of eq. (1) with these gains at fs Hz.
 
     ``table`` is the board table errors name (``controller`` or ``controller.fallback_pid``).
+    ``r_rate_dps``: the reference slew-rate limit (deg/s), None for none.
     """
     if u_frac is None:
         u_frac = signal_frac(max(abs(u_min), abs(u_max)))
@@ -188,7 +196,25 @@ def plan_pid(k1: float, k2: float, k3: float, fs: float, u_min: float, u_max: fl
         raise InputError(path, table, f"expected output limits around 0 that fit int16 at 2^-{u_frac}")
     return PidPlan(angle_frac, u_frac, acc_frac, fs, kp, ki, kd, filt_b, kbq, anti_windup, u_lo, u_hi,
                    (k1, k2, k3), tau_d_s, kb, acc_bits, dt_clamp,
-                   tuple(bounds.items()) if acc_bits == 32 else ())
+                   tuple(bounds.items()) if acc_bits == 32 else (),
+                   plan_r_step(r_rate_dps, fs, angle_frac, path, table), r_rate_dps)
+
+
+def plan_r_step(rate: float | None, fs: float, angle_frac: int, path=None, table: str = "controller") -> int:
+    """The reference rate limit in angle LSB per sample, round(rate / fs * 2^angle_frac); 0 when off.
+
+    At least one LSB per sample (an InputError naming ``<table>.reference_rate_dps`` otherwise); capped
+    at 2^21, the largest |r - r_lim| (a larger step acts the same)."""
+    if rate is None:
+        return 0
+    field = f"{table}.reference_rate_dps"
+    one = fs * 2.0**-angle_frac
+    if not (math.isfinite(rate) and rate > 0):
+        raise InputError(path, field, f"expected a reference slew rate in deg/s, > 0 and finite, got {rate:g}")
+    if rate < one:
+        raise InputError(path, field, f"expected at least {one:g} deg/s, one angle LSB per sample "
+                                      f"(2^-{angle_frac} deg at {fs:g} Hz), got {rate:g}")
+    return min(int(round(rate / fs * 2.0**angle_frac)), 2 * Y_LIM)
 
 
 def plan_pid_for_board(board, angle_frac: int) -> PidPlan:
@@ -199,7 +225,8 @@ def plan_pid_for_board(board, angle_frac: int) -> PidPlan:
     lo, hi = c.pid_limits
     return plan_pid(g.k1, g.k2, g.k3, board.loop_hz, lo, hi, angle_frac, g.tau_d_s,
                     g.anti_windup, g.kb, u_frac=signal_frac(max(-c.output_min, c.output_max)), path=board.path,
-                    table="controller" if c.kind == "pid" else "controller.fallback_pid")
+                    table="controller" if c.kind == "pid" else "controller.fallback_pid",
+                    r_rate_dps=g.reference_rate_dps)
 
 
 def _term(g: Gain, x):
@@ -216,20 +243,33 @@ class PidReference:
 
     def init_state(self, batch: int) -> dict[str, np.ndarray]:
         z = np.zeros(batch, dtype=np.int64)
-        return {"i": z.copy(), "d": z.copy(), "y_prev": z.copy(), "primed": z.copy(), "u_acc": z.copy()}
+        st = {"i": z.copy(), "d": z.copy(), "y_prev": z.copy(), "primed": z.copy(), "u_acc": z.copy()}
+        if self.plan.r_step > 0:
+            st["r_lim"] = z.copy()
+        return st
+
+    def ramp(self, r_lim, r):
+        """r_lim moved toward the clamped r by at most r_step."""
+        s = self.plan.r_step
+        return r_lim + fixed.clamp(fixed.clamp(r, -Y_LIM, Y_LIM) - r_lim, -s, s)
 
     def p_term(self, r, y):
         e = fixed.clamp(fixed.clamp(r, -Y_LIM, Y_LIM) - fixed.clamp(y, -Y_LIM, Y_LIM), -Y_LIM, Y_LIM)
         return e, _term(self.plan.kp, e)
 
     def bumpless(self, st, r, y, u_now, mask=None):
-        """pid_bumpless: D = 0, y_prev = y, I = u_now - P(r - y), clamped to the limits."""
+        """pid_bumpless: D = 0, y_prev = y, I = u_now - P(r - y), clamped to the limits (with the rate limit
+        r_lim = y, so P = 0)."""
         p = self.plan
         y = fixed.clamp(y, -Y_LIM, Y_LIM)
+        if p.r_step > 0:   # the ramp restarts at y: e = r_lim - y = 0
+            r = y
         _, pt = self.p_term(r, y)
         u_acc = fixed.clamp(u_now, p.u_lo, p.u_hi) << p.acc_shift
         i_new = fixed.clamp(u_acc - pt, p.acc_lo, p.acc_hi)
         m = np.ones(np.shape(i_new), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        if p.r_step > 0:
+            st["r_lim"] = np.where(m, y, st["r_lim"])
         st["i"] = np.where(m, i_new, st["i"])
         st["d"] = np.where(m, 0, st["d"])
         st["y_prev"] = np.where(m, y, st["y_prev"])
@@ -242,6 +282,9 @@ class PidReference:
         hi = fixed.clamp(hi, 0, p.u_hi)
         a_lo, a_hi = lo << p.acc_shift, hi << p.acc_shift
         y = fixed.clamp(y, -Y_LIM, Y_LIM)
+        if p.r_step > 0:   # the rate-limited reference: from y on the first step
+            r = np.where(st["primed"] != 0, self.ramp(st["r_lim"], r), y)
+            st["r_lim"] = r
         e, pt = self.p_term(r, y)
         y_prev = np.where(st["primed"] != 0, st["y_prev"], y)
         dy = fixed.clamp(y - y_prev, -Y_LIM, Y_LIM)
@@ -275,20 +318,30 @@ class PidFloat64:
         self.d = np.zeros(batch)
         self.y_prev = np.zeros(batch)
         self.primed = np.zeros(batch, dtype=bool)
+        self.r_lim = np.zeros(batch)   # deg, with plan.r_step > 0
 
-    def _ry(self, r, y):
+    def _ry(self, r, y, ramp=None):
+        """(e, y) in deg.  ``ramp``: None (no rate limit), "reset" (r_lim = y) or "step" (r_lim moves)."""
         af = 2.0 ** -self.p.angle_frac
         r = np.clip(np.asarray(r, dtype=np.float64), -Y_LIM, Y_LIM) * af
         y = np.clip(np.asarray(y, dtype=np.float64), -Y_LIM, Y_LIM) * af
+        if ramp == "reset":
+            r = y
+        elif ramp == "step":
+            s = self.p.r_step * af
+            r = np.where(self.primed, self.r_lim + np.clip(r - self.r_lim, -s, s), y)
+            self.r_lim = r
         e = np.clip(r - y, -Y_LIM * af, Y_LIM * af)
         return e, y
 
     def bumpless(self, r, y, u_now, mask=None):
         p = self.p
         uf = 2.0 ** -p.u_frac
-        e, yv = self._ry(r, y)
+        e, yv = self._ry(r, y, "reset" if p.r_step > 0 else None)
         i_new = np.clip(np.clip(u_now, p.u_lo, p.u_hi) * uf - p.k[0] * e, p.u_lo * uf, p.u_hi * uf)
         m = np.ones(np.shape(i_new), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        if p.r_step > 0:
+            self.r_lim = np.where(m, yv, self.r_lim)
         self.i = np.where(m, i_new, self.i)
         self.d = np.where(m, 0.0, self.d)
         self.y_prev = np.where(m, yv, self.y_prev)
@@ -299,7 +352,7 @@ class PidFloat64:
         uf = 2.0 ** -p.u_frac
         lo = np.clip(lo, p.u_lo, 0) * uf
         hi = np.clip(hi, 0, p.u_hi) * uf
-        e, y = self._ry(r, y)
+        e, y = self._ry(r, y, "step" if p.r_step > 0 else None)
         ts = 1.0 / p.fs
         y_prev = np.where(self.primed, self.y_prev, y)
         a = p.tau_d_s / (p.tau_d_s + ts)
@@ -325,15 +378,16 @@ def run_pid(plan: PidPlan, r, y, lo, hi, reset_mask=None, reset_u=None, want_flo
     """Run (batch, steps) sequences; a reset before step k where reset_mask[:, k] (bumpless to reset_u).
 
     ``trace``: a dict that receives (batch, steps) arrays of the state after each step
-    ("i", "d", "u_acc"), what the runner reports besides u."""
+    ("i", "d", "u_acc", what the runner reports besides u; and "r_lim" with a reference rate limit)."""
     ref = PidReference(plan)
     batch, steps = r.shape
     st = ref.init_state(batch)
     fl = PidFloat64(plan, batch) if want_float else None
     us = np.empty((batch, steps), dtype=np.int64)
     uf = np.empty((batch, steps)) if want_float else None
+    keys = ("i", "d", "u_acc") + (("r_lim",) if plan.r_step > 0 else ())
     if trace is not None:
-        for key in ("i", "d", "u_acc"):
+        for key in keys:
             trace[key] = np.empty((batch, steps), dtype=np.int64)
     for k in range(steps):
         if reset_mask is not None and reset_mask[:, k].any():
@@ -342,7 +396,7 @@ def run_pid(plan: PidPlan, r, y, lo, hi, reset_mask=None, reset_u=None, want_flo
                 fl.bumpless(r[:, k], y[:, k], reset_u[:, k], reset_mask[:, k])
         us[:, k] = ref.step(st, r[:, k], y[:, k], lo[:, k], hi[:, k])
         if trace is not None:
-            for key in ("i", "d", "u_acc"):
+            for key in keys:
                 trace[key][:, k] = st[key]
         if fl is not None:
             uf[:, k] = fl.step(r[:, k], y[:, k], lo[:, k], hi[:, k])
