@@ -13,7 +13,10 @@ output records (the words the target must answer).
 the very same object against a target and compares.  So a PIL session and
 ``annfw sim`` give the same trajectory for the same board, controller, plant and
 reference, bit for bit (tests/codegen/test_drive_sim.py).
-"""
+
+The control step's speed sample takes the edge times of the last fast step (the
+counter reading it consumes); the record's ``speed`` is the encoder's estimate
+after it, the extra word a PIL target answers per period."""
 
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ from typing import Any
 import numpy as np
 
 HAL_BITS = 2 | 4   # current sense and absolute angle present
+RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
 _FAST_FMT = struct.Struct("<4H4B2H")   # OUT_FAST
 _CTRL_FMT = struct.Struct("<I2BHI2H")  # OUT_CTRL
@@ -139,18 +143,26 @@ class DrivePeriods:
         drv.arm(st, np.array([kc >= 2]), one)
         drv.brake(st, no, one)
         cur_ma, a_q = rack.current_ma(), rack.abs_q(self.af)
+        # the edge times of the control step's speed sample (annfw_hal_encoder_times, counter boards): those
+        # of the counter reading it consumes, the last fast step's (raw_in: the latest edge capture and the
+        # timer then), as the target's HAL holds them (docs/hil-protocol.md, period records) and sim_drive's
+        # stream rack does.  The rack's times after the period would pair a count one fast period old with
+        # later edges (518 rpm RMS speed error on a 10 deg 1 Hz sine instead of 2.8)
+        te, tn = fast_in[-1]["te"], fast_in[-1]["tn"]
         # the control step reads the latch (annfw_hal_encoder_index) and clears it: a pulse anywhere in
         # the period's fast steps is seen once, with the count the timer captured at its edge
         drv.control_step(st, {"faults": zero, "cur_valid": one, "cur_ma": arr(cur_ma), "abs_valid": one,
                               "abs_angle": arr(a_q), "idx_valid": one if self.pend else no,
-                              "idx_cap": arr(self.pend_cap)}, one)
+                              "idx_cap": arr(self.pend_cap), "t_edge": arr(te), "t_now": arr(tn)}, one)
         self.pend, self.pend_cap = False, 0
         want.append(ctrl_words(drv.control_outputs(st)))
+        speed = int(st["enc"]["speed"][0])
         words = [2 | app << 8, (new_cap if new else 0) | (HAL_BITS | int(new)) << 16 | mask << 24, 0, cur_ma,
                  a_q & 0xFFFF, ref_q] + words
         meas = rack.measured_deg() if hasattr(rack, "measured_deg") else rack.steer_deg()
-        return {"kc": kc, "words": words, "want": want, "fast_in": fast_in, "app": app, "cur": cur_ma,
-                "abs": a_q, "steer": rack.steer_deg(), "meas": meas, "state": int(st["state"][0]),
+        return {"kc": kc, "words": words, "want": want, "speed": speed, "fast_in": fast_in, "app": app,
+                "cur": cur_ma, "abs": a_q, "te": te, "tn": tn, "steer": rack.steer_deg(), "meas": meas,
+                "w": float(getattr(rack, "w", math.nan)), "state": int(st["state"][0]),
                 "u": int(np.int16(st["u_cmd"][0])), "states": want[-2][2] & 0xFF if self.k_fast else 0}
 
 
@@ -161,8 +173,12 @@ class DriveTrajectory:
     ``steer_deg`` is the rack's true steering angle, ``meas_deg`` the angle its encoder
     resolves, both sampled at the control step (after the period's fast steps);
     ``u_v`` the command the control step hands to the fast step (V); ``state`` the
-    supervisor state; ``words`` / ``want`` the PIL period records and the
-    reference's output records (what a target is compared against)."""
+    supervisor state; ``speed`` the encoder block's M/T speed estimate after the
+    control step (int32, mechanical rpm * 2^speed_frac, motor sense: the word a PIL
+    target answers after each period record), ``speed_rpm`` it in rpm and
+    ``true_rpm`` the rack motor's true speed at the same instant; ``words`` /
+    ``want`` the PIL period records and the reference's output records (what a
+    target is compared against)."""
 
     t: np.ndarray
     ref_deg: np.ndarray
@@ -172,6 +188,9 @@ class DriveTrajectory:
     state: np.ndarray
     current_ma: np.ndarray
     loop_hz: float
+    speed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    speed_rpm: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    true_rpm: np.ndarray = field(default_factory=lambda: np.zeros(0))
     words: list = field(default_factory=list)
     want: list = field(default_factory=list)
 
@@ -194,19 +213,23 @@ def simulate_drive(board_path: str | Path, model_path: str | None, ref_deg: Any,
     n = len(ref)
     steer, meas, u, state, cur = (np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int64),
                                   np.empty(n, dtype=np.int64))
+    speed, w = np.empty(n, dtype=np.int64), np.empty(n)
     uf = 2.0 ** fw.drive.u_frac
     words, want = [], []
     for kc in range(n):
         rec = per.prepare(kc, ref_q[kc])
         steer[kc], meas[kc], u[kc], state[kc], cur[kc] = rec["steer"], rec["meas"], rec["u"] / uf, rec["state"], \
             rec["cur"]
+        speed[kc], w[kc] = rec["speed"], rec["w"]
         if keep_records:
             words.append(rec["words"])
             want.append(rec["want"])
         if progress is not None:
             progress(kc)
     return DriveTrajectory(t=np.arange(n) / fw.board.loop_hz, ref_deg=ref, steer_deg=steer, meas_deg=meas, u_v=u,
-                           state=state, current_ma=cur, loop_hz=fw.board.loop_hz, words=words, want=want)
+                           state=state, current_ma=cur, loop_hz=fw.board.loop_hz, speed=speed,
+                           speed_rpm=speed / 2.0 ** per.drv.enc.k.speed_frac, true_rpm=w * RPM_PER_RAD_S,
+                           words=words, want=want)
 
 
 # ------------------------------------------------------------ scenarios, metrics

@@ -28,7 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 LINK_DIR = ROOT / "firmware_templates" / "link"
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror"]
-# the period records (one PIL_STEP per control period: 6 + 4 k words in, 4 k + 4 out, k <= 4)
+# the period records (one PIL_STEP per control period: 6 + 4 k words in, 4 k + 5 out, k <= 4)
 PERIOD_MAX_IO = 22
 _OVERLAP = os.environ.get("ANNFW_PIL_OVERLAP", "1") != "0"
 DEFINES = [f"ANNFW_LINK_MAX_IO={PERIOD_MAX_IO}u"]
@@ -142,6 +142,11 @@ class DrivePilResult:
     steer_deg: list[float] = field(default_factory=list)
     ref_deg: list[float] = field(default_factory=list)
     state: list[int] = field(default_factory=list)
+    # the encoder speed estimate after each control step (int32 rpm * 2^speed_frac): the target's
+    # (period records answer it, compared with the reference's), the reference's with frames="event";
+    # true_rpm: the rack motor's true speed then (rpm)
+    speed: list[int] = field(default_factory=list)
+    true_rpm: list[float] = field(default_factory=list)
     seconds: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
@@ -156,6 +161,7 @@ class DrivePilResult:
 
 
 # the scenario reference and its metrics are annfw sim's (codegen/drive_sim.py)
+from codegen.drive_sim import RPM_PER_RAD_S as _RPM  # noqa: E402
 from codegen.drive_sim import drive_metrics, scenario_reference  # noqa: E402,F401
 
 
@@ -211,6 +217,16 @@ def _ctrl_words(o: dict) -> tuple[int, ...]:
     v = [int(o[f][0]) for f in ("cmd", "state", "fault", "corr", "pos", "steer", "cl")]
     return _WORDS.unpack(_CTRL_FMT.pack(v[0] & 0xFFFFFFFF, v[1] & 0xFF, v[2] & 0xFF, v[3] & 0xFFFF,
                                         v[4] & 0xFFFFFFFF, v[5] & 0xFFFF, v[6] & 0xFFFF))
+
+
+# the PIL recording's columns; speed: the encoder's M/T estimate after the control step (rpm)
+PIL_COLUMNS = [("step", ""), ("ref", "deg"), ("steer", "deg"), ("state", ""), ("u", "V"), ("phase_states", ""),
+               ("mismatch", ""), ("speed", "rpm")]
+
+
+def _rpm(rack: Any) -> float:
+    """The rack motor's true speed (rpm), NaN for a rack without one."""
+    return float(getattr(rack, "w", np.nan)) * _RPM
 
 
 def _fields(words: Any, dt: Any) -> dict[str, int]:
@@ -285,8 +301,9 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
     session.set_watchdog(5000)
     session.set_mode(Mode.PIL)
     if recording is not None and not recording.has_columns:
-        recording.set_columns([("step", ""), ("ref", "deg"), ("steer", "deg"), ("state", ""),
-                               ("u", "V"), ("phase_states", ""), ("mismatch", "")])
+        recording.set_columns(PIL_COLUMNS)
+    spd_lsb = 2.0 ** -drv.enc.k.speed_frac
+    fast_te, fast_tn = rack.t_edge, rack.t_ticks   # the latest fast step's edge times (raw_in's)
     t0 = time.monotonic()
     ev = 0
     for kc in range(steps):
@@ -311,7 +328,12 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
             r["counter"], r["cur"], r["abs"] = counter, cur_ma, a_q
             r["cap"] = np.where(idx, pend_cap, 0)
             r["hal"] = hal_bits | np.where(idx, 1, 0)
-            r["te"], r["tn"] = rack.t_edge, rack.t_ticks
+            if ctrl:
+                # the control step's speed sample: the edge times of the counter reading it consumes, the
+                # last fast step's (as the period records and sim_drive's stream rack)
+                r["te"], r["tn"] = fast_te, fast_tn
+            else:
+                r["te"], r["tn"] = fast_te, fast_tn = rack.t_edge, rack.t_ticks
             words = tuple(int(x) for x in r.view("<i4"))
             try:
                 got = session.pil_step(ev, words).values
@@ -332,7 +354,8 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
             if ctrl:
                 drv.control_step(st, {"faults": np.zeros(1, dtype=np.int64), "cur_valid": one,
                                       "cur_ma": cur_ma, "abs_valid": one, "abs_angle": a_q,
-                                      "idx_valid": latch.copy(), "idx_cap": latch_cap.copy()}, one)
+                                      "idx_valid": latch.copy(), "idx_cap": latch_cap.copy(),
+                                      "t_edge": np.array([fast_te]), "t_now": np.array([fast_tn])}, one)
                 latch = np.zeros(1, dtype=bool)
                 o = drv.control_outputs(st)
                 want = np.zeros(1, dtype=OUT_CTRL)
@@ -340,8 +363,8 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
                     want[f] = o[f]
             else:
                 out = fast.step(st, {"counter": counter, "idx_valid": idx, "idx_cap": pend_cap,
-                                     "faults": np.zeros(1, dtype=np.int64), "t_edge": np.array([rack.t_edge]),
-                                     "t_now": np.array([rack.t_ticks])}, one)
+                                     "faults": np.zeros(1, dtype=np.int64), "t_edge": np.array([fast_te]),
+                                     "t_now": np.array([fast_tn])}, one)
                 want = _pack_fast(out, 1)
                 want["cmd_age"] = st["cmd_age"]
             want_b = want.view(np.uint8).reshape(16)
@@ -367,13 +390,16 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
         if lost_period:
             continue
         steer = float(rack.steer_deg())
+        spd = int(st["enc"]["speed"][0])
         res.steer_deg.append(steer)
         res.ref_deg.append(float(ref_deg[kc]))
         res.state.append(int(st["state"][0]))
+        res.speed.append(spd)
+        res.true_rpm.append(_rpm(rack))
         if recording is not None:
             recording.row([kc, round(float(ref_deg[kc]), 6), round(steer, 6), int(st["state"][0]),
                            round(int(np.int16(st["u_cmd"][0])) / 2.0 ** p.u_frac, 6),
-                           int(last_out["states"][0]), int(bad)])
+                           int(last_out["states"][0]), int(bad), round(spd * spd_lsb, 6)])
     res.control_steps = steps
     res.events = ev
     res.seconds = time.monotonic() - t0
@@ -407,12 +433,12 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
     steps = len(ref_deg)
     ref_q = periods.quantise(ref_deg)
     last_states = 0
+    spd_lsb = 2.0 ** -periods.drv.enc.k.speed_frac
     res = DrivePilResult()
     session.set_watchdog(5000)
     session.set_mode(Mode.PIL)
     if recording is not None and not recording.has_columns:
-        recording.set_columns([("step", ""), ("ref", "deg"), ("steer", "deg"), ("state", ""),
-                               ("u", "V"), ("phase_states", ""), ("mismatch", "")])
+        recording.set_columns(PIL_COLUMNS)
 
     def prepare(kc: int) -> dict[str, Any]:
         """Period kc on the harness side (codegen.drive_sim.DrivePeriods.prepare)."""
@@ -448,7 +474,8 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
             continue
         ev += k_fast + 1
         want = cur["want"]
-        bad = len(got) != 4 * (k_fast + 1)
+        n_rec = 4 * (k_fast + 1)
+        bad = len(got) != n_rec + 1
         for j in range(k_fast + 1):
             g = tuple(got[4 * j:4 * j + 4])
             if g == want[j]:
@@ -464,14 +491,27 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
                     "step": kc, "event": "control_step" if ctrl else "commutation_step",
                     "fast_step": None if ctrl else j, "inputs": inputs,
                     "target": _fields(g, dt) if len(g) == 4 else list(g), "reference": _fields(want[j], dt)}
+        # the word after the records: the target's encoder speed estimate after the control step
+        spd = got[n_rec] if len(got) > n_rec else None
+        if spd != cur["speed"]:
+            bad = True
+            res.mismatches += 1
+            if res.first_mismatch is None:
+                res.first_mismatch = {
+                    "step": kc, "event": "speed", "fast_step": None,
+                    "inputs": {"t_edge": cur["te"], "t_now": cur["tn"], "counter": cur["fast_in"][-1]["counter"]},
+                    "target": spd, "reference": cur["speed"]}
         if len(got) >= 4 * k_fast:
             last_states = (got[4 * (k_fast - 1) + 2]) & 0xFF   # the target's phase states, last fast step
         res.steer_deg.append(cur["steer"])
         res.ref_deg.append(float(ref_deg[kc]))
         res.state.append(cur["state"])
+        res.speed.append(cur["speed"] if spd is None else spd)
+        res.true_rpm.append(cur["w"] * _RPM)
         if recording is not None:
             recording.row([kc, round(float(ref_deg[kc]), 6), round(cur["steer"], 6), cur["state"],
-                           round(cur["u"] / 2.0 ** p.u_frac, 6), last_states, int(bad)])
+                           round(cur["u"] / 2.0 ** p.u_frac, 6), last_states, int(bad),
+                           round((cur["speed"] if spd is None else spd) * spd_lsb, 6)])
     res.control_steps = steps
     res.events = ev
     res.seconds = time.monotonic() - t0

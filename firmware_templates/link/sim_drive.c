@@ -322,12 +322,15 @@ static void put_record(const uint8_t *o, int32_t *out)
 /*
  * PIL_STEP with 8 words: one event (the record above), 4 words out.
  * PIL_STEP with 6 + 4k words (k = 1..4; needs ANNFW_LINK_MAX_IO >= 6 + 4k): one control
- * period, k commutation steps then the control step, 4k + 4 words out (the k fast output
- * records, then the control record).  Words 0..5 are the control event's record words 0..5
+ * period, k commutation steps then the control step, 4k + 5 words out (the k fast output
+ * records, the control record, then the encoder speed estimate after the control step,
+ * int32 rpm * 2^ENCODER_SPEED_FRAC).  Words 0..5 are the control event's record words 0..5
  * with type 2 and, in the pad byte (word 1 bits 24..31), bit j = index valid at fast step j;
  * then per fast step j: counter | index capture << 16, faults, t_edge, t_now.  Each fast
  * step sees the control record's HAL flags with bit 0 from the mask; the application calls
- * happen after the fast steps, before the control step, as with single events.  An index
+ * happen after the fast steps, before the control step, as with single events.  The control
+ * step's edge times (annfw_hal_encoder_times, its speed sample) are the last fast step's:
+ * those of the counter reading (raw_in) it consumes, as in stream mode.  An index
  * valid bit means an index edge in the fast period just before that event (bit j: before
  * fast step j, word 1 bit 16 with the capture in word 1 bits 0..15: after the last fast
  * step); it sets the latch, which the control step reads and clears.
@@ -354,7 +357,7 @@ static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t
         const uint8_t k = (uint8_t)((n_in - 6u) / 4u);
         const uint32_t w1 = w32(in[1]);
         uint8_t j;
-        if (4u * k + 4u > ANNFW_LINK_MAX_IO) {
+        if (4u * k + 5u > ANNFW_LINK_MAX_IO) {
             return ANNFW_ERR_BAD_LENGTH;
         }
         for (j = 0; j < k; j++) {
@@ -376,11 +379,12 @@ static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t
         }
         w[0] = (w[0] & ~0xFFu) | 1u;
         w[1] &= 0x00FFFFFFu;
-        w[6] = 0u;
-        w[7] = 0u;
+        w[6] = w32(in[6u + 4u * (k - 1u) + 2u]);   /* the last fast step's t_edge, t_now */
+        w[7] = w32(in[6u + 4u * (k - 1u) + 3u]);
         run_event(a, w, o);
         put_record(o, out + 4u * k);
-        *n_out = (uint8_t)(4u * k + 4u);
+        out[4u * k + 4u] = encoder_speed(&a->drive.enc);
+        *n_out = (uint8_t)(4u * k + 5u);
         return ANNFW_OK;
     }
     return ANNFW_ERR_BAD_LENGTH;

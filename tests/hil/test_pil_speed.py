@@ -1,0 +1,116 @@
+"""The encoder's M/T speed estimate in PIL: the control step gets real edge times, on both sides.
+
+The period records answer the target's speed estimate after each control step (docs/hil-protocol.md,
+period records), compared bit for bit with the reference's; the control step's ``t_edge``/``t_now`` are
+the last fast step's (the counter reading it consumes).  A target that drops the times (0) is caught."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen.drive_sim import default_settle_s, scenario_reference, simulate_drive
+from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
+from hil.link import ExpectedIdentity, LinkSession
+from hil.simtarget import SimTarget
+from hil.transport import SerialMessageTransport, SerialTransport
+from models.board import load_board
+
+ROOT = Path(__file__).resolve().parents[2]
+BOARD = ROOT / "models" / "eps_rack.toml"
+SETTLE = default_settle_s(load_board(BOARD))
+SPEED_FRAC = 6   # the rack's speed format (docs/encoder.md): rpm * 2^6
+
+
+def _drop_times(src: Path) -> None:
+    """The target variant of the old harness: the control step's speed sample on edge times of 0."""
+    f = src / "annfw_drive.c"
+    s = f.read_text()
+    assert s.count("annfw_hal_encoder_times(&te, &tn);") == 1
+    f.write_text(s.replace("annfw_hal_encoder_times(&te, &tn);", "te = 0u; tn = 0u;"))
+
+
+@pytest.fixture(scope="module")
+def sim_drive(tmp_path_factory) -> Path:
+    return build_sim_drive(BOARD, tmp_path_factory.mktemp("sim_drive_speed"))
+
+
+def _pil(exe: Path, ref, **kw):
+    with SimTarget([str(exe)], "pty") as st:
+        s = LinkSession(SerialMessageTransport(SerialTransport(st.endpoint)))
+        try:
+            s.handshake(ExpectedIdentity(bytes(32), board_identity(BOARD)))
+            return run_drive_pil(s, BOARD, ref, **kw)
+        finally:
+            s.close()
+
+
+def _moving(speed, true_rpm, k0: int):
+    est = np.asarray(speed[k0:], dtype=float) / 2.0**SPEED_FRAC
+    true = np.asarray(true_rpm[k0:], dtype=float)
+    return est, true
+
+
+@pytest.mark.parametrize("frames", ["period", "event"])
+def test_pil_speed_is_the_sim_speed_and_the_rack_speed(sim_drive, frames) -> None:
+    ref, _ = scenario_reference("sine:2:8", 400.0, SETTLE, 0.5)
+    pil = _pil(sim_drive, ref, frames=frames)
+    sim = simulate_drive(BOARD, None, ref)
+    assert pil.mismatches == 0, pil.first_mismatch
+    assert pil.steer_deg == sim.steer_deg.tolist()
+    # the speed (the target's, answered and compared every period with frames="period") is annfw sim's
+    assert pil.speed == sim.speed.tolist()
+    assert pil.true_rpm == sim.true_rpm.tolist()
+    est, true = _moving(pil.speed, pil.true_rpm, int(SETTLE * 400))
+    assert np.abs(true).max() > 100 and np.count_nonzero(est) > 0.9 * len(est)
+    # against the rack's true motor speed: the M/T estimate over the last control period (a lag of
+    # about half a period at 400 Hz) within a few rpm, 1.6 % of the peak here
+    rms = float(np.sqrt(np.mean((est - true) ** 2)))
+    assert rms < 0.02 * np.abs(true).max(), rms
+
+
+def test_sim_speed_tracks_the_rack() -> None:
+    ref, _ = scenario_reference("sine:1:10", 400.0, SETTLE, 1.0)
+    sim = simulate_drive(BOARD, None, ref)
+    k0 = int(SETTLE * 400)
+    est, true = sim.speed_rpm[k0:], sim.true_rpm[k0:]
+    assert np.abs(true).max() > 200
+    assert float(np.sqrt(np.mean((est - true) ** 2))) < 5.0      # 2.8 rpm; 518 with the rack's later times
+
+
+def test_a_target_dropping_the_times_is_caught(tmp_path) -> None:
+    exe = build_sim_drive(BOARD, tmp_path, patch=_drop_times)
+    ref, _ = scenario_reference("step:+10", 400.0, SETTLE, 0.1)
+    pil = _pil(exe, ref)
+    assert pil.mismatches > 0
+    m = pil.first_mismatch
+    assert m["event"] == "speed" and m["inputs"]["t_edge"] != 0, m
+    # every other output record still matches: only the speed word shows it
+    assert pil.state[-1] == 3
+
+
+def test_a_reference_dropping_the_times_is_caught(sim_drive, monkeypatch) -> None:
+    """The reference side dropping the times (a harness regression) is caught against the real target."""
+    import codegen.drive_sim as ds
+
+    orig = ds.DrivePeriods.prepare
+
+    def prepare(self, kc, ref_q):
+        cs = self.drv.control_step
+
+        def zero_times(st, hal, m=None):
+            hal = dict(hal, t_edge=hal["t_edge"] * 0, t_now=hal["t_now"] * 0)
+            return cs(st, hal, m)
+
+        self.drv.control_step = zero_times
+        try:
+            return orig(self, kc, ref_q)
+        finally:
+            self.drv.control_step = cs
+
+    monkeypatch.setattr(ds.DrivePeriods, "prepare", prepare)
+    ref, _ = scenario_reference("step:+10", 400.0, SETTLE, 0.1)
+    pil = _pil(sim_drive, ref)
+    assert pil.mismatches > 0 and pil.first_mismatch["event"] == "speed", pil.first_mismatch
