@@ -14,9 +14,10 @@ the very same object against a target and compares.  So a PIL session and
 ``annfw sim`` give the same trajectory for the same board, controller, plant and
 reference, bit for bit (tests/codegen/test_drive_sim.py).
 
-The control step's speed sample takes the edge times of the last fast step (the
-counter reading it consumes); the record's ``speed`` is the encoder's estimate
-after it, the extra word a PIL target answers per period."""
+The control step reads the counter and the edge times itself, at its own instant
+(after the period's fast steps: the rack's then, as a real timer gives them), so
+the speed sample's count and times belong together; the record's ``speed`` is the
+encoder's estimate after it, the extra word a PIL target answers per period."""
 
 from __future__ import annotations
 
@@ -143,25 +144,25 @@ class DrivePeriods:
         drv.arm(st, np.array([kc >= 2]), one)
         drv.brake(st, no, one)
         cur_ma, a_q = rack.current_ma(), rack.abs_q(self.af)
-        # the edge times of the control step's speed sample (annfw_hal_encoder_times, counter boards): those
-        # of the counter reading it consumes, the last fast step's (raw_in: the latest edge capture and the
-        # timer then), as the target's HAL holds them (docs/hil-protocol.md, period records) and sim_drive's
-        # stream rack does.  The rack's times after the period would pair a count one fast period old with
-        # later edges (518 rpm RMS speed error on a 10 deg 1 Hz sine instead of 2.8)
-        te, tn = fast_in[-1]["te"], fast_in[-1]["tn"]
+        # the control step's own counter reading and the edge times read with it (annfw_hal_encoder_counter,
+        # annfw_hal_encoder_times, counter boards): the rack's at the control instant, after the fast steps,
+        # as a real timer gives them (docs/porting.md).  The count and the times of one instant: the speed
+        # sample's M/T window ends at the latest edge that count includes
+        counter, te, tn = rack.counter(), rack.t_edge, rack.t_ticks
         # the control step reads the latch (annfw_hal_encoder_index) and clears it: a pulse anywhere in
         # the period's fast steps is seen once, with the count the timer captured at its edge
         drv.control_step(st, {"faults": zero, "cur_valid": one, "cur_ma": arr(cur_ma), "abs_valid": one,
                               "abs_angle": arr(a_q), "idx_valid": one if self.pend else no,
-                              "idx_cap": arr(self.pend_cap), "t_edge": arr(te), "t_now": arr(tn)}, one)
+                              "idx_cap": arr(self.pend_cap), "counter": arr(counter), "t_edge": arr(te),
+                              "t_now": arr(tn)}, one)
         self.pend, self.pend_cap = False, 0
         want.append(ctrl_words(drv.control_outputs(st)))
         speed = int(st["enc"]["speed"][0])
-        words = [2 | app << 8, (new_cap if new else 0) | (HAL_BITS | int(new)) << 16 | mask << 24, 0, cur_ma,
-                 a_q & 0xFFFF, ref_q] + words
+        words = [_s32(2 | app << 8 | counter << 16), (new_cap if new else 0) | (HAL_BITS | int(new)) << 16 | mask << 24,
+                 0, cur_ma, a_q & 0xFFFF, ref_q, _s32(te), _s32(tn)] + words
         meas = rack.measured_deg() if hasattr(rack, "measured_deg") else rack.steer_deg()
         return {"kc": kc, "words": words, "want": want, "speed": speed, "fast_in": fast_in, "app": app,
-                "cur": cur_ma, "abs": a_q, "te": te, "tn": tn, "steer": rack.steer_deg(), "meas": meas,
+                "cur": cur_ma, "abs": a_q, "counter": counter, "te": te, "tn": tn, "steer": rack.steer_deg(), "meas": meas,
                 "w": float(getattr(rack, "w", math.nan)), "state": int(st["state"][0]),
                 "u": int(np.int16(st["u_cmd"][0])), "states": want[-2][2] & 0xFF if self.k_fast else 0}
 

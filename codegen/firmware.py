@@ -255,12 +255,15 @@ class DriveModel:
         m = DriveModel(plan_firmware(load_board("models/eps_rack.toml")))
         m.arm(True); m.set_reference(10 * 512); m.watchdog_feed()
         out = m.commutation_step(counter=123, faults=0)            # six_step outputs, elec, cmd_age
-        out = m.control_step(faults=0, current_ma=None, abs_angle=0)  # cmd, state, fault, corr, pos, steer, cl
+        out = m.control_step(faults=0, current_ma=None, abs_angle=0,
+                             counter=123, t_edge=0, t_now=0)       # cmd, state, fault, corr, pos, steer, cl
 
-    On a counter board the control step handles the index and the speed sample (docs/timing.md): an
-    ``index_capture`` given to ``commutation_step`` sets the model's index latch, as the timer's would,
-    and the next ``control_step`` reads it; ``control_step`` takes the edge times (``t_edge``, ``t_now``),
-    and ``commutation_step`` ignores them there.
+    On a counter board the control step handles the counter extension, the index and the speed sample
+    (docs/timing.md): an ``index_capture`` given to ``commutation_step`` sets the model's index latch, as
+    the timer's would, and the next ``control_step`` reads it; ``control_step`` requires the counter and
+    the edge times at its own instant (``counter``, ``t_edge``, ``t_now``: what annfw_hal_encoder_counter
+    and annfw_hal_encoder_times return when the control step calls them), and ``commutation_step``
+    ignores the times there.
     """
 
     def __init__(self, fw: Firmware):
@@ -286,14 +289,19 @@ class DriveModel:
         self.drive.watchdog_feed(self.st)
 
     def control_step(self, faults: int = 0, current_ma: int | None = None, abs_angle: int | None = None,
-                     index_capture: int | None = None, t_edge: int = 0, t_now: int = 0) -> dict:
+                     index_capture: int | None = None, counter: int | None = None, t_edge: int | None = None,
+                     t_now: int | None = None) -> dict:
         a = self._a
         if index_capture is not None:
             self.latch = index_capture
         hal = {"faults": a(faults), "cur_valid": a(current_ma is not None), "cur_ma": a(current_ma or 0),
                "abs_valid": a(abs_angle is not None), "abs_angle": a(abs_angle or 0),
-               "idx_valid": a(self.latch is not None), "idx_cap": a(self.latch or 0), "t_edge": a(t_edge),
-               "t_now": a(t_now)}
+               "idx_valid": a(self.latch is not None), "idx_cap": a(self.latch or 0)}
+        if self.fw.drive.enc_input != "levels":
+            if counter is None or t_edge is None or t_now is None:
+                raise ValueError("a counter board's control step reads the counter and the edge times at its own "
+                                 "instant: give counter, t_edge and t_now")
+            hal.update(counter=a(counter), t_edge=a(t_edge), t_now=a(t_now))
         self.latch = None
         self.drive.control_step(self.st, hal)
         return {k: int(v[0]) for k, v in self.drive.control_outputs(self.st).items()}

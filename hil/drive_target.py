@@ -28,8 +28,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 LINK_DIR = ROOT / "firmware_templates" / "link"
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror"]
-# the period records (one PIL_STEP per control period: 6 + 4 k words in, 4 k + 5 out, k <= 4)
-PERIOD_MAX_IO = 22
+# the period records (one PIL_STEP per control period: 8 + 4 k words in, 4 k + 5 out, k <= 4)
+PERIOD_MAX_IO = 24
 _OVERLAP = os.environ.get("ANNFW_PIL_OVERLAP", "1") != "0"
 DEFINES = [f"ANNFW_LINK_MAX_IO={PERIOD_MAX_IO}u"]
 
@@ -303,7 +303,6 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
     if recording is not None and not recording.has_columns:
         recording.set_columns(PIL_COLUMNS)
     spd_lsb = 2.0 ** -drv.enc.k.speed_frac
-    fast_te, fast_tn = rack.t_edge, rack.t_ticks   # the latest fast step's edge times (raw_in's)
     t0 = time.monotonic()
     ev = 0
     for kc in range(steps):
@@ -328,12 +327,9 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
             r["counter"], r["cur"], r["abs"] = counter, cur_ma, a_q
             r["cap"] = np.where(idx, pend_cap, 0)
             r["hal"] = hal_bits | np.where(idx, 1, 0)
-            if ctrl:
-                # the control step's speed sample: the edge times of the counter reading it consumes, the
-                # last fast step's (as the period records and sim_drive's stream rack)
-                r["te"], r["tn"] = fast_te, fast_tn
-            else:
-                r["te"], r["tn"] = fast_te, fast_tn = rack.t_edge, rack.t_ticks
+            # the HAL at this event's instant (the control step reads the counter and the edge times itself)
+            r["te"], r["tn"] = rack.t_edge, rack.t_ticks
+            t_edge, t_now = np.array([rack.t_edge], dtype=np.int64), np.array([rack.t_ticks], dtype=np.int64)
             words = tuple(int(x) for x in r.view("<i4"))
             try:
                 got = session.pil_step(ev, words).values
@@ -355,7 +351,7 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
                 drv.control_step(st, {"faults": np.zeros(1, dtype=np.int64), "cur_valid": one,
                                       "cur_ma": cur_ma, "abs_valid": one, "abs_angle": a_q,
                                       "idx_valid": latch.copy(), "idx_cap": latch_cap.copy(),
-                                      "t_edge": np.array([fast_te]), "t_now": np.array([fast_tn])}, one)
+                                      "counter": counter, "t_edge": t_edge, "t_now": t_now}, one)
                 latch = np.zeros(1, dtype=bool)
                 o = drv.control_outputs(st)
                 want = np.zeros(1, dtype=OUT_CTRL)
@@ -363,8 +359,8 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
                     want[f] = o[f]
             else:
                 out = fast.step(st, {"counter": counter, "idx_valid": idx, "idx_cap": pend_cap,
-                                     "faults": np.zeros(1, dtype=np.int64), "t_edge": np.array([fast_te]),
-                                     "t_now": np.array([fast_tn])}, one)
+                                     "faults": np.zeros(1, dtype=np.int64), "t_edge": t_edge,
+                                     "t_now": t_now}, one)
                 want = _pack_fast(out, 1)
                 want["cmd_age"] = st["cmd_age"]
             want_b = want.view(np.uint8).reshape(16)
@@ -499,7 +495,7 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
             if res.first_mismatch is None:
                 res.first_mismatch = {
                     "step": kc, "event": "speed", "fast_step": None,
-                    "inputs": {"t_edge": cur["te"], "t_now": cur["tn"], "counter": cur["fast_in"][-1]["counter"]},
+                    "inputs": {"t_edge": cur["te"], "t_now": cur["tn"], "counter": cur["counter"]},
                     "target": spd, "reference": cur["speed"]}
         if len(got) >= 4 * k_fast:
             last_states = (got[4 * (k_fast - 1) + 2]) & 0xFF   # the target's phase states, last fast step

@@ -240,7 +240,8 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
     steer_tr = np.zeros((n, steps))
     state_tr = np.zeros((n, steps), dtype=np.int64)
     cnt_tr = np.zeros((n, steps), dtype=np.int64)
-    cnt_seen = plant.cnt.copy()               # the true count when the fast step last read the counter
+    cnt_seen = plant.cnt.copy()               # the true count when the fast step last read the counter (levels
+                                              # boards; a counter board's control step reads the counter itself)
     last_out = {"states": np.zeros(n, dtype=np.int64), "duty": np.zeros(n, dtype=np.int64)}
     pend = np.zeros(n, dtype=bool)
     pend_cap = np.zeros(n, dtype=np.int64)
@@ -299,9 +300,11 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
                 lat_cap = np.where(idx, pend_cap, lat_cap)
                 lat_v = lat_v | idx
             if cm.any():
+                # counter boards: the control step reads the counter and the edge times itself, at its own
+                # instant (the record's counter, t_edge, t_now: the plant now, after the period's fast steps)
                 hal_c = {"faults": faults, "cur_valid": cur_sense, "cur_ma": cur_ma, "abs_valid": abs_ok,
-                         "abs_angle": a_q, "idx_valid": lat_v & cm, "idx_cap": lat_cap, "t_edge": plant.t_edge,
-                         "t_now": plant.t_ticks}
+                         "abs_angle": a_q, "idx_valid": lat_v & cm, "idx_cap": lat_cap, "counter": counter,
+                         "t_edge": plant.t_edge, "t_now": plant.t_ticks}
                 drv.control_step(st, hal_c, cm)
                 lat_v = lat_v & ~cm
                 o = drv.control_outputs(st)
@@ -311,7 +314,7 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
                 want[cm, e] = rw[cm].view(np.uint8).reshape(-1, 16)
                 steer_tr[:, kc] = plant.steer_deg()
                 state_tr[:, kc] = st["state"]
-                cnt_tr[:, kc] = cnt_seen
+                cnt_tr[:, kc] = plant.cnt if counter_board else cnt_seen   # the count of the position
             if fm.any():
                 hal_f = {"counter": counter, "idx_valid": idx, "idx_cap": pend_cap, "faults": faults,
                          "t_edge": plant.t_edge, "t_now": plant.t_ticks}

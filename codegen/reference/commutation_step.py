@@ -4,8 +4,9 @@ One call per PWM period (or encoder edge), in the highest-priority interrupt.  O
 encoder is a hardware quadrature counter (``encoder.input = "counter"``) it does only what must
 happen at the commutation rate (docs/timing.md):
 
-1. read the 16-bit hardware counter and leave it in ``raw_in`` for the control step, which
-   extends it to 32 bits (the encoder block) at 400 Hz;
+1. read the 16-bit hardware counter for this step's angle (the control step reads the counter
+   again itself, with the edge times, and extends that reading to 32 bits in the encoder block at
+   400 Hz);
 2. the command's age (``cmd_age``, reset by the control step when it publishes) and the HAL's fault
    inputs: a stale command, a fault (or, with a counter modulus below 2^16, a reading >= the
    modulus) outputs the constant fault entry (coast, ``COAST | FAULT``) at once;
@@ -36,7 +37,6 @@ from .six_step import ALL_LOW, IN_BRAKE, IN_FAULT, IN_SENSOR_INVALID, NO_SECTOR,
     OUT_DT_GUARD, OUT_FAULT, OUT_LIMIT, PWM
 
 AGE_MAX = 0xFFFF
-RAW_NONE = 0xFFFFFFFF
 # published tables (C: d->fcmd points at one of them)
 P_COAST, P_BRAKE, P_POS, P_NEG, P_ALIGN_POS, P_ALIGN_NEG = 0, 1, 2, 3, 4, 5
 ENTRY_BYTES = 16          # sizeof(annfw_out_t): six_step_out_t and the guard word
@@ -107,8 +107,8 @@ class CommutationStepReference:
 
     def step(self, st, hal: dict, mask=None) -> dict:
         """One fast step where ``mask``.  ``hal``: counter (levels boards: the A/B/I levels), faults; levels
-        boards also idx_valid, idx_cap, t_edge, t_now (counter boards read the index latch and the edge
-        times in the control step).  Returns the six_step outputs (for every instance; meaningful where
+        boards also idx_valid, idx_cap, t_edge, t_now (counter boards read the index latch, and the counter
+        again with the edge times, in the control step).  Returns the six_step outputs (for every instance; meaningful where
         mask) and ``elec``."""
         if self.plan.enc_input == "levels":
             return self._step_levels(st, hal, mask)
@@ -117,7 +117,6 @@ class CommutationStepReference:
         m = _m(mask, n)
         w = lambda key, v: st.__setitem__(key, np.where(m, v, st[key]))  # noqa: E731
         raw = np.asarray(hal["counter"], dtype=np.int64) & 0xFFFF
-        w("raw_in", raw)
         age = st["cmd_age"]
         w("cmd_age", np.minimum(age + 1, p.fast_timeout + 1))
         f = np.asarray(hal["faults"], dtype=np.int64)
@@ -261,7 +260,6 @@ class ScalarCommutationStep:
             return self._numpy(st, counter, idx_valid, idx_cap, faults, t_edge, t_now)
         fk, tmo = self.fk, self.timeout
         raw = counter & 0xFFFF
-        st["raw_in"][0] = raw
         a_age = st["cmd_age"]
         age = int(a_age[0])
         a_age[0] = min(age + 1, tmo + 1)

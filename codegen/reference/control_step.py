@@ -124,7 +124,6 @@ class DriveReference:
                                "home_last", "home_cnt", "home_done", "seq", "fast_faults", "setpos_req", "setpos_val",
                                "speed_req", "cmd_age", "last_seq", "err_prev", "u_applied", "u_cmd", "idx_corr",
                                "elec_fast", "sel", "active", "ang", "pat", "pub_duty", "pub_lim", "pub_sec")}
-        st["raw_in"] = np.full(batch, 0xFFFFFFFF, dtype=np.int64)   # fast -> control: no reading yet
         st["enc"] = self.enc.init_state(batch)
         st["six"] = self.six.init_state(batch)
         st["ctrl"] = self._ctrl_init(batch)
@@ -209,7 +208,10 @@ class DriveReference:
 
     # --- the 400 Hz step ------------------------------------------------------------
     def control_step(self, st, hal: dict, mask=None) -> None:
-        """One control step where ``mask``.  ``hal``: faults, cur_valid, cur_ma, abs_valid, abs_angle (arrays)."""
+        """One control step where ``mask``.  ``hal``: faults, cur_valid, cur_ma, abs_valid, abs_angle (arrays);
+        counter boards also counter, t_edge, t_now (required: the counter and the edge times the control step
+        reads at its own instant, annfw_hal_encoder_counter and annfw_hal_encoder_times) and the index
+        latch idx_valid, idx_cap (none when absent)."""
         p, E = self.plan, self.enc
         n = st["cmd"].shape[0]
         m = _m(mask, n)
@@ -370,14 +372,18 @@ class DriveReference:
             w("speed_req", np.ones(n, dtype=np.int64))
 
     def _encoder_in(self, st, hal, m):
-        """Counter boards, first in the control step: the fast step's latest counter reading into the
-        encoder block (32-bit extension), the index latch, the speed sample, the electrical angle."""
-        from .commutation_step import RAW_NONE
+        """Counter boards, first in the control step: the index latch, the control step's own counter
+        reading and the edge times read with it (``hal["counter"]``, ``hal["t_edge"]``, ``hal["t_now"]``:
+        one instant, the control step's; required), the counter into the encoder block (32-bit extension),
+        the index, the speed sample, the electrical angle."""
         p, E = self.plan, self.enc
         es = st["enc"]
         n = st["cmd"].shape[0]
-        raw = st["raw_in"]
-        E.update_counter(es, raw & 0xFFFF, m & (raw != RAW_NONE))
+        missing = [k for k in ("counter", "t_edge", "t_now") if k not in hal]
+        if missing:
+            raise KeyError(f"the control step of a counter board reads the counter and the edge times at its own "
+                           f"instant (annfw_hal_encoder_counter, annfw_hal_encoder_times): hal needs {missing}")
+        E.update_counter(es, np.asarray(hal["counter"], dtype=np.int64) & 0xFFFF, m)
         if E.k.index_present:
             im = m & (np.asarray(hal.get("idx_valid", np.zeros(n)), dtype=np.int64) != 0)
             was = (es["flags"] & 4) != 0
@@ -392,9 +398,8 @@ class DriveReference:
             st["idx_corr"] = np.where(homed, jc, st["idx_corr"])
         else:
             im = np.zeros(n, dtype=bool)
-        zero = np.zeros(n, dtype=np.int64)
         # the speed sample; a step that handles an index skips it (the next sample spans two periods)
-        E.speed_update(es, hal.get("t_edge", zero), hal.get("t_now", zero), m & ~im)
+        E.speed_update(es, hal["t_edge"], hal["t_now"], m & ~im)
         e1 = E.elec_angle(es) + st["idx_corr"]
         st["elec_fast"] = np.where(m, np.where(e1 >= p.cpr, e1 - p.cpr, e1), st["elec_fast"])
 

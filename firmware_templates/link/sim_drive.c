@@ -22,7 +22,8 @@
  * Stream: MODE_SET(STREAM) starts from annfw_drive_init and arms; the process then runs the
  * drive's own 400 Hz loop in real time against a rack model in this process (the drive
  * check's RackPlant with nominal parameters, ANNFW_SIM_* in annfw_identity.h): per period
- * ANNFW_SIM_K_FAST commutation steps, each advancing the rack, then one control step.  An
+ * ANNFW_SIM_K_FAST commutation steps, each advancing the rack, then one control step, whose
+ * counter and edge times are the rack's at that instant (as a real timer's).  An
  * index edge of the rack (ANNFW_SIM_IDX_AT) sets the index latch the control step reads.
  * SETPOINT word 0 is the steering reference (deg * 2^angle_frac); every valid host frame
  * feeds the drive's watchdog; TELEMETRY every period: tick, encoder steering angle, command
@@ -321,16 +322,16 @@ static void put_record(const uint8_t *o, int32_t *out)
 
 /*
  * PIL_STEP with 8 words: one event (the record above), 4 words out.
- * PIL_STEP with 6 + 4k words (k = 1..4; needs ANNFW_LINK_MAX_IO >= 6 + 4k): one control
+ * PIL_STEP with 8 + 4k words (k = 1..4; needs ANNFW_LINK_MAX_IO >= 8 + 4k): one control
  * period, k commutation steps then the control step, 4k + 5 words out (the k fast output
  * records, the control record, then the encoder speed estimate after the control step,
- * int32 rpm * 2^ENCODER_SPEED_FRAC).  Words 0..5 are the control event's record words 0..5
- * with type 2 and, in the pad byte (word 1 bits 24..31), bit j = index valid at fast step j;
+ * int32 rpm * 2^ENCODER_SPEED_FRAC).  Words 0..7 are the control event's record (above) with
+ * type 2 and, in the pad byte (word 1 bits 24..31), bit j = index valid at fast step j: its
+ * counter, t_edge and t_now are the HAL's at the control instant, after the fast steps (the
+ * control step reads the counter and the edge times itself, together: its speed sample);
  * then per fast step j: counter | index capture << 16, faults, t_edge, t_now.  Each fast
  * step sees the control record's HAL flags with bit 0 from the mask; the application calls
- * happen after the fast steps, before the control step, as with single events.  The control
- * step's edge times (annfw_hal_encoder_times, its speed sample) are the last fast step's:
- * those of the counter reading (raw_in) it consumes, as in stream mode.  An index
+ * happen after the fast steps, before the control step, as with single events.  An index
  * valid bit means an index edge in the fast period just before that event (bit j: before
  * fast step j, word 1 bit 16 with the capture in word 1 bits 0..15: after the last fast
  * step); it sets the latch, which the control step reads and clears.
@@ -352,16 +353,16 @@ static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t
         *n_out = 4;
         return ANNFW_OK;
     }
-    if (n_in >= 10u && n_in <= 22u && (n_in - 6u) % 4u == 0u && n_in <= ANNFW_LINK_MAX_IO &&
+    if (n_in >= 12u && n_in <= 24u && (n_in - 8u) % 4u == 0u && n_in <= ANNFW_LINK_MAX_IO &&
         (w32(in[0]) & 0xFFu) == 2u) {
-        const uint8_t k = (uint8_t)((n_in - 6u) / 4u);
+        const uint8_t k = (uint8_t)((n_in - 8u) / 4u);
         const uint32_t w1 = w32(in[1]);
         uint8_t j;
         if (4u * k + 5u > ANNFW_LINK_MAX_IO) {
             return ANNFW_ERR_BAD_LENGTH;
         }
         for (j = 0; j < k; j++) {
-            const int32_t *f = in + 6u + 4u * j;
+            const int32_t *f = in + 8u + 4u * j;
             w[0] = w32(f[0]) << 16;                       /* type 0, no application calls */
             w[1] = (w32(f[0]) >> 16) | (((w1 >> 16) & 0xFEu) << 16) |
                    ((uint32_t)((w1 >> (24u + j)) & 1u) << 16);
@@ -374,13 +375,11 @@ static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t
             run_event(a, w, o);
             put_record(o, out + 4u * j);
         }
-        for (i = 0; i < 6u; i++) {
+        for (i = 0; i < 8u; i++) {
             w[i] = w32(in[i]);
         }
         w[0] = (w[0] & ~0xFFu) | 1u;
         w[1] &= 0x00FFFFFFu;
-        w[6] = w32(in[6u + 4u * (k - 1u) + 2u]);   /* the last fast step's t_edge, t_now */
-        w[7] = w32(in[6u + 4u * (k - 1u) + 3u]);
         run_event(a, w, o);
         put_record(o, out + 4u * k);
         out[4u * k + 4u] = encoder_speed(&a->drive.enc);
@@ -420,6 +419,10 @@ static void stream_period(sim_app_t *a, annfw_link_t *l, uint32_t tick)
         rack_step(&a->rack, &h->out, dt);
         rack_index(&a->rack, old, h);
     }
+    /* the control step reads the counter and the edge times itself: the rack's now, after the fast steps */
+    h->counter = rack_counter(&a->rack);
+    h->te = a->rack.t_edge;
+    h->tn = a->rack.t_ticks;
     h->cur_u = (uint32_t)lround(fabs(a->rack.i) * 1000.0);
     h->abs_u = (uint16_t)(rack_steer_q(&a->rack) & 0xFFFF);
     annfw_control_step(d);

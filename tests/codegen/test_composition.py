@@ -194,7 +194,7 @@ def test_watchdog_faults_without_feeding(shipped):
     drv, fast = drive_reference(fw)
     st = drv.init_state(2)
     hal = {"faults": np.zeros(2), "cur_valid": np.zeros(2), "cur_ma": np.zeros(2), "abs_valid": np.ones(2),
-           "abs_angle": np.zeros(2)}
+           "abs_angle": np.zeros(2), "counter": np.zeros(2), "t_edge": np.zeros(2), "t_now": np.zeros(2)}
     drv.arm(st, np.ones(2))
     for k in range(60):
         drv.watchdog_feed(st, np.array([True, False]))
@@ -204,6 +204,25 @@ def test_watchdog_faults_without_feeding(shipped):
     drv.arm(st, np.zeros(2))
     drv.control_step(st, hal)
     assert np.all(st["state"] == DISARMED) and np.all(st["fault"] == 0)
+
+
+def test_counter_board_control_step_requires_its_counter_and_times(shipped):
+    """The control step reads the counter and the edge times at its own instant: a HAL dict (or a DriveModel
+    call) without them is an error, not a silent 0 (a speed sample on times of 0 was garbage unnoticed)."""
+    from codegen.firmware import DriveModel
+    _, fw = shipped
+    drv, _ = drive_reference(fw)
+    st = drv.init_state(1)
+    full = {"faults": np.zeros(1), "cur_valid": np.zeros(1), "cur_ma": np.zeros(1), "abs_valid": np.ones(1),
+            "abs_angle": np.zeros(1), "counter": np.zeros(1), "t_edge": np.zeros(1), "t_now": np.zeros(1)}
+    for k in ("counter", "t_edge", "t_now"):
+        with pytest.raises(KeyError, match=k):
+            drv.control_step(st, {f: v for f, v in full.items() if f != k})
+    drv.control_step(st, full)
+    m = DriveModel(fw)
+    with pytest.raises(ValueError, match="t_edge"):
+        m.control_step(counter=5)
+    assert m.control_step(counter=5, t_edge=0, t_now=0)["pos"] == 0
 
 
 def test_current_limit_folds_back(shipped, loop):
@@ -316,7 +335,8 @@ def test_scalar_drive_model_replays_the_vectors(shipped, loop):
             m.watchdog_feed()
         hal = int(r["hal"])
         if r["type"] == 1:
-            o = m.control_step(int(r["faults"]), int(r["cur"]) if hal & 2 else None, int(r["abs"]) if hal & 4 else None)
+            o = m.control_step(int(r["faults"]), int(r["cur"]) if hal & 2 else None, int(r["abs"]) if hal & 4 else None,
+                               counter=int(r["counter"]), t_edge=int(r["te"]), t_now=int(r["tn"]))
             want = v.want[0, k].copy().view(OUT_CTRL)[0]
             assert all(o[f] == int(want[f]) for f in CTRL_FIELDS), (k, o, want)
         else:

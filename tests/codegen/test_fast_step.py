@@ -187,6 +187,7 @@ def test_scalar_fast_step_is_the_numpy_reference(tmp_path, name, rep):
         drv.arm(st, np.array([kc >= 2]), one)
         drv.brake(st, np.array([400 + t0 <= kc < 420 + t0]), one)
         drv.control_step(st, {"faults": arr(0), "cur_valid": one, "cur_ma": arr(rack.current_ma()),
-                              "abs_valid": one, "abs_angle": arr(rack.abs_q(af))}, one)
+                              "abs_valid": one, "abs_angle": arr(rack.abs_q(af)), "counter": arr(rack.counter()),
+                              "t_edge": arr(rack.t_edge), "t_now": arr(rack.t_ticks)}, one)
     flags = {f for f, _ in seen}
     assert len(flags) >= 4, seen   # drive, fault, guard and coast or brake entries were all compared

@@ -1,8 +1,11 @@
 """The encoder's M/T speed estimate in PIL: the control step gets real edge times, on both sides.
 
 The period records answer the target's speed estimate after each control step (docs/hil-protocol.md,
-period records), compared bit for bit with the reference's; the control step's ``t_edge``/``t_now`` are
-the last fast step's (the counter reading it consumes).  A target that drops the times (0) is caught."""
+period records), compared bit for bit with the reference's.  The control step reads the counter and
+``t_edge``/``t_now`` itself, together, at its own instant (after the period's fast steps), and the plant
+gives them as they are then, as a real timer would (docs/porting.md).  A target that drops the times
+(0) is caught, and so is the old firmware fault: a speed sample that counts from the last fast step's
+reading while the times are the control instant's (a 14 600 rpm spike, 730 rpm RMS)."""
 
 from __future__ import annotations
 
@@ -29,7 +32,50 @@ def _drop_times(src: Path) -> None:
     f = src / "annfw_drive.c"
     s = f.read_text()
     assert s.count("annfw_hal_encoder_times(&te, &tn);") == 1
-    f.write_text(s.replace("annfw_hal_encoder_times(&te, &tn);", "te = 0u; tn = 0u;"))
+    f.write_text(s.replace("annfw_hal_encoder_times(&te, &tn);", "{ te = 0u; tn = 0u; }"))
+
+
+def _stale_count(src: Path) -> None:
+    """The target variant of the old firmware: the control step counts from the last fast step's counter
+    reading (raw_in) while its edge times are read at the control instant."""
+    f = src / "annfw_drive.c"
+    s = f.read_text()
+    fast = "    const uint32_t raw = annfw_hal_encoder_counter();\n"
+    ctrl = "    const uint16_t raw = annfw_hal_encoder_counter();\n"
+    assert s.count(fast) == 1 and s.count(ctrl) == 1
+    s = s.replace(fast, fast + "    stale_raw = (uint16_t)raw;\n")
+    s = s.replace(ctrl, "    const uint16_t raw = stale_raw;\n")
+    s = s.replace('#include "annfw_hal.h"\n', '#include "annfw_hal.h"\nstatic uint16_t stale_raw;\n', 1)
+    f.write_text(s)
+
+
+class _StaleCount:
+    """annfw sim's reference with the old firmware's speed fault: the control step's counter is the last fast
+    step's reading, its edge times the control instant's."""
+
+    def __init__(self, monkeypatch):
+        import codegen.drive_sim as ds
+
+        orig = ds.DrivePeriods.prepare
+
+        def prepare(self, kc, ref_q):
+            cs, fs = self.drv.control_step, self.fast_step
+            last = {}
+
+            def fast(st, counter, *a):
+                last["counter"] = counter
+                return fs(st, counter, *a)
+
+            def control(st, hal, m=None):
+                return cs(st, dict(hal, counter=np.array([last["counter"]])), m)
+
+            self.drv.control_step, self.fast_step = control, fast
+            try:
+                return orig(self, kc, ref_q)
+            finally:
+                self.drv.control_step, self.fast_step = cs, fs
+
+        monkeypatch.setattr(ds.DrivePeriods, "prepare", prepare)
 
 
 @pytest.fixture(scope="module")
@@ -71,13 +117,38 @@ def test_pil_speed_is_the_sim_speed_and_the_rack_speed(sim_drive, frames) -> Non
     assert rms < 0.02 * np.abs(true).max(), rms
 
 
-def test_sim_speed_tracks_the_rack() -> None:
+def _sine_1_10():
     ref, _ = scenario_reference("sine:1:10", 400.0, SETTLE, 1.0)
     sim = simulate_drive(BOARD, None, ref)
     k0 = int(SETTLE * 400)
     est, true = sim.speed_rpm[k0:], sim.true_rpm[k0:]
+    return est, true, float(np.sqrt(np.mean((est - true) ** 2)))
+
+
+def test_sim_speed_tracks_the_rack() -> None:
+    """The count and the times of the control instant: 2.2 rpm RMS (max 6.8) against a 265 rpm peak."""
+    est, true, rms = _sine_1_10()
     assert np.abs(true).max() > 200
-    assert float(np.sqrt(np.mean((est - true) ** 2))) < 5.0      # 2.8 rpm; 518 with the rack's later times
+    assert rms < 0.02 * np.abs(true).max() and rms < 5.0, rms
+    assert np.abs(est - true).max() < 20.0
+
+
+def test_sim_speed_from_a_stale_count_is_caught(monkeypatch) -> None:
+    """Counting from the last fast step's reading with the control instant's times (the old firmware): an
+    edge between the two has its time but not its count.  730 rpm RMS, 14 600 rpm spikes."""
+    _StaleCount(monkeypatch)
+    est, true, rms = _sine_1_10()
+    assert rms > 0.5 * np.abs(true).max() and np.abs(est - true).max() > 5000.0, rms
+
+
+def test_a_target_counting_from_the_stale_reading_is_caught(tmp_path) -> None:
+    """The old firmware on the target (its control step counts from the fast step's reading): the period
+    records catch it against the reference, which reads the counter at the control instant."""
+    exe = build_sim_drive(BOARD, tmp_path, patch=_stale_count)
+    ref, _ = scenario_reference("sine:1:10", 400.0, SETTLE, 0.5)
+    pil = _pil(exe, ref)
+    assert pil.mismatches > 0, pil.first_mismatch
+    assert pil.first_mismatch["event"] in ("control_step", "speed"), pil.first_mismatch
 
 
 def test_a_target_dropping_the_times_is_caught(tmp_path) -> None:
