@@ -15,7 +15,15 @@ so larger steps stall (a saturating centring torque and a command slew-rate
 limit instead of the amplitude limit were searched as well, without a point
 inside the band).
 
-``python -m models.calibrate`` prints the variant's figures;
+A second variant, :data:`RATE_VARIANT`, keeps the PID's full +-12 V and
+rate-limits the reference instead (the board key ``reference_rate_dps``):
+all five figures within +-25 % on the averaged drive, the range held at
+12 V, but only with a small motor constant, so the board's 60 A holds about
++-29 deg, and the end of a step is a stick-slip knife edge (+-2 % inertia,
+or the six-step path, move its overshoot and steady-state error out of the
+band).  ``scripts/lag_rate_limit_search.py`` is its search.
+
+``python -m models.calibrate`` prints the variants' figures;
 ``python -m models.calibrate --search [--maxiter N] [--seed S]`` repeats a
 differential-evolution search for such a point (about 20 minutes per 30
 generations on one core; the shipped point was then refined by Nelder-Mead on
@@ -120,6 +128,22 @@ def lag_variant() -> tuple[EpsRackParams, PidFloat]:
             PidFloat(u_max=LAG_VARIANT_U_PID, u_min=-LAG_VARIANT_U_PID))
 
 
+# Nelder-Mead optimum on the averaged drive (scripts/lag_rate_limit_search.py, then a band-excess objective)
+RATE_VARIANT = Design(a=2265.36586, c=9.80654, d=256.99948, fc=192.07717, fst=532.50238, vs=0.4344, u_pid=12.0)
+RATE_VARIANT_RATE_DPS = 39.67892
+
+
+def rate_variant() -> tuple[EpsRackParams, PidFloat]:
+    """The rate-variant rack and the paper's float PID with its reference rate limit (full +-12 V)."""
+    return params_from_design(RATE_VARIANT), PidFloat(r_rate_dps=RATE_VARIANT_RATE_DPS)
+
+
+def rate_figures(params: EpsRackParams, rate_dps: float, six_step: bool = False) -> dict[str, float]:
+    """The four Table 3 averages and the 0.5 Hz lag of the +-12 V float PID with a reference rate limit."""
+    f = calibration_figures(params, lambda: PidFloat(r_rate_dps=rate_dps), six_step=six_step)
+    return dict(f["average"], lag_s=f["sine:0.5:10"]["lag_s"])
+
+
 def search(maxiter: int = 30, seed: int = 2) -> Design:  # pragma: no cover - a long run
     from scipy.optimize import differential_evolution
 
@@ -146,12 +170,16 @@ def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a report
     if a.search:
         x = search(a.maxiter, a.seed)
         print(json.dumps(x.__dict__))
-        fig = figures(params_from_design(x), x.u_pid)
+        figs = {"searched point, six-step path": figures(params_from_design(x), x.u_pid)}
     else:
-        fig = figures(lag_variant()[0], LAG_VARIANT_U_PID)
-    for k, t in TARGETS.items():
-        print(f"{k:24} {fig[k]:10.4g}  paper {t:8.4g}  {100 * (fig[k] / t - 1):+6.1f} %")
-    print(f"score {score(fig):.4f}")
+        figs = {"lag variant (PID limited to +-1.05 V), six-step path": figures(lag_variant()[0], LAG_VARIANT_U_PID),
+                "rate variant (reference rate limit), averaged drive":
+                    rate_figures(rate_variant()[0], RATE_VARIANT_RATE_DPS)}
+    for name, fig in figs.items():
+        print(name)
+        for k, t in TARGETS.items():
+            print(f"  {k:24} {fig[k]:10.4g}  paper {t:8.4g}  {100 * (fig[k] / t - 1):+6.1f} %")
+        print(f"  score {score(fig):.4f}")
     return 0
 
 

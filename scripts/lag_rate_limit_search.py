@@ -13,7 +13,8 @@ figures on both drive paths.
 
     .venv/bin/python scripts/lag_rate_limit_search.py [--seed S] [--maxiter N] [--workers W]
 
-About 10-15 minutes per run on two cores.
+About 10-15 minutes per run on two cores.  Its best points were then refined by Nelder-Mead
+(first on the score, then on the squared excess over an 18 % band) to models.calibrate.RATE_VARIANT.
 """
 
 from __future__ import annotations
