@@ -295,9 +295,12 @@ class CalibratedRack:
 
 def make_drive_plant(fw: Any, kind: str, dt: float, seed: int = 0) -> Any:
     """The rack behind the drive's HAL: ``"calibrated"`` (:class:`CalibratedRack`, the
-    calibrated physics of models/eps_rack.py, from rest at 0 deg) or ``"test"`` (the
-    randomised test plant of the drive vectors, ``RackPlant`` drawn from ``seed``, as
-    :class:`hil.fast_rack.ScalarRack`).  Any object with that interface is passed through."""
+    calibrated physics of models/eps_rack.py, from rest at 0 deg), an ``EpsRackParams``
+    (:class:`CalibratedRack` with those physics: ``annfw sim eps --no-stribeck``, rack variants)
+    or ``"test"`` (the randomised test plant of the drive vectors, ``RackPlant`` drawn from
+    ``seed``, as :class:`hil.fast_rack.ScalarRack`).  Any object with that interface is passed through."""
+    if isinstance(kind, EpsRackParams):
+        return CalibratedRack(fw, dt, kind)
     if not isinstance(kind, str):
         return kind
     if kind == "calibrated":

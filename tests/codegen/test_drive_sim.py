@@ -62,6 +62,25 @@ def test_plants(fw) -> None:
     assert type(test).__name__ == "ScalarRack" and abs(test.steer_deg()) > 0
     with pytest.raises(ValueError):
         make_drive_plant(fw, "nope", 1e-3)
+    # rack parameters: the calibrated rack with those physics (annfw sim eps --no-stribeck / --no-end-stops)
+    p = EpsRackParams.from_board(fw.board, stribeck=False)
+    rack = make_drive_plant(fw, p, 1e-3)
+    assert isinstance(rack, CalibratedRack) and rack.p is p
+
+
+def test_cli_firmware_sim_without_stribeck_or_end_stops() -> None:
+    import json
+
+    from tests.conftest import annfw
+
+    figs = {}
+    for flags in ((), ("--no-stribeck",), ("--no-end-stops",)):
+        res = annfw("sim", "eps", "--scenario", "step:+10", "--json", *flags)
+        assert res.returncode == 0, res.stderr
+        figs[flags] = json.loads(res.stdout.strip().splitlines()[-1])
+    # the Stribeck term decides the end of the step; the stops, 36 deg away, do not
+    assert figs[("--no-stribeck",)] != figs[()]
+    assert figs[("--no-end-stops",)] == figs[()]
 
 
 def test_the_trajectory_is_the_period_records(fw) -> None:
