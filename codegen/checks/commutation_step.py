@@ -20,3 +20,4 @@ class CommutationStepCheck(ControlStepCheck):
     k_fast = 12
     stress = True
     count_type = 0
+    bench_note = None   # the fast step's cost does not depend on the scenario (46 / 46)

@@ -417,6 +417,11 @@ class ControlStepCheck:
     count_type = 1
     seq_ctrl = 2000       # control steps per sequence (5 s at 400 Hz)
     fixed_sets: list | None = None   # reuse these vectors instead of generating (tests)
+    # annfw bench: below 8 sequences (8 * seq_ctrl calls) the vectors are a sample of the scenarios, and
+    # at --calls 2000 (one sequence, seed 1) the homing index pulse comes in ALIGN, not in RUN
+    bench_full_calls = 8 * seq_ctrl
+    bench_note = ("a sample below {full} calls (not every scenario; e.g. no homing index pulse in RUN at "
+                  "--calls 2000): the worst case per case is benchmarks/control_step_cases.py --calls {full}")
 
     def __init__(self, fw):
         self.fw = fw

@@ -23,6 +23,10 @@ Per block:
   ``stack_bytes`` of the block's cost function, and the same for every
   function of the block under ``functions``.
 
+A check may set ``bench_note`` (with ``{full}``) and ``bench_full_calls``: with fewer calls than
+that, the block's figures are a sample of its cases and the note says so (``note``; control_step:
+the per-case worst case is ``benchmarks/control_step_cases.py --calls 16000``).
+
 The cost function is the check's ``bench_function`` attribute if it has one;
 else ``<block>_step``, ``<block>`` or ``*_<block>`` (``annfw_control_step``);
 else the function with the most instructions in total.  The block's own
@@ -189,6 +193,9 @@ def bench_checks(checks: list, src_dir: str | Path, n: int = 2000, seed: int = 1
             _state_type(main_fn, info["src_dir"], info["headers"]) if main_fn else None)
         state_bytes = _sizeof(state_type, info["src_dir"], info["headers"], float_abi) if state_type else 0
         vb = verify_blocks.get(name, {})
+        full = getattr(check, "bench_full_calls", None)
+        note = getattr(check, "bench_note", None)
+        note = note.format(full=full) if note and full and st and len(st.counts) < full else None
         own, sh = add(info, info["own_files"]), add(info, shared_files)
         blocks[name] = {
             "flash_bytes": own["flash"] + sh["flash"],
@@ -206,6 +213,7 @@ def bench_checks(checks: list, src_dir: str | Path, n: int = 2000, seed: int = 1
             "state_bytes": state_bytes,
             "mismatches": vb.get("mismatches"),
             "vectors": vb.get("vectors"),
+            "note": note,
             "functions": {k: {"instructions_mean": round(v.mean, 2), "instructions_max": v.max,
                               "calls": len(v.counts), "stack_bytes": v.stack_max}
                           for k, v in sorted(calls.items())},
@@ -238,6 +246,8 @@ def print_bench(summary: dict, out) -> None:
         bad = f"  {b['mismatches']} MISMATCHES" if b.get("mismatches") else ""
         stack = f" + stack {b['stack_bytes']} B" if b.get("stack_bytes") is not None else ""
         print(f"  {name:<20} flash {b['flash_bytes']:>6} B  ram {b['ram_bytes']:>5} B{stack}  {ins}{bad}", file=out)
+        if b.get("note"):
+            print(f"  {'':<20} {b['function']}: {b['note']}", file=out)
     sh = summary["shared"]
     if sh["files"]:
         print(f"  shared ({', '.join(sh['files'])}): flash {sh['flash_bytes']} B, included in every block above, "
