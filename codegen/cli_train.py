@@ -26,6 +26,11 @@ def register(sub) -> None:
     d = tsub.add_parser("data", help="generate the Table 1 records of 001 on the simulated rack")
     d.add_argument("--out", type=Path, default=MODELS / "data", help="directory for eps_*.csv")
     d.add_argument("--seed", type=int, default=None, help="random seed (default: models.datasets.SEED)")
+    d.add_argument("--rack", choices=("shipped", "lag-variant", "rate-variant"), default="shipped",
+                   help="the rack and PID loop the records come from: the shipped rack (default), or a "
+                        "variant of models/calibrate.py that also meets the 0.5 Hz lag (docs/plants.md): "
+                        "lag-variant (PID limited to +-1.05 V, holds only about +-11 deg) or rate-variant "
+                        "(reference rate-limited to 39.7 deg/s)")
     d.set_defaults(func=cmd_data)
 
     i = tsub.add_parser("identifier", help="Table 2 grid (paper's BP) + baselines + best identifier")
@@ -105,7 +110,10 @@ def _load_records(data: Path, generate_if_missing: bool, quiet: bool):
 def cmd_data(args) -> int:
     from models import datasets as ds
 
-    recs = ds.generate(seed=ds.SEED if args.seed is None else args.seed)
+    recs = ds.generate(ds.rack_loop(args.rack), seed=ds.SEED if args.seed is None else args.seed)
+    if args.rack != "shipped":
+        for rec in recs.values():
+            rec.meta["source"] = f"annfw simulated EPS rack, models/calibrate.py {args.rack}, PID loop"
     for p in ds.write_all(recs, args.out):
         print(p)
     return 0

@@ -157,6 +157,32 @@ def default_loop() -> LoopSim:
     return loop
 
 
+RACKS = ("shipped", "lag-variant", "rate-variant")
+
+
+def rack_loop(rack: str = "shipped") -> LoopSim:
+    """The PID loop of a rack: the shipped one (:func:`default_loop`) or a variant of models/calibrate.py.
+
+    ``lag-variant``: the paper's PID limited to +-1.05 V (it holds only about +-11 deg, so the larger
+    steps stall); ``rate-variant``: the reference rate-limited, the PID at +-12 V.
+    """
+    if rack == "shipped":
+        return default_loop()
+    from .calibrate import lag_variant, rate_variant
+    from .closed_loop import run_closed_loop
+    from .eps_rack import EpsRack
+
+    variants = {"lag-variant": lag_variant, "rate-variant": rate_variant}
+    if rack not in variants:
+        raise ValueError(f"rack must be one of {', '.join(RACKS)}, not {rack!r}")
+    params = variants[rack]()[0]
+
+    def loop(r: np.ndarray) -> np.ndarray:
+        return run_closed_loop(EpsRack(params), variants[rack]()[1], r, fs=1.0 / LOOP_TIME_S).y_meas
+
+    return loop
+
+
 def generate(loop: LoopSim | None = None, seed: int = SEED,
              names: tuple[str, ...] = tuple(TABLE1), *, step_amp: float = STEP_AMP_DEG,
              test_amp: float = TEST_AMP_DEG) -> dict[str, Record]:

@@ -7,6 +7,7 @@ import pytest
 
 from codegen.errors import InputError
 from models import datasets as ds
+from tests.conftest import annfw
 from tests.models.synth import pid_loop
 
 
@@ -107,3 +108,26 @@ def test_shipped_records_match_table1():
         assert len(rec) == ds.TABLE1[name][0]
         assert rec.sample_time_s == 0.032
         assert rec.meta.get("seed") == str(ds.SEED)
+
+
+def test_rack_loops_of_the_variants():
+    from models.calibrate import RATE_VARIANT_RATE_DPS
+
+    r = np.r_[np.zeros(40), np.full(400, 10.0)]
+    y = ds.rack_loop("rate-variant")(r)
+    # the reference ramps at 39.7 deg/s, so the rack cannot be ahead of the ramp (plus its lag), and it gets there
+    t = np.arange(len(r)) * ds.LOOP_TIME_S - 40 * ds.LOOP_TIME_S
+    assert np.all(y <= np.maximum(t, 0.0) * RATE_VARIANT_RATE_DPS + 0.5) and y[-1] > 9.5
+    # the lag variant: another loop (its PID limited, the reference not), and +10 deg is inside what it holds
+    y_lag = ds.rack_loop("lag-variant")(r)
+    assert not np.array_equal(y_lag, y) and y_lag[-1] > 9.0
+    np.testing.assert_array_equal(ds.rack_loop("shipped")(r), ds.default_loop()(r))
+    with pytest.raises(ValueError, match="rack must be one of"):
+        ds.rack_loop("nope")
+
+
+def test_cli_data_from_a_variant_rack(tmp_path):
+    res = annfw("train", "data", "--rack", "rate-variant", "--out", tmp_path)
+    assert res.returncode == 0, res.stderr
+    rec = ds.read_record(tmp_path / "eps_train.csv")
+    assert "rate-variant" in rec.meta["source"] and len(rec) == ds.TABLE1["train"][0]
