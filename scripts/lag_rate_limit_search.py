@@ -29,9 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from models.calibrate import TARGETS, Design, params_from_design, score  # noqa: E402
-from models.closed_loop import calibration_figures  # noqa: E402
-from models.pid_float import PidFloat  # noqa: E402
+from models.calibrate import TARGETS, Design, params_from_design, rate_figures, score  # noqa: E402
 
 KEYS = ("a", "c", "d", "fc", "fst", "vs", "rate")
 BOUNDS = {"a": (800, 40000), "c": (5, 250), "d": (30, 3000), "fc": (10, 3000), "fst": (30, 10000),
@@ -39,9 +37,8 @@ BOUNDS = {"a": (800, 40000), "c": (5, 250), "d": (30, 3000), "fc": (10, 3000), "
 
 
 def figures(v: np.ndarray, six_step: bool = False) -> dict[str, float]:
-    p = params_from_design(Design(*v[:6], u_pid=12.0))
-    f = calibration_figures(p, lambda: PidFloat(r_rate_dps=float(v[6])), six_step=six_step)
-    return dict(f["average"], lag_s=f["sine:0.5:10"]["lag_s"])
+    """The five figures of design point ``v`` (a, c, d, fc, fst, vs, rate)."""
+    return rate_figures(params_from_design(Design(*v[:6], u_pid=12.0)), float(v[6]), six_step)
 
 
 def objective(z: np.ndarray) -> float:

@@ -12,12 +12,10 @@ from codegen.checks.control_step import RackPlant
 from codegen.cli_codegen import load_board_and_model
 from codegen.drive_sim import run_period
 from codegen.firmware import plan_firmware
-from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
+from hil.drive_target import build_sim_drive
 from hil.fast_rack import ScalarRack
-from hil.link import ExpectedIdentity, LinkSession
-from hil.simtarget import SimTarget
-from hil.transport import SerialMessageTransport, SerialTransport
 from models.board import load_board
+from tests.hil.pil_helpers import drive_pil_on_pty
 
 ROOT = Path(__file__).resolve().parents[2]
 BOARD = ROOT / "models" / "eps_rack.toml"
@@ -59,13 +57,7 @@ def sim_drive(tmp_path_factory) -> Path:
 
 
 def _pil(exe: Path, ref, **kw):
-    with SimTarget([str(exe)], "pty") as st:
-        s = LinkSession(SerialMessageTransport(SerialTransport(st.endpoint)))
-        try:
-            s.handshake(ExpectedIdentity(bytes(32), board_identity(BOARD)))
-            return run_drive_pil(s, BOARD, ref, **kw), s.summary()
-        finally:
-            s.close()
+    return drive_pil_on_pty(exe, BOARD, ref, **kw)
 
 
 def test_period_records_give_the_event_trajectory(sim_drive) -> None:

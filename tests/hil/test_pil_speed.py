@@ -15,11 +15,9 @@ import numpy as np
 import pytest
 
 from codegen.drive_sim import default_settle_s, scenario_reference, simulate_drive
-from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
-from hil.link import ExpectedIdentity, LinkSession
-from hil.simtarget import SimTarget
-from hil.transport import SerialMessageTransport, SerialTransport
+from hil.drive_target import build_sim_drive
 from models.board import load_board
+from tests.hil.pil_helpers import drive_pil_on_pty
 
 ROOT = Path(__file__).resolve().parents[2]
 BOARD = ROOT / "models" / "eps_rack.toml"
@@ -84,13 +82,7 @@ def sim_drive(tmp_path_factory) -> Path:
 
 
 def _pil(exe: Path, ref, **kw):
-    with SimTarget([str(exe)], "pty") as st:
-        s = LinkSession(SerialMessageTransport(SerialTransport(st.endpoint)))
-        try:
-            s.handshake(ExpectedIdentity(bytes(32), board_identity(BOARD)))
-            return run_drive_pil(s, BOARD, ref, **kw)
-        finally:
-            s.close()
+    return drive_pil_on_pty(exe, BOARD, ref, **kw)[0]
 
 
 def _moving(speed, true_rpm, k0: int):
