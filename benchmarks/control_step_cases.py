@@ -44,8 +44,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from codegen.checks.control_step import OUT_CTRL  # noqa: E402
-from codegen.reference.control_step import (ALIGN, DISARMED, F_HOMING, F_HW, F_SENSOR, F_STALE,  # noqa: E402
+from annfw.codegen.checks.control_step import OUT_CTRL  # noqa: E402
+from annfw.codegen.reference.control_step import (ALIGN, DISARMED, F_HOMING, F_HW, F_SENSOR, F_STALE,  # noqa: E402
                                             F_WATCHDOG, FAULT, HOMING, RUN)
 
 STATE_NAMES = {DISARMED: "DISARMED", ALIGN: "ALIGN", HOMING: "HOMING", RUN: "RUN", FAULT: "FAULT"}
@@ -56,10 +56,10 @@ FAULT_NAMES = ((F_HW, "hw fault"), (F_WATCHDOG, "watchdog"), (F_SENSOR, "sensor"
 def measure(board: str, src: str, calls: int, seed: int, float_abi: str = "soft", opt: str = "-O2",
             progress=None):
     """Run annfw bench's control_step measurement; returns (per-call counts, the check, the verify summary)."""
-    from codegen.cli_codegen import load_board_and_model
-    from codegen.firmware import firmware_checks, plan_firmware
-    from codegen.targets.bench import UnicornM4Target, _cost_function
-    from codegen.verify import run_checks
+    from annfw.codegen.cli_codegen import load_board_and_model
+    from annfw.codegen.firmware import firmware_checks, plan_firmware
+    from annfw.codegen.targets.bench import UnicornM4Target, _cost_function
+    from annfw.codegen.verify import run_checks
 
     checks = firmware_checks(plan_firmware(load_board_and_model(board, warn=False)))
     i = next(k for k, c in enumerate(checks) if c.name == "control_step")
@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     a = ap.parse_args(argv)
 
-    from models.training.progress import Progress
+    from annfw.models.training.progress import Progress
 
     with Progress(3, "control_step_cases", enabled=not a.quiet) as bar:
         fn, counts, check, summary = measure(a.board, a.source, a.calls, a.seed, a.float_abi, a.opt,

@@ -43,7 +43,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from codegen.targets import icount, qemu_m4  # noqa: E402
+from annfw.codegen.targets import icount, qemu_m4  # noqa: E402
 
 N_IN, N_HID = 6, 10
 FLOAT_ABI = "hard"
@@ -118,9 +118,9 @@ def main(argv=None) -> int:
     eml_net = ensure_emlearn()
     import emlearn
 
-    from codegen.cli_codegen import generate_model
-    from codegen.plan import plan_model
-    from models.model_file import load_model
+    from annfw.codegen.cli_codegen import generate_model
+    from annfw.codegen.plan import plan_model
+    from annfw.models.model_file import load_model
 
     w1, b1, w2, b2, r = random_network(args.seed)
     rng = np.random.default_rng(args.seed + 1)
@@ -153,7 +153,7 @@ def main(argv=None) -> int:
                                    "    net6101_init(&annfw_state);\n"
                                    "    annfw_bench_sink = net6101_step(&annfw_state"
                                    + ", 0" * N_IN + ");"))
-        from codegen.verify import read_manifest
+        from annfw.codegen.verify import read_manifest
 
         manifest = read_manifest(gen)
         annfw_elf = qemu_m4.build_elf([annfw_main, *manifest.sources()], [gen], tmp / "b_annfw", FLOAT_ABI, OPT,

@@ -23,11 +23,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.faults import ByteFaultInjector, GroundTruth  # noqa: E402
-from hil.link import LinkSession  # noqa: E402
-from hil.protocol import Deframer, Message, Mode, MsgType, PilStep, encode_frame  # noqa: E402
-from hil.simtarget import SimTarget  # noqa: E402
-from hil.transport import (  # noqa: E402
+from annfw.hil.faults import ByteFaultInjector, GroundTruth  # noqa: E402
+from annfw.hil.link import LinkSession  # noqa: E402
+from annfw.hil.protocol import Deframer, Message, Mode, MsgType, PilStep, encode_frame  # noqa: E402
+from annfw.hil.simtarget import SimTarget  # noqa: E402
+from annfw.hil.transport import (  # noqa: E402
     CanMessageTransport, CanTransport, SerialMessageTransport, SerialTransport,
 )
 
@@ -156,7 +156,7 @@ def main() -> int:
         return 0
     with tempfile.TemporaryDirectory() as d:
         if a.drive:
-            from hil.drive_target import build_sim_drive
+            from annfw.hil.drive_target import build_sim_drive
 
             exe = build_sim_drive(ROOT / "models" / "eps_rack.toml", Path(d))
         else:

@@ -19,12 +19,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from models import datasets as ds  # noqa: E402
-from models.fit import regressor_matrix  # noqa: E402
-from models.training import controller as ct  # noqa: E402
-from models.training import grid as gr  # noqa: E402
-from models.training.lm import train_mlp_lm  # noqa: E402
-from models.training.mlp import init_nguyen_widrow  # noqa: E402
+from annfw.models import datasets as ds  # noqa: E402
+from annfw.models.fit import regressor_matrix  # noqa: E402
+from annfw.models.training import controller as ct  # noqa: E402
+from annfw.models.training import grid as gr  # noqa: E402
+from annfw.models.training.lm import train_mlp_lm  # noqa: E402
+from annfw.models.training.mlp import init_nguyen_widrow  # noqa: E402
 
 
 def main() -> int:

@@ -6,7 +6,7 @@
     .venv/bin/python benchmarks/pil_rate.py --target qemu-m4      # the M4 build in QEMU (socket://)
     .venv/bin/python benchmarks/pil_rate.py --frames period --reference-only
 
-Each run is ``hil.drive_target.run_drive_pil`` (every target output compared bit for
+Each run is ``annfw.hil.drive_target.run_drive_pil`` (every target output compared bit for
 bit with the Python reference) on a step:+10 reference after 0.3 s at 0 deg.
 ``--frames event``: one PIL_STEP per drive event (4 commutation steps + 1 control step
 per period); ``period``: one PIL_STEP per control period.  ``--reference-only``: the
@@ -29,18 +29,18 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.drive_target import board_identity, build_sim_drive, build_sim_drive_m4, run_drive_pil  # noqa: E402
-from hil.link import ExpectedIdentity, LinkSession  # noqa: E402
-from hil.simtarget import QemuTarget, SimTarget  # noqa: E402
-from hil.transport import SerialMessageTransport, SerialTransport  # noqa: E402
+from annfw.hil.drive_target import board_identity, build_sim_drive, build_sim_drive_m4, run_drive_pil  # noqa: E402
+from annfw.hil.link import ExpectedIdentity, LinkSession  # noqa: E402
+from annfw.hil.simtarget import QemuTarget, SimTarget  # noqa: E402
+from annfw.hil.transport import SerialMessageTransport, SerialTransport  # noqa: E402
 
 
 def reference_only(board: str, ref: np.ndarray) -> float:
     """Seconds for the harness side of a period-framed run without a target: the same
-    ``codegen.drive_sim.DrivePeriods`` (reference + calibrated rack) run_drive_pil runs."""
-    from codegen.cli_codegen import load_board_and_model
-    from codegen.drive_sim import DrivePeriods
-    from codegen.firmware import plan_firmware
+    ``annfw.hil.drive_sim.DrivePeriods`` (reference + calibrated rack) run_drive_pil runs."""
+    from annfw.codegen.cli_codegen import load_board_and_model
+    from annfw.hil.drive_sim import DrivePeriods
+    from annfw.codegen.firmware import plan_firmware
 
     per = DrivePeriods(plan_firmware(load_board_and_model(board, warn=False)))
     ref_q = per.quantise(ref)

@@ -19,9 +19,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from models.closed_loop import run_scenario  # noqa: E402
-from models.gantry import Gantry  # noqa: E402
-from models.pid_float import PidFloat  # noqa: E402
+from annfw.models.closed_loop import run_scenario  # noqa: E402
+from annfw.models.gantry import Gantry  # noqa: E402
+from annfw.models.pid_float import PidFloat  # noqa: E402
 
 
 def _time(fn, repeat: int) -> float:

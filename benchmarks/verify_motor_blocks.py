@@ -16,9 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from codegen.checks import encoder, hall, six_step
-from codegen.render import write_sources
-from codegen.verify import run_checks
+from annfw.codegen.checks import encoder, hall, six_step
+from annfw.codegen.render import write_sources
+from annfw.codegen.verify import run_checks
 
 BOARDS = {
     # the rack: 4 pole pairs, AS5247U at 1024 ppr = 4096 counts (170.67 counts per sector), 16-bit timer

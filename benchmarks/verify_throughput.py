@@ -16,12 +16,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from codegen.cli_codegen import generate_model  # noqa: E402
-from codegen.plan import plan_model  # noqa: E402
-from codegen.reference.mlp import MlpReference  # noqa: E402
-from codegen.verify import HostTarget, MlpCheck, run_checks  # noqa: E402
-from codegen.vectors import encode_mlp, mlp_vectors  # noqa: E402
-from models.model_file import load_model  # noqa: E402
+from annfw.codegen.cli_codegen import generate_model  # noqa: E402
+from annfw.codegen.plan import plan_model  # noqa: E402
+from annfw.codegen.reference.mlp import MlpReference  # noqa: E402
+from annfw.codegen.verify import HostTarget, MlpCheck, run_checks  # noqa: E402
+from annfw.codegen.vectors import encode_mlp, mlp_vectors  # noqa: E402
+from annfw.models.model_file import load_model  # noqa: E402
 
 
 def main() -> int:
@@ -39,7 +39,7 @@ def main() -> int:
         generate_model(a.model, src)
         check = MlpCheck(plan)
         target = HostTarget()
-        from codegen.verify import read_manifest
+        from annfw.codegen.verify import read_manifest
         man = read_manifest(src)
         exe = target.build_runner([check.runner_source(Path(tmp)), *man.sources()], [src, Path(tmp)], Path(tmp), "r")
         stdin = encode_mlp(plan, sets)

@@ -1,3 +1,5 @@
-"""annfw code generation: fixed-point plans, bit-exact references, C rendering and verification."""
+"""annfw.codegen: model -> fixed-point plan -> C -> proof (bit-exact references, rendering, verification)."""
 
-__version__ = "0.1.0"
+from annfw import __version__
+
+__all__ = ["__version__"]

@@ -7,10 +7,10 @@ import json
 import sys
 from pathlib import Path
 
-from models.board import Board, attach_model, load_board
-from models.model_file import load_model
+from annfw.models.board import Board, attach_model, load_board
+from annfw.models.model_file import load_model
 
-from .errors import InputError
+from annfw.errors import InputError
 from .plan import plan_model
 from .render import render_mlp, write_sources
 from .targets import TARGET_NAMES, get_target

@@ -5,13 +5,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .errors import InputError
+from annfw.errors import InputError
 
 TARGETS = ("qemu-m4",)
 
 
 def _plans(model_paths: list[str]) -> dict:
-    from models.model_file import load_model
+    from annfw.models.model_file import load_model
 
     from .plan import plan_model
 

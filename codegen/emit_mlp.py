@@ -1,6 +1,6 @@
 """C code of the ANN step, emitted from the plan.
 
-Two shapes, the same integers (both computed exactly as codegen.reference.mlp):
+Two shapes, the same integers (both computed exactly as annfw.codegen.reference.mlp):
 
 * *packed*: a layer whose neurons all have int32 accumulators and a right
   shift becomes a loop over pairs of neurons; weights are int16 pairs in int32

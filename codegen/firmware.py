@@ -15,15 +15,15 @@ from fractions import Fraction
 
 import numpy as np
 
-from models.board import Board
+from annfw.models.board import CL_V_PER_A_STEP, Board
 
-from . import __version__
+from annfw import __version__
 from .checks import encoder as enc_mod
 from .checks import fixed_header, render_template
 from .checks import hall as hall_mod
 from .checks import six_step as six_mod
 from .checks.pid import render as render_pid
-from .errors import InputError
+from annfw.errors import InputError
 from .plan import MlpPlan, plan_model
 from .reference.control_step import ALIGN_SECTORS, CL_BITS, SOFT_BITS, DrivePlan, mantissa
 from .reference.pid import PidPlan, plan_pid_for_board, signal_frac
@@ -32,7 +32,6 @@ from .render import mlp_context, render_mlp
 HOME_WINDOW_S = 0.1       # no motion for this long means "at the end stop"
 HOME_STILL_COUNTS = 4     # encoder jitter tolerated while pressed against the stop
 HOME_TIMEOUT_S = 20.0     # the end-stop search gives up after this long
-CL_V_PER_A_STEP = 0.1     # current-limit foldback: volts of command removed per amp of excess per step
 FAST_TIMEOUT_PERIODS = 4  # the fast step coasts when the command word is this many control periods old
 LEVELS_K_FAST = 32        # fast steps per control step in the vectors of a levels board
 

@@ -1,6 +1,6 @@
 """The fixed-point plan of an MLP model: Q formats, integer weights, shifts and ranges.
 
-The plan is computed once from a :class:`models.model_file.Model` by interval
+The plan is computed once from a :class:`annfw.models.model_file.Model` by interval
 arithmetic over the integer computation itself, and is the single source that
 both the Python reference (codegen/reference/mlp.py) and the C templates
 (firmware_templates/mlp.*.j2) read.  Rules (docs/fixed-point.md):
@@ -27,10 +27,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from models.model_file import Layer, Model
+from annfw.models.model_file import Layer, Model
 
 from . import fixed
-from .errors import InputError
+from annfw.errors import InputError
 
 FRAC_MIN, FRAC_MAX = -16, 40
 Q_MAX = 30  # largest Q format for a linear hidden neuron

@@ -11,9 +11,10 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-from firmware_templates import TEMPLATE_DIR
+from annfw.firmware_templates import TEMPLATE_DIR
 
-from . import __version__, fixed
+from annfw import __version__
+from annfw.codegen import fixed
 from .emit_mlp import emit_step
 from .plan import MlpPlan
 

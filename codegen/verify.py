@@ -18,7 +18,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from . import build
-from .errors import InputError
+from annfw.errors import InputError
 from .plan import MlpPlan
 from .reference.mlp import MlpReference
 from .render import MANIFEST, environment
@@ -99,7 +99,7 @@ def read_manifest(src_dir: Path) -> Manifest:
 
 
 class MlpCheck:
-    """Bit-exact check of the ANN block against codegen.reference.mlp."""
+    """Bit-exact check of the ANN block against annfw.codegen.reference.mlp."""
 
     def __init__(self, plan: MlpPlan):
         self.plan = plan
@@ -108,7 +108,7 @@ class MlpCheck:
 
     def runner_source(self, work: Path) -> Path:
         from .render import mlp_context
-        from . import __version__
+        from annfw import __version__
         ctx = mlp_context(self.plan)
         ctx["version"] = __version__
         text = environment().get_template("runners/mlp_runner.c.j2").render(ctx)
@@ -127,7 +127,7 @@ class MlpCheck:
         got_all = np.frombuffer(raw, dtype="<i2").astype(np.int64)
         expected_total = sum(v.steps for v in sets)
         if got_all.size != expected_total:
-            from .errors import BuildError
+            from annfw.errors import BuildError
             raise BuildError(f"runner returned {got_all.size} outputs, expected {expected_total}")
         out = self.plan.output
         pos = 0

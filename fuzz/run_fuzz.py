@@ -29,8 +29,8 @@ SAN = "address,undefined"
 
 def _seed_corpus(corpus: Path) -> None:
     sys.path.insert(0, str(ROOT))
-    from hil import can_layout
-    from hil.protocol import Message, encode_frame
+    from annfw.hil import can_layout
+    from annfw.hil.protocol import Message, encode_frame
 
     rng = random.Random(0)
     corpus.mkdir(parents=True, exist_ok=True)

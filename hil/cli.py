@@ -18,7 +18,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-DEFAULT_BOARD = "models/eps_rack.toml"
+from annfw.models import SHIPPED_BOARD
+
+# the shipped board, wherever annfw is installed (not relative to the current directory)
+DEFAULT_BOARD = str(SHIPPED_BOARD)
 
 
 def _kv(items: list[str] | None) -> dict[str, Any]:
@@ -26,7 +29,7 @@ def _kv(items: list[str] | None) -> dict[str, Any]:
     for it in items or []:
         k, sep, v = it.partition("=")
         if not sep:
-            from codegen.errors import InputError
+            from annfw.errors import InputError
 
             raise InputError(None, "--can-opt", f"expected KEY=VALUE, got {it!r}")
         if v.lower() in ("true", "false"):
@@ -42,7 +45,7 @@ def _load(spec: str) -> Any:
 
 
 def cmd_hil(args: argparse.Namespace) -> int:
-    from codegen.errors import InputError
+    from annfw.errors import InputError
 
     from .link import (ExpectedIdentity, IdentityMismatch, LinkError, LinkSession,
                        identity_problems, sha256_file)
@@ -167,8 +170,8 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
     import math
     import tempfile
 
-    from codegen.cli_codegen import load_board_and_model
-    from codegen.errors import InputError
+    from annfw.codegen.cli_codegen import load_board_and_model
+    from annfw.errors import InputError
 
     from .drive_target import (board_identity, build_sim_drive, drive_metrics, run_drive_pil,
                                run_drive_stream, scenario_reference)
@@ -182,7 +185,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
         raise InputError(None, "--mode", "the simulated drive runs pil or stream sessions")
     on_m4 = args.target == "qemu-m4"
     if on_m4:
-        from codegen.targets import qemu_m4
+        from annfw.codegen.targets import qemu_m4
 
         if args.transport != "serial":
             raise InputError(None, "--target", "the qemu-m4 target links over its UART (--transport serial)")
@@ -192,7 +195,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
     board_path = args.board or DEFAULT_BOARD
     board = load_board_and_model(board_path, args.model, warn=False)
     if args.settle is None:
-        from codegen.drive_sim import default_settle_s
+        from annfw.hil.drive_sim import default_settle_s
 
         args.settle = default_settle_s(board)
     ref, sc = scenario_reference(args.scenario, board.loop_hz, args.settle, args.duration)
@@ -326,7 +329,7 @@ def register(sub: Any) -> None:
                         "QEMU mps2-an386 (UART0 on loopback TCP, socket://)")
     g.add_argument("--transport", choices=["serial", "can"], default="serial")
     g.add_argument("--can-mode", choices=["slcan", "socketcand", "virtual"], default="slcan")
-    p.add_argument("--board", default=None, help=f"board file to check the identity against ({DEFAULT_BOARD})")
+    p.add_argument("--board", default=None, help="board file to check the identity against (default: the shipped models/eps_rack.toml)")
     p.add_argument("--model", default=None, help="model file to check the identity against")
     p.add_argument("--force", action="store_true", help="run even if the identity does not match")
     p.add_argument("--mode", choices=["probe", "pil", "stream"], default="probe")

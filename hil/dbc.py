@@ -3,7 +3,7 @@
 Single-frame messages are described signal by signal, so any DBC-aware tool
 decodes them.  Segmented messages (PIL step/result, telemetry, identity,
 status) are described as their segment frames: ``seq``, ``pci`` and the raw
-segment bytes; reassembly is the harness's job (see ``hil.can_layout``).
+segment bytes; reassembly is the harness's job (see ``annfw.hil.can_layout``).
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def build_database(node: int = 0):  # -> cantools.database.Database
         signals = header + [sig("segment_data", 2, 48, comment="payload || crc32 stream bytes")]
         msgs.append(Message(frame_id=can_id(t, node), name=name, length=8, signals=signals,
                             senders=[sender],
-                            comment=f"annfw link {name} (segmented; reassemble with hil.can_layout)"))
+                            comment=f"annfw link {name} (segmented; reassemble with annfw.hil.can_layout)"))
     return Database(messages=msgs, nodes=[Node("HOST"), Node("TARGET")], version="annfw-link-1")
 
 

@@ -5,10 +5,10 @@
 model, firmware version) and compiles ``firmware_templates/link/sim_drive.c``
 with the generated drive and the link layer for the host.
 
-:func:`run_drive_pil` runs the rack (``codegen.checks.control_step.RackPlant``)
+:func:`run_drive_pil` runs the rack (``annfw.codegen.checks.control_step.RackPlant``)
 in closed loop *through the target*: every commutation and control step is one
 PIL_STEP with that instant's HAL inputs; the rack is driven by the target's
-phase outputs.  The composed Python reference (``codegen.firmware.drive_reference``)
+phase outputs.  The composed Python reference (``annfw.codegen.firmware.drive_reference``)
 is fed the same inputs, and every output record is compared bit for bit.
 """
 
@@ -25,8 +25,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-LINK_DIR = ROOT / "firmware_templates" / "link"
+from annfw.firmware_templates import TEMPLATE_DIR
+
+LINK_DIR = TEMPLATE_DIR / "link"
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror"]
 # the period records (one PIL_STEP per control period: 8 + 4 k words in, 4 k + 5 out, k <= 4)
 PERIOD_MAX_IO = 24
@@ -42,7 +43,7 @@ def _plant_macros(fw: Any) -> str:
     """The rack of the stream mode (the drive check's RackPlant, nominal parameters)."""
     import math
 
-    from codegen.checks.control_step import J_MOTOR, J_RACK, KE_PHASE, R_PHASE
+    from annfw.codegen.checks.control_step import J_MOTOR, J_RACK, KE_PHASE, R_PHASE
 
     b = fw.board
     gear = b.gear_ratio
@@ -75,7 +76,7 @@ def build_sim_drive(board_path: str | Path, out_dir: str | Path, model_path: str
                         "-o", str(exe), "-lm"],
                        capture_output=True, text=True, timeout=120)
     if r.returncode != 0:
-        from codegen.errors import BuildError
+        from annfw.errors import BuildError
 
         raise BuildError(f"building the simulated drive failed:\n{r.stderr[-3000:]}")
     return exe
@@ -86,8 +87,8 @@ def build_sim_drive_m4(board_path: str | Path, out_dir: str | Path, model_path: 
     """The same simulated drive for the Cortex-M4 (``qemu-m4``): the generated drive,
     the link layer and ``sim_drive.c`` (``-DANNFW_PORT_MAIN``) with ``sim_drive_m4.c``
     on the Cortex-M port (UART0 link, SysTick), built with arm-none-eabi-gcc and the
-    strict flags; returns the ELF.  Run it with :class:`hil.simtarget.QemuTarget`."""
-    from codegen.targets import qemu_m4
+    strict flags; returns the ELF.  Run it with :class:`annfw.hil.simtarget.QemuTarget`."""
+    from annfw.codegen.targets import qemu_m4
 
     out = Path(out_dir)
     src = generate_sim_drive_sources(board_path, out, model_path, patch)
@@ -103,9 +104,9 @@ def build_sim_drive_m4(board_path: str | Path, out_dir: str | Path, model_path: 
 def generate_sim_drive_sources(board_path: str | Path, out_dir: str | Path, model_path: str | None = None,
                                patch: Callable[[Path], None] | None = None) -> Path:
     """``annfw generate --board`` into ``out_dir/src`` plus ``annfw_identity.h``; returns the directory."""
-    from codegen import __version__
-    from codegen.cli_codegen import generate_board, load_board_and_model
-    from codegen.firmware import plan_firmware
+    from annfw.codegen import __version__
+    from annfw.codegen.cli_codegen import generate_board, load_board_and_model
+    from annfw.codegen.firmware import plan_firmware
 
     out = Path(out_dir)
     src = out / "src"
@@ -160,9 +161,9 @@ class DrivePilResult:
         return d
 
 
-# the scenario reference and its metrics are annfw sim's (codegen/drive_sim.py)
-from codegen.drive_sim import RPM_PER_RAD_S as _RPM  # noqa: E402
-from codegen.drive_sim import drive_metrics, scenario_reference  # noqa: E402,F401
+# the scenario reference and its metrics are annfw sim's (hil/drive_sim.py)
+from annfw.hil.drive_sim import RPM_PER_RAD_S as _RPM  # noqa: E402
+from annfw.hil.drive_sim import drive_metrics, scenario_reference  # noqa: E402,F401
 
 
 STREAM_COLUMNS = ("steer_encoder", "u", "state", "fault", "steer_rack", "reference")
@@ -173,8 +174,8 @@ def run_drive_stream(session: Any, board_path: str | Path, reference: Callable[[
     """Stream mode of the simulated drive: it runs its own 400 Hz loop against its
     rack; the harness sends the reference every period and records telemetry.
     Returns (SessionResult, trace) where the trace holds the rack angle per frame."""
-    from codegen.cli_codegen import load_board_and_model
-    from codegen.firmware import plan_firmware
+    from annfw.codegen.cli_codegen import load_board_and_model
+    from annfw.codegen.firmware import plan_firmware
 
     from .session import run_stream
 
@@ -240,11 +241,11 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
                   model_path: str | None = None) -> DrivePilResult:
     """Closed-loop PIL of the composed drive through ``session`` (a LinkSession).
 
-    ``plant``: the rack behind the HAL (``codegen.drive_plant.make_drive_plant``):
+    ``plant``: the rack behind the HAL (``annfw.hil.drive_plant.make_drive_plant``):
     ``"calibrated"`` (default; models/eps_rack.py from the board, from rest at 0 deg,
     the plant of ``annfw sim eps``) or ``"test"`` (the drive vectors' randomised
-    RackPlant drawn from ``seed``, as :class:`hil.fast_rack.ScalarRack`).  The
-    harness side of a period is :class:`codegen.drive_sim.DrivePeriods`, the code
+    RackPlant drawn from ``seed``, as :class:`annfw.hil.drive_plant.ScalarRack`).  The
+    harness side of a period is :class:`annfw.hil.drive_sim.DrivePeriods`, the code
     ``annfw sim eps`` runs, so both give the same trajectory bit for bit.
     ``model_path``: the controller model the target was generated with (as ``--model``).
 
@@ -258,7 +259,7 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
 
     ``frames="period"`` (default): one PIL_STEP per control period (the
     period record of sim_drive.c: the k commutation steps and the control
-    step), the rack (:class:`hil.fast_rack.ScalarRack`, bit-identical to
+    step), the rack (:class:`annfw.hil.drive_plant.ScalarRack`, bit-identical to
     RackPlant) driven between the commutation steps by the reference's phase
     outputs, and every output record of the target (4 fast, 1 control)
     compared bit for bit with the reference's.  ``frames="event"``: one
@@ -272,10 +273,10 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
         raise ValueError(f"frames must be 'period' or 'event', not {frames!r}")
     import time
 
-    from codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, REC, _pack_fast
-    from codegen.cli_codegen import load_board_and_model
-    from codegen.drive_plant import make_drive_plant
-    from codegen.firmware import drive_reference, plan_firmware
+    from annfw.codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, REC, _pack_fast
+    from annfw.codegen.cli_codegen import load_board_and_model
+    from annfw.hil.drive_plant import make_drive_plant
+    from annfw.codegen.firmware import drive_reference, plan_firmware
 
     from .link import LinkNack, TargetReset
     from .protocol import Mode
@@ -410,10 +411,10 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
     """run_drive_pil with one PIL_STEP per control period (see there)."""
     import time
 
-    from codegen.checks.control_step import OUT_CTRL, OUT_FAST
-    from codegen.cli_codegen import load_board_and_model
-    from codegen.drive_sim import DrivePeriods
-    from codegen.firmware import plan_firmware
+    from annfw.codegen.checks.control_step import OUT_CTRL, OUT_FAST
+    from annfw.codegen.cli_codegen import load_board_and_model
+    from annfw.hil.drive_sim import DrivePeriods
+    from annfw.codegen.firmware import plan_firmware
 
     from .link import LinkNack, TargetReset
     from .protocol import Mode
@@ -423,7 +424,7 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
         raise ValueError("period records carry 1..4 commutation steps")
     fw = plan_firmware(load_board_and_model(str(board_path), model_path, warn=False))
     b, p = fw.board, fw.drive
-    # the harness side of a period: the same code as annfw sim eps (codegen/drive_sim.py)
+    # the harness side of a period: the same code as annfw sim eps (hil/drive_sim.py)
     periods = DrivePeriods(fw, k_fast, plant, seed)
     ref_deg = np.asarray(ref_deg, dtype=float)
     steps = len(ref_deg)
@@ -437,7 +438,7 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
         recording.set_columns(PIL_COLUMNS)
 
     def prepare(kc: int) -> dict[str, Any]:
-        """Period kc on the harness side (codegen.drive_sim.DrivePeriods.prepare)."""
+        """Period kc on the harness side (annfw.hil.drive_sim.DrivePeriods.prepare)."""
         return periods.prepare(kc, ref_q[kc])
 
     t0 = time.monotonic()

@@ -13,7 +13,7 @@ frames as ``"ID DLC HEX"`` lines (``--can``).  This module exposes it:
   side (endpoint ``127.0.0.1:PORT``); the harness uses python-can
   ``interface="socketcand", host=..., port=...``.
 
-Run as ``python -m hil.simtarget --transport pty -- ./target serve``; the first
+Run as ``python -m annfw.hil.simtarget --transport pty -- ./target serve``; the first
 stdout line is the endpoint (pty path or ``socket://127.0.0.1:PORT``).  The
 process runs until stdin closes or it is terminated.
 """
@@ -152,7 +152,7 @@ class SimTarget:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m hil.simtarget", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m annfw.hil.simtarget", description=__doc__.split("\n")[0])
     p.add_argument("--transport", choices=["pty", "tcp", "slcan", "socketcand"], default="pty")
     p.add_argument("--port", type=int, default=0, help="TCP port (0 = any free one)")
     p.add_argument("cmd", nargs=argparse.REMAINDER, help="target command (after --)")
@@ -231,7 +231,7 @@ class QemuTarget:
     """A firmware ELF for the Cortex-M4 running in QEMU (``-M mps2-an386``), its UART0
     (the firmware's link) a loopback TCP server with ``nodelay=on``.  ``start()``
     returns ``socket://127.0.0.1:PORT``, which the harness opens as it opens a board
-    (``hil.transport.SerialTransport`` sets TCP_NODELAY on its side).  QEMU starts the
+    (``annfw.hil.transport.SerialTransport`` sets TCP_NODELAY on its side).  QEMU starts the
     guest when the harness connects, so the boot announcement is not lost."""
 
     def __init__(self, elf: str | os.PathLike, port: int | None = None) -> None:
@@ -241,7 +241,7 @@ class QemuTarget:
         self._q = None
 
     def start(self) -> str:
-        from codegen.targets.qemu_m4 import spawn_elf
+        from annfw.codegen.targets.qemu_m4 import spawn_elf
 
         self._q = spawn_elf(self.elf, self.port)
         self.port = self._q.port

@@ -3,7 +3,7 @@
 A board file describes one drive: motor, encoder, power stage, timing, the
 controller and its signal roles, safety.  See docs/board-config.md.  Every
 error names the file, the dotted TOML path of the field and what was
-expected, and is a :class:`codegen.errors.InputError` (exit code 2).
+expected, and is a :class:`annfw.errors.InputError` (exit code 2).
 
 Non-fatal findings (the tighter of the controller model's output range and
 the board's output limits wins) are collected in :attr:`Board.warnings`; the
@@ -19,9 +19,13 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from codegen.errors import InputError
+from annfw.errors import InputError
 
 from .model_file import C_IDENT, C_KEYWORDS, Model, load_model
+
+# The board's current-limit foldback (firmware and float training share it): volts of
+# command removed per amp of excess current, per control step.
+CL_V_PER_A_STEP = 0.1
 
 FORMAT = "annfw-board/1"
 ANGLE_UNITS = ("deg", "degree", "degrees", "rad", "radian", "radians")

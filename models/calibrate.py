@@ -23,8 +23,8 @@ all five figures within +-25 % on the averaged drive, the range held at
 or the six-step path, move its overshoot and steady-state error out of the
 band).  ``scripts/lag_rate_limit_search.py`` is its search.
 
-``python -m models.calibrate`` prints the variants' figures;
-``python -m models.calibrate --search [--maxiter N] [--seed S]`` repeats a
+``python -m annfw.models.calibrate`` prints the variants' figures;
+``python -m annfw.models.calibrate --search [--maxiter N] [--seed S]`` repeats a
 differential-evolution search for such a point (about 20 minutes per 30
 generations on one core; the shipped point was then refined by Nelder-Mead on
 the six-step path).
@@ -162,7 +162,7 @@ def search(maxiter: int = 30, seed: int = 2) -> Design:  # pragma: no cover - a 
 
 
 def main(argv: list[str] | None = None) -> int:  # pragma: no cover - a report
-    ap = argparse.ArgumentParser(prog="python -m models.calibrate", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m annfw.models.calibrate", description=__doc__.split("\n\n")[0])
     ap.add_argument("--search", action="store_true", help="run the differential-evolution search")
     ap.add_argument("--maxiter", type=int, default=30)
     ap.add_argument("--seed", type=int, default=2)

@@ -20,7 +20,7 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from codegen.errors import InputError
+from annfw.errors import InputError
 
 from . import metrics
 from .eps_rack import EpsRack, EpsRackParams, six_step_outputs

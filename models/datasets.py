@@ -50,7 +50,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from codegen.errors import InputError
+from annfw.errors import InputError
 
 from .training.model_io import Range
 

@@ -142,7 +142,7 @@ class EpsRackParams:
 
     @classmethod
     def from_board(cls, board, **overrides) -> "EpsRackParams":
-        """The defaults with what a board file (``models.board.Board``) fixes: poles, encoder, gear, supply, stops.
+        """The defaults with what a board file (``annfw.models.board.Board``) fixes: poles, encoder, gear, supply, stops.
 
         The mechanical stop is the board's steering limit plus its
         ``home_stop_offset_deg``; the electrical zero is the board's

@@ -1,7 +1,7 @@
 """The annfw model file (``annfw-mlp/1``): loading and validation.
 
 See docs/model-format.md.  Every error names the file, the JSON path of the
-field and what was expected, and is an :class:`codegen.errors.InputError`
+field and what was expected, and is an :class:`annfw.errors.InputError`
 (exit code 2 on the command line).
 """
 
@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from codegen.errors import InputError
+from annfw.errors import InputError
 
 FORMAT = "annfw-mlp/1"
 ACTIVATIONS = ("tanh", "linear")

@@ -28,13 +28,13 @@ from scipy.signal import lfilter
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout, not an installed copy
 
-from models import datasets as ds  # noqa: E402
-from models.fit import fit_percent, regressor_matrix
-from models.training.identifier import parse_regressors
-from models.training.linear import fit_arx
-from models.training.lm import train_mlp_lm
-from models.training.mlp import init_nguyen_widrow
-from models.training.noe import simulate, train_noe
+from annfw.models import datasets as ds  # noqa: E402
+from annfw.models.fit import fit_percent, regressor_matrix
+from annfw.models.training.identifier import parse_regressors
+from annfw.models.training.linear import fit_arx
+from annfw.models.training.lm import train_mlp_lm
+from annfw.models.training.mlp import init_nguyen_widrow
+from annfw.models.training.noe import simulate, train_noe
 
 T = ds.TEST_RECORDS
 

@@ -7,14 +7,14 @@ full command for holding: a +-10 deg step is ramped, the 0.5 Hz +-10 deg sine
 (31 deg/s at its steepest) is not.  This script searches the rack design
 parametrisation of models/calibrate.py (a, c, d, fc, fst, vs; the PID at the
 paper's gains and +-12 V) together with the rate, by differential evolution on
-the averaged drive, scored as models.calibrate.score (worst relative deviation
+the averaged drive, scored as annfw.models.calibrate.score (worst relative deviation
 of the five figures plus a small RMS term), and prints the best point's
 figures on both drive paths.
 
     .venv/bin/python scripts/lag_rate_limit_search.py [--seed S] [--maxiter N] [--workers W]
 
 About 10-15 minutes per run on two cores.  Its best points were then refined by Nelder-Mead
-(first on the score, then on the squared excess over an 18 % band) to models.calibrate.RATE_VARIANT.
+(first on the score, then on the squared excess over an 18 % band) to annfw.models.calibrate.RATE_VARIANT.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from models.calibrate import TARGETS, Design, params_from_design, rate_figures, score  # noqa: E402
+from annfw.models.calibrate import TARGETS, Design, params_from_design, rate_figures, score  # noqa: E402
 
 KEYS = ("a", "c", "d", "fc", "fst", "vs", "rate")
 BOUNDS = {"a": (800, 40000), "c": (5, 250), "d": (30, 3000), "fc": (10, 3000), "fst": (30, 10000),

@@ -17,7 +17,7 @@ SHIPPED_IDENTIFIER = ROOT / "models" / "eps_identifier_5-5-1.json"
 
 def annfw(*args: str, cwd: Path | None = None, env: dict | None = None) -> subprocess.CompletedProcess:
     """Run the annfw command line in a subprocess."""
-    return subprocess.run([sys.executable, "-m", "codegen.cli", *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "annfw.cli", *map(str, args)], capture_output=True,
                           text=True, cwd=cwd or ROOT, env=env)
 
 

@@ -39,8 +39,8 @@ def test_readme_controller_table_is_the_report():
 
 @pytest.mark.parametrize("scenario", ["step:+10", "step:-10"])
 def test_report_pid_figures_equal_a_fresh_run(scenario):
-    from models.closed_loop import run_scenario
-    from models.training.loop import PidController, default_params
+    from annfw.models.closed_loop import run_scenario
+    from annfw.models.training.loop import PidController, default_params
 
     _, fresh = run_scenario(scenario, PidController(), params=default_params())
     stated = json.loads(FIGURES.read_text())["PID"]["nominal"]["scenarios"][scenario]

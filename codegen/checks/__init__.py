@@ -1,10 +1,10 @@
 """Bit-exact checks of the motor-control blocks (issue 3): encoder, six_step, hall.
 
 Each module holds the block's parameter dataclass (derived from board values),
-``render(params) -> {file name: (role, text)}`` like :func:`codegen.render.render_mlp`,
+``render(params) -> {file name: (role, text)}`` like :func:`annfw.codegen.render.render_mlp`,
 the vector generator and the runner encoding, and a check class with ``.name``
 and ``.check(target, manifest, work, n, seed) -> BlockResult`` like
-:class:`codegen.verify.MlpCheck`, for :func:`codegen.verify.run_checks`.
+:class:`annfw.codegen.verify.MlpCheck`, for :func:`annfw.codegen.verify.run_checks`.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
-from ..errors import BuildError
+from annfw import __version__
+from annfw.errors import BuildError
 from ..render import environment, tanh_context
 
 

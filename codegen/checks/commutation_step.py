@@ -1,6 +1,6 @@
 """The ``commutation_step`` check: the composed fast step over long closed-loop runs.
 
-Same closed-loop machinery as :mod:`codegen.checks.control_step` (one runner
+Same closed-loop machinery as :mod:`annfw.codegen.checks.control_step` (one runner
 for both), with 12 fast steps per control step, counting fast steps, and the
 stress scenarios: the control loop pausing long enough for the command word to
 go stale (the fast step must coast), and hardware-counter glitches.

@@ -1,7 +1,7 @@
 """The composed drive: closed-loop vectors (a physical rack model), the runner encoding, the ``control_step`` check.
 
 The vectors are long closed-loop runs: the Python reference of the whole drive
-(:func:`codegen.firmware.drive_reference`) runs against a rack model driven by
+(:func:`annfw.codegen.firmware.drive_reference`) runs against a rack model driven by
 the phase outputs (the six_step block's ideal trapezoidal machine with the
 electrical and mechanical constants of models/eps_rack.py, Coulomb friction,
 hard end stops), which produces the HAL inputs: the quadrature counter, index
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BuildError, InputError
+from annfw.errors import BuildError, InputError
 from ..verify import BlockResult
 from . import render_template
 

@@ -1,7 +1,7 @@
 """The ``encoder`` block: parameters, rendering, vectors and the bit-exact check.
 
 See docs/encoder.md for the formats and the algorithms; the Python reference is
-:class:`codegen.reference.encoder.EncoderReference`, the C is
+:class:`annfw.codegen.reference.encoder.EncoderReference`, the C is
 firmware_templates/encoder.{h,c}.j2 and the test runner
 firmware_templates/runners/encoder_runner.c.j2.
 """
@@ -17,7 +17,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .. import fixed
-from ..errors import InputError
+from annfw.errors import InputError
 from ..reference.encoder import (OP_COUNTER, OP_INDEX, OP_LEVELS, OP_SETPOS, OP_SPEED, OUT_FIELDS,
                                  EncoderReference)
 from . import build_and_run, check_size, compare_sets, fixed_header, render_block
@@ -361,7 +361,7 @@ OUT_DTYPE = np.dtype([("pos", "<i4"), ("speed", "<i4"), ("mech", "<u2"), ("elec"
 
 
 class EncoderCheck:
-    """Bit-exact check of the encoder block against codegen.reference.encoder."""
+    """Bit-exact check of the encoder block against annfw.codegen.reference.encoder."""
 
     name = NAME
     # annfw bench: the per-reading cost (the 400 Hz control step extends the hardware counter with it)

@@ -1,6 +1,6 @@
 """The ``hall`` block: Hall code -> sector map in front of the six-step drive.
 
-Reference: :class:`codegen.reference.six_step.HallReference`; C: firmware_templates/hall.{h,c}.j2
+Reference: :class:`annfw.codegen.reference.six_step.HallReference`; C: firmware_templates/hall.{h,c}.j2
 (calls six_step_drive() of the six_step block, so a hall build also links six_step.c); runner:
 firmware_templates/runners/hall_runner.c.j2.  Invalid codes 0 and 7 (and any code that the map
 leaves out) coast and raise a sticky fault flag.
@@ -15,7 +15,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..errors import InputError
+from annfw.errors import InputError
 from ..reference.six_step import HALL_FIELDS, NO_SECTOR, HallReference
 from . import build_and_run, check_size, render_block
 from . import six_step as six

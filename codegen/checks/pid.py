@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
-from ..errors import BuildError
+from annfw import __version__
+from annfw.errors import BuildError
 from ..reference.pid import FILT_BITS, Y_LIM, PidPlan, run_pid
 from ..render import environment
 from ..verify import BlockResult
@@ -174,7 +174,7 @@ def encode_pid(sets: list[PidVectors]) -> bytes:
 
 
 class PidCheck:
-    """Bit-exact check of the pid block against codegen.reference.pid, plus its error vs float64."""
+    """Bit-exact check of the pid block against annfw.codegen.reference.pid, plus its error vs float64."""
 
     name = NAME
 

@@ -1,6 +1,6 @@
 """The ``six_step`` block: parameters, rendering, vectors, the trapezoidal motor model and the check.
 
-Reference: :class:`codegen.reference.six_step.SixStepReference`; C:
+Reference: :class:`annfw.codegen.reference.six_step.SixStepReference`; C:
 firmware_templates/six_step.{h,c}.j2; runner: firmware_templates/runners/six_step_runner.c.j2.
 docs/six-step.md has the table, the sector origin and the duty rounding.
 """
@@ -14,7 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..errors import InputError
+from annfw.errors import InputError
 from ..reference.six_step import LOW, OUT_FIELDS, PWM, SixStepReference
 from . import build_and_run, check_size, compare_sets, fixed_header, render_block
 
@@ -312,13 +312,13 @@ def decode(raw: bytes, dtype=OUT_DTYPE) -> np.ndarray:
 
 
 def compare(ref_run, sets, got_all, fields, res, input_names=("elec", "cmd", "flags")):
-    """:func:`codegen.checks.compare_sets` with the six-step vectors' inputs (elec, cmd, flags)."""
+    """:func:`annfw.codegen.checks.compare_sets` with the six-step vectors' inputs (elec, cmd, flags)."""
     compare_sets(ref_run, sets, got_all, fields, res, dict(zip(input_names, ("elec", "cmd", "flags"))))
     return res
 
 
 class SixStepCheck:
-    """Bit-exact check of the six_step block against codegen.reference.six_step."""
+    """Bit-exact check of the six_step block against annfw.codegen.reference.six_step."""
 
     name = NAME
 

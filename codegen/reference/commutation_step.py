@@ -23,7 +23,7 @@ happen at the commutation rate (docs/timing.md):
 A board that samples the A/B/I levels (``encoder.input = "levels"``) must decode every edge in the
 fast step; its fast step keeps the full encoder path (:meth:`CommutationStepReference._step_levels`).
 
-State and composition: :class:`codegen.reference.control_step.DriveReference`.
+State and composition: :class:`annfw.codegen.reference.control_step.DriveReference`.
 """
 
 from __future__ import annotations
@@ -235,7 +235,7 @@ class ScalarCommutationStep:
     every angle 0..C-1, the published table entry, fault entry and dead-time guard), writing the
     same state words in place; bit-identical by construction (tests/codegen/test_fast_step.py
     steps both side by side).  ``step(st, counter, idx_valid, idx_cap, faults, t_edge, t_now)``
-    (the ``fast_step=`` signature of ``codegen.drive_sim.DrivePeriods``) returns the outputs as
+    (the ``fast_step=`` signature of ``annfw.hil.drive_sim.DrivePeriods``) returns the outputs as
     ints.  A levels board falls back to the numpy reference."""
 
     def __init__(self, drive: DriveReference):
@@ -313,5 +313,5 @@ class ScalarCommutationStep:
 
 
 def scalar_fast_step(drive: DriveReference) -> ScalarCommutationStep:
-    """The ``fast_step=`` factory of ``codegen.drive_sim.DrivePeriods``: the scalar fast step of ``drive``."""
+    """The ``fast_step=`` factory of ``annfw.hil.drive_sim.DrivePeriods``: the scalar fast step of ``drive``."""
     return ScalarCommutationStep(drive)

@@ -47,7 +47,7 @@ ALIGN_SECTORS = (2, 0)          # the rotor is pulled first to sector 2's, then 
 
 @dataclass(frozen=True)
 class DrivePlan:
-    """Every integer of the composed drive, derived from a board (codegen.firmware.plan_drive)."""
+    """Every integer of the composed drive, derived from a board (annfw.codegen.firmware.plan_drive)."""
 
     name: str
     cpr: int
@@ -182,7 +182,7 @@ class DriveReference:
         for s in new:
             st["ctrl"][s] = np.where(m[:, None], new[s], st["ctrl"][s])
 
-    roles = ("r", "y")   # set by codegen.firmware for the ANN: (reference signal, measured signal)
+    roles = ("r", "y")   # set by annfw.codegen.firmware for the ANN: (reference signal, measured signal)
 
     def _ctrl_step(self, st, r, y, lo, hi, m):
         p = self.plan

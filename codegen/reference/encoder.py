@@ -4,7 +4,7 @@ Vectorised over a batch of independent encoder instances (axis 0).  Every
 method takes an optional boolean ``mask``: the operation applies only where it
 is true, so a batch can run different operations in the same step
 (:meth:`EncoderReference.step`).  Integer semantics come from
-:mod:`codegen.fixed`; the constants from :class:`codegen.checks.encoder.EncoderParams`
+:mod:`annfw.codegen.fixed`; the constants from :class:`annfw.codegen.checks.encoder.EncoderParams`
 (``params.constants()``).  docs/encoder.md describes the formats.
 
 State (dict of int64 arrays, shape (batch,)):

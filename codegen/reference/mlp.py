@@ -1,8 +1,8 @@
 """Bit-exact Python reference of the ``mlp`` block (firmware_templates/mlp.*.j2).
 
 Vectorised over a batch of independent instances: every array has the batch
-on axis 0.  Integer semantics come from :mod:`codegen.fixed`; the numbers come
-from the :class:`codegen.plan.MlpPlan`.
+on axis 0.  Integer semantics come from :mod:`annfw.codegen.fixed`; the numbers come
+from the :class:`annfw.codegen.plan.MlpPlan`.
 """
 
 from __future__ import annotations

@@ -33,7 +33,7 @@ Fixed point (docs/pid.md):
   [2^29, 2^30) where the gain allows: ``K = m 2^-E``, relative error below
   2^-29, whatever the gain's size (K3 fs = 1e-3 gets E = 39).  The term is
   ``rshift_round(m * x, E + angle_frac - ACC_FRAC)``.
-* ``rshift_round`` is codegen.fixed's (round half up); clamps saturate.
+* ``rshift_round`` is annfw.codegen.fixed's (round half up); clamps saturate.
 * Optional reference rate limit (``reference_rate_dps``, plan ``r_step`` angle LSB per
   sample, 0: off): the error is ``r_lim - y``; ``r_lim = y`` on the first step and on a
   bumpless transfer, else ``r_lim += clamp(r - r_lim, -r_step, r_step)``.  ``r_lim`` stays
@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import fixed
-from ..errors import InputError
+from annfw.errors import InputError
 
 ACC_EXTRA = 20          # accumulator bits below the output LSB, 64-bit form
 ACC_EXTRA32 = 11        # the same, 32-bit form (used when the plan proves int32 bounds)
@@ -130,7 +130,7 @@ def _gain(name: str, real: float, angle_frac: int, acc_frac: int, path, field: s
 
 
 def signal_frac(maxabs: float, limit: int = 32767) -> int:
-    """Largest frac with maxabs * 2^frac <= limit (the int16 rule of codegen.plan)."""
+    """Largest frac with maxabs * 2^frac <= limit (the int16 rule of annfw.codegen.plan)."""
     f = math.floor(math.log2(limit / maxabs))
     while math.floor(maxabs * 2.0**f) > limit:
         f -= 1
@@ -219,7 +219,7 @@ def plan_r_step(rate: float | None, fs: float, angle_frac: int, path=None, table
 
 def plan_pid_for_board(board, angle_frac: int) -> PidPlan:
     """The board's PID (its ``output_limit_v`` where set), the command format sized by the controller's range
-    as in codegen.firmware.plan_firmware."""
+    as in annfw.codegen.firmware.plan_firmware."""
     g = board.controller.pid
     c = board.controller
     lo, hi = c.pid_limits
@@ -309,7 +309,7 @@ class PidReference:
 class PidFloat64:
     """The same algorithm in float64 on the same (quantised) inputs: the error reference.
 
-    With ``anti_windup = "clamping"`` and fixed limits it is models.pid_float.PidFloat
+    With ``anti_windup = "clamping"`` and fixed limits it is annfw.models.pid_float.PidFloat
     (tests/codegen/test_pid.py checks that)."""
 
     def __init__(self, plan: PidPlan, batch: int):

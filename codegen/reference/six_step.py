@@ -4,7 +4,7 @@
 Phase states are packed two bits per phase (U bits 0-1, V bits 2-3, W bits 4-5):
 FLOAT = 0 (both switches off), PWM = 1 (high side switches at the duty), LOW = 2
 (low side on).  Constants come from ``params.constants()`` of
-:class:`codegen.checks.six_step.SixStepParams` / :class:`codegen.checks.hall.HallParams`.
+:class:`annfw.codegen.checks.six_step.SixStepParams` / :class:`annfw.codegen.checks.hall.HallParams`.
 docs/six-step.md describes the table, the sector origin and the rounding.
 """
 

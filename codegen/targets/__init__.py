@@ -1,8 +1,8 @@
 """Build-and-run targets other than the host compiler (see docs/cortex-m.md).
 
 ``get_target(name)`` returns an object with the interface of
-``codegen.verify.Target`` (``name``, ``build_runner``, ``run``), so
-``codegen.verify.run_checks(..., target=get_target("qemu-m4"))`` runs the same
+``annfw.codegen.verify.Target`` (``name``, ``build_runner``, ``run``), so
+``annfw.codegen.verify.run_checks(..., target=get_target("qemu-m4"))`` runs the same
 checks inside QEMU.
 """
 
@@ -47,6 +47,6 @@ def get_target(name: str = "host", **options):
         return QemuM4Target(**options)
     if name == "qemu-m4-hard":
         return QemuM4Target(**{"float_abi": "hard", **options})
-    from ..errors import InputError
+    from annfw.errors import InputError
 
     raise InputError(None, "--target", f"expected one of {', '.join(TARGET_NAMES)}, got {name!r}")

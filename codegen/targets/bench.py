@@ -5,7 +5,7 @@ verify`` (MlpCheck, PidCheck, the motor blocks, control_step, ... - anything
 with ``name`` and ``check(target, manifest, work, n, seed)``), one at a time,
 against :class:`UnicornM4Target`: each block's verify runner is built for the
 M4 exactly as for ``--target qemu-m4``, then run from reset in unicorn with
-semihosting stdio (:func:`codegen.targets.icount.run_program`) on the block's
+semihosting stdio (:func:`annfw.codegen.targets.icount.run_program`) on the block's
 recorded vector sets (random, edge, free run, closed loop).  While it runs,
 every call of every function of the block's own object files is counted, so
 no block needs bench code of its own, and the check still compares every
@@ -41,7 +41,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from ..errors import BuildError, InputError
+from annfw.errors import BuildError, InputError
 from . import icount, qemu_m4
 
 

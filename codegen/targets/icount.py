@@ -2,7 +2,7 @@
 
 QEMU's ``-icount`` with SysTick only resolves 40 instructions on mps2, so this
 module runs the function itself in the unicorn emulator (QEMU's Thumb-2
-translator as a library) on the very ELF built by :mod:`codegen.targets.qemu_m4`:
+translator as a library) on the very ELF built by :mod:`annfw.codegen.targets.qemu_m4`:
 the ELF's loadable segments are mapped at their run addresses (``.data`` is
 already initialised, ``.bss`` zeroed), a stack and a scratch heap are mapped
 beside them, and the symbol is called with AAPCS arguments and a return address
@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
-from ..errors import BuildError
+from annfw.errors import BuildError
 
 SCRATCH_BASE = 0x30000000  # outside the mps2 map: return stub, scratch heap
 SCRATCH_SIZE = 0x00100000

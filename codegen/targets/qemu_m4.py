@@ -27,14 +27,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from ..errors import BuildError
+from annfw.errors import BuildError
+from annfw.firmware_templates import TEMPLATE_DIR
 
 TARGET = "qemu-m4"
 CC = "arm-none-eabi-gcc"
 QEMU = "qemu-system-arm"
 MACHINE = "mps2-an386"
 
-PORTS_DIR = Path(__file__).resolve().parents[2] / "firmware_templates" / "ports"
+PORTS_DIR = TEMPLATE_DIR / "ports"
 PORT_DIR = PORTS_DIR / "cortex_m"
 LINKER_SCRIPT = PORT_DIR / "mps2_an386.ld"
 # Port sources every ELF links: vector table + reset, semihosting stdio.
@@ -134,7 +135,7 @@ def build_elf(
     linker map to ``out_dir/<name>.map`` (see :func:`object_sizes`).
     ``defines`` are ``NAME`` or ``NAME=VALUE``.  ``keep`` names symbols that
     ``--gc-sections`` must keep although nothing calls them (functions that
-    :mod:`codegen.targets.icount` calls directly).  Raises BuildError.
+    :mod:`annfw.codegen.targets.icount` calls directly).  Raises BuildError.
     """
     sources = [Path(s) for s in sources]
     relaxed = [Path(s) for s in relaxed_sources]
@@ -411,7 +412,7 @@ def _free_port() -> int:
 class QemuProcess:
     """A firmware ELF running in QEMU with UART0 as a TCP server on 127.0.0.1.
 
-    ``url`` is for pyserial / ``hil.transport`` (``socket://127.0.0.1:PORT``); set
+    ``url`` is for pyserial / ``annfw.hil.transport`` (``socket://127.0.0.1:PORT``); set
     TCP_NODELAY on the client too.  QEMU waits for the client before it starts
     the guest (``wait=on``), so no byte the firmware sends is lost.  Semihosting
     stays on (stdout/stderr of the guest go to ``stdout_path``/QEMU's stderr).

@@ -319,7 +319,7 @@ def evaluate(ctrl, cfg: Perturbation | None = None,
              current_limit: CurrentLimit | None = None) -> dict[str, dict[str, float]]:
     """Table 4 figures (+/-10 deg steps, 2 s) and sine figures (0.25/0.5/1 Hz, +/-10 deg).
 
-    Through :func:`models.closed_loop.run_scenario` on the board's rack, so the
+    Through :func:`annfw.models.closed_loop.run_scenario` on the board's rack, so the
     figures are those ``annfw sim eps --float`` reports (measured angle, default
     durations); with ``current_limit`` behind the firmware's foldback
     (:func:`.loop.run_scenario_limited`).

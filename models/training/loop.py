@@ -1,6 +1,6 @@
 """A minimal 400 Hz closed loop on the simulated rack for controller training and evaluation.
 
-The timing is :func:`models.closed_loop.run_closed_loop`'s (the plant
+The timing is :func:`annfw.models.closed_loop.run_closed_loop`'s (the plant
 engineer's runner): per period k the encoder is latched, the controller turns
 (r(k), y(k)) into u(k), and u(k) drives the rack (fast averaged-voltage path)
 until k+1, optionally ``extra_delay`` periods later.
@@ -11,7 +11,7 @@ as the firmware does.
 
 :class:`CurrentLimited` puts the board's current limit into the loop: the
 firmware's foldback law (``codegen/reference/control_step.py``, "current limit
-foldback"; ``codegen.firmware.CL_V_PER_A_STEP``) in float, on the plant's
+foldback"; ``annfw.models.board.CL_V_PER_A_STEP``) in float, on the plant's
 line current at the control instant (the fast path's ``i_line``; the firmware
 reads the largest phase current, the same current while one pair conducts):
 
@@ -40,7 +40,7 @@ TS = 0.0025
 U_MAX = 12.0
 
 
-LoopConfig = Perturbation  # robustness cases: models.closed_loop.ROBUSTNESS_CASES
+LoopConfig = Perturbation  # robustness cases: annfw.models.closed_loop.ROBUSTNESS_CASES
 BOARD = Path(__file__).resolve().parents[1] / "eps_rack.toml"
 
 
@@ -72,9 +72,7 @@ class CurrentLimit:
 @lru_cache(maxsize=1)
 def board_current_limit() -> CurrentLimit | None:
     """The board file's ``current_limit_a`` with the firmware's foldback constant (None: no limit)."""
-    from codegen.firmware import CL_V_PER_A_STEP
-
-    from ..board import load_board
+    from ..board import CL_V_PER_A_STEP, load_board
 
     b = load_board(BOARD)
     if not b.current_limit_a:
@@ -107,7 +105,7 @@ class CurrentLimited:
 
 
 class PidController:
-    """The paper's PID (float, :class:`models.pid_float.PidFloat`)."""
+    """The paper's PID (float, :class:`annfw.models.pid_float.PidFloat`)."""
 
     def __init__(self, **kw):
         self.pid = PidFloat(**kw)
@@ -179,7 +177,7 @@ def run_loop(ctrl, r: np.ndarray, cfg: Perturbation | None = None,
              current_limit: CurrentLimit | None = None) -> dict[str, np.ndarray]:
     """Run ``ctrl`` on a fresh rack for the reference ``r`` (deg, one value per period).
 
-    A thin wrapper of :func:`models.closed_loop.run_closed_loop` (fast path);
+    A thin wrapper of :func:`annfw.models.closed_loop.run_closed_loop` (fast path);
     with ``current_limit`` the controller runs behind the firmware's foldback
     (:class:`CurrentLimited`) and the record has ``i``, |current| (A) per period.
     """
@@ -199,7 +197,7 @@ def run_loop(ctrl, r: np.ndarray, cfg: Perturbation | None = None,
 
 def run_scenario_limited(scenario: str, ctrl, current_limit: CurrentLimit, params: EpsRackParams | None = None,
                          perturbation: Perturbation | None = None, seed: int = 0):
-    """:func:`models.closed_loop.run_scenario` (fast path, default duration) with ``ctrl``
+    """:func:`annfw.models.closed_loop.run_scenario` (fast path, default duration) with ``ctrl``
     behind the foldback of ``current_limit``: (result, metrics)."""
     sc = parse_scenario(scenario)
     pert = perturbation or Perturbation("nominal")

@@ -5,7 +5,7 @@
 
 ``b1``/``b2`` are optional (001's identifier has none).  All arithmetic is in
 the network's scaled units; scaling lives in the model file (see
-:mod:`models.training.model_io`).  The parameter vector is
+:mod:`annfw.models.training.model_io`).  The parameter vector is
 ``[W1.ravel() (row-major), b1, W2, b2]`` with the absent biases left out.
 """
 

@@ -3,7 +3,7 @@
 A :class:`NarxModel` bundles an :class:`~.mlp.Mlp` (in scaled units), the
 per-signal min-max ranges of eq. (20) and the regressors.  Calling it maps
 physical-unit regressor rows to the physical-unit output, so it plugs into
-:mod:`models.fit` directly.
+:mod:`annfw.models.fit` directly.
 """
 
 from __future__ import annotations
@@ -100,9 +100,9 @@ def _finite(obj: Any) -> Any:
 
 
 def load_narx(path: str | Path) -> NarxModel:
-    """Load a 2-layer (tanh, linear) model file through :func:`models.model_file.load_model`."""
-    from codegen.errors import InputError
-    from models.model_file import load_model
+    """Load a 2-layer (tanh, linear) model file through :func:`annfw.models.model_file.load_model`."""
+    from annfw.errors import InputError
+    from annfw.models.model_file import load_model
 
     m = load_model(path)
     if len(m.layers) != 2 or m.layers[0].activation != "tanh" or m.layers[1].activation != "linear":

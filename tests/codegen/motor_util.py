@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from codegen.render import write_sources
-from codegen.verify import run_checks
+from annfw.codegen.render import write_sources
+from annfw.codegen.verify import run_checks
 
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow", "-Werror", "-O2"]
 # float / libm symbols that integer-only code must never pull in
@@ -73,17 +73,17 @@ class SanitizedHostTarget:
     name = "host-ubsan"
 
     def build_runner(self, sources, include_dirs, work, exe_name):
-        from codegen import build
+        from annfw.codegen import build
         return build.compile_exe(sources, include_dirs, Path(work) / exe_name,
                                  extra_flags=["-fsanitize=undefined", "-fno-sanitize-recover=all"])
 
     def run(self, exe, stdin):
-        from codegen import build
+        from annfw.codegen import build
         return build.run_exe(exe, stdin)
 
 
 def ubsan_available(tmp: Path) -> bool:
-    from codegen import build
+    from annfw.codegen import build
     c = tmp / "ubsan_probe.c"
     c.write_text("int main(void) { return 0; }\n")
     try:

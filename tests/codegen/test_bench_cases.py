@@ -18,8 +18,8 @@ def _module():
 
 
 def test_cases_cover_every_call_in_order():
-    from codegen.cli_codegen import load_board_and_model
-    from codegen.firmware import firmware_checks, plan_firmware
+    from annfw.codegen.cli_codegen import load_board_and_model
+    from annfw.codegen.firmware import firmware_checks, plan_firmware
 
     m = _module()
     checks = firmware_checks(plan_firmware(load_board_and_model(str(ROOT / "models" / "eps_rack.toml"), warn=False)))

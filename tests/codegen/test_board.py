@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.errors import InputError
-from models.board import attach_model, load_board
-from models.model_file import load_model
+from annfw.errors import InputError
+from annfw.models.board import attach_model, load_board
+from annfw.models.model_file import load_model
 from tests.conftest import ROOT, SHIPPED_IDENTIFIER, annfw
 
 SHIPPED_BOARD = ROOT / "models" / "eps_rack.toml"

@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.checks.commutation_step import CommutationStepCheck
-from codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, ControlStepCheck, drive_vectors, run_lead
-from codegen.cli_codegen import generate_board
-from codegen.firmware import drive_reference, plan_firmware
-from codegen.reference.control_step import ALIGN, DISARMED, F_WATCHDOG, FAULT, M_COAST, RUN
-from codegen.verify import run_checks
-from models.board import load_board
+from annfw.codegen.checks.commutation_step import CommutationStepCheck
+from annfw.codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, ControlStepCheck, drive_vectors, run_lead
+from annfw.codegen.cli_codegen import generate_board
+from annfw.codegen.firmware import drive_reference, plan_firmware
+from annfw.codegen.reference.control_step import ALIGN, DISARMED, F_WATCHDOG, FAULT, M_COAST, RUN
+from annfw.codegen.verify import run_checks
+from annfw.models.board import load_board
 from tests.codegen.test_board import SHIPPED_BOARD, ann_board, board_text, controller_doc, write_board
 from tests.conftest import annfw
 
@@ -96,7 +96,7 @@ def test_ann_controller_board_bit_exact(tmp_path):
     man = json.loads((src / "annfw-manifest.json").read_text())
     assert man["inputs"]["model"]["sha256"] == board.controller.model.sha256
     assert {x["name"] for x in man["blocks"]} == BLOCKS - {"pid"} | {"ann_ctrl"}
-    from codegen.verify import MlpCheck
+    from annfw.codegen.verify import MlpCheck
     cc, fc = drive_checks(fw, 158)
     # 6 sequences of the control step; the commutation step's fast steps reach 33 periods of RUN
     n = max(6 * cc.seq_ctrl, fc.k_fast * seq_len(fw, 33))
@@ -119,7 +119,7 @@ def test_ann_controller_board_bit_exact(tmp_path):
 @pytest.fixture(scope="module")
 def loop(shipped):
     """The shipped firmware verified once over closed-loop runs: 8 sequences (every scenario of
-    codegen.checks.control_step once) of run_lead (arming + alignment) + 208 control steps for the
+    annfw.codegen.checks.control_step once) of run_lead (arming + alignment) + 208 control steps for the
     control step, of run_lead + 108 for the commutation step (12 fast steps each)."""
     src, fw = shipped
     cc, fc = drive_checks(fw)
@@ -209,7 +209,7 @@ def test_watchdog_faults_without_feeding(shipped):
 def test_counter_board_control_step_requires_its_counter_and_times(shipped):
     """The control step reads the counter and the edge times at its own instant: a HAL dict (or a DriveModel
     call) without them is an error, not a silent 0 (a speed sample on times of 0 was garbage unnoticed)."""
-    from codegen.firmware import DriveModel
+    from annfw.codegen.firmware import DriveModel
     _, fw = shipped
     drv, _ = drive_reference(fw)
     st = drv.init_state(1)
@@ -317,7 +317,7 @@ def test_strict_warning_free_and_cortex_m0_integer_only(tmp_path, shipped, have_
 
 def test_scalar_drive_model_replays_the_vectors(shipped, loop):
     """codegen.firmware.DriveModel (one instance, scalar in/out, for PIL) gives the vectors' outputs."""
-    from codegen.firmware import DriveModel
+    from annfw.codegen.firmware import DriveModel
     _, fw = shipped
     v = loop[2][0]
     m = DriveModel(fw)
@@ -359,7 +359,7 @@ def test_levels_input_board(tmp_path):
     generate_board(str(bp), str(src))
     hal = (src / "annfw_hal.h").read_text()
     assert "annfw_hal_encoder_levels" in hal and "annfw_hal_encoder_counter" not in hal
-    from codegen.firmware import firmware_checks
+    from annfw.codegen.firmware import firmware_checks
     cc = [c for c in firmware_checks(fw) if c.name == "control_step"][0]
     assert cc.k_fast == 32
     short(cc, 68)
@@ -373,8 +373,8 @@ def test_levels_input_board(tmp_path):
 def test_model_with_pid_board_keeps_the_pid_as_a_bumpless_fallback(tmp_path):
     """MODEL + a PID board: both controllers are built (blocks pid and the ANN); annfw_select_controller
     switches between them in RUN, and the PID takes over from the command in force."""
-    from models.board import attach_model
-    from models.model_file import load_model
+    from annfw.models.board import attach_model
+    from annfw.models.model_file import load_model
     (tmp_path / "m.json").write_text(json.dumps(controller_doc(np.random.default_rng(13), name="annc")))
     board = attach_model(load_board(SHIPPED_BOARD), load_model(tmp_path / "m.json"))
     fw = plan_firmware(board)

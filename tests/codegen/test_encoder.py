@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from codegen import fixed
-from codegen.checks import encoder as enc
-from codegen.errors import InputError
-from codegen.reference.encoder import OP_COUNTER, EncoderReference
+from annfw.codegen import fixed
+from annfw.codegen.checks import encoder as enc
+from annfw.errors import InputError
+from annfw.codegen.reference.encoder import OP_COUNTER, EncoderReference
 
 from .motor_util import FLOAT_SYMS, m0_undefined, patch, strict_compile, strip_comments, verify, write
 

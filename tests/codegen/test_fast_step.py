@@ -9,16 +9,16 @@ import subprocess
 import numpy as np
 import pytest
 
-from codegen.checks.control_step import drive_vectors, run_lead, trim_vectors
-from codegen.checks.encoder import EncoderCheck, EncoderParams
-from codegen.checks.six_step import SixStepParams
-from codegen.cli_codegen import generate_board
-from codegen.firmware import firmware_checks, plan_firmware
-from codegen.reference.commutation_step import ENTRY_BYTES, fast_angle, fast_constants, publish_angle
-from codegen.reference.encoder import EncoderReference
-from codegen.reference.six_step import SixStepReference
-from codegen.verify import run_checks
-from models.board import load_board
+from annfw.codegen.checks.control_step import drive_vectors, run_lead, trim_vectors
+from annfw.codegen.checks.encoder import EncoderCheck, EncoderParams
+from annfw.codegen.checks.six_step import SixStepParams
+from annfw.codegen.cli_codegen import generate_board
+from annfw.codegen.firmware import firmware_checks, plan_firmware
+from annfw.codegen.reference.commutation_step import ENTRY_BYTES, fast_angle, fast_constants, publish_angle
+from annfw.codegen.reference.encoder import EncoderReference
+from annfw.codegen.reference.six_step import SixStepReference
+from annfw.codegen.verify import run_checks
+from annfw.models.board import load_board
 from tests.codegen.test_board import SHIPPED_BOARD, board_text, write_board
 
 # (counts_per_rev, counter modulus, pole pairs, direction): each arithmetic path of the fast angle
@@ -149,9 +149,9 @@ def test_scalar_fast_step_is_the_numpy_reference(tmp_path, name, rep):
     faults, stale commands (skipped control steps), counter glitches and brake periods."""
     import copy
 
-    from codegen.drive_plant import make_drive_plant
-    from codegen.firmware import drive_reference
-    from codegen.reference.commutation_step import scalar_fast_step
+    from annfw.hil.drive_plant import make_drive_plant
+    from annfw.codegen.firmware import drive_reference
+    from annfw.codegen.reference.commutation_step import scalar_fast_step
 
     fw = plan_firmware(load_board(write_board(tmp_path, board_text(**rep))))
     drv, fast = drive_reference(fw)

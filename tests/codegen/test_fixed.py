@@ -8,8 +8,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from codegen import build, fixed
-from codegen.render import environment, tanh_context
+from annfw.codegen import build, fixed
+from annfw.codegen.render import environment, tanh_context
 
 i64 = st.integers(-(2**40), 2**40)
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from codegen.checks import hall
-from codegen.checks import six_step as six
-from codegen.errors import InputError
-from codegen.reference.six_step import OUT_COAST, OUT_FAULT, HallReference, SixStepReference
+from annfw.codegen.checks import hall
+from annfw.codegen.checks import six_step as six
+from annfw.errors import InputError
+from annfw.codegen.reference.six_step import OUT_COAST, OUT_FAULT, HallReference, SixStepReference
 
 from .motor_util import FLOAT_SYMS, m0_undefined, patch, strict_compile, verify, write
 

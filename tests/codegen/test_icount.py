@@ -6,8 +6,8 @@ import struct
 
 import pytest
 
-from codegen.errors import BuildError
-from codegen.targets import icount, qemu_m4
+from annfw.errors import BuildError
+from annfw.codegen.targets import icount, qemu_m4
 
 pytestmark = [
     pytest.mark.skipif(not qemu_m4.toolchain_available(),
@@ -193,7 +193,7 @@ def test_bench_cli_json_on_generated_mlp(tmp_path, capsys):
     import json
     from pathlib import Path
 
-    from codegen.cli import main
+    from annfw.cli import main
 
     model = Path(__file__).resolve().parents[2] / "models" / "eps_identifier_5-5-1.json"
     assert main(["generate", str(model), "-o", str(tmp_path / "gen")]) == 0
@@ -342,7 +342,7 @@ def test_counts_agree_with_qemu_icount(tmp_path):
 
 
 def test_bench_cost_function_and_state_type(tmp_path):
-    from codegen.targets import bench
+    from annfw.codegen.targets import bench
 
     st = icount.CallStats("x", [5, 7])
     calls = {"annfw_control_step": st, "annfw_drive_state": icount.CallStats("y", [1] * 100),

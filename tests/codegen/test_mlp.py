@@ -10,12 +10,12 @@ import subprocess
 import numpy as np
 import pytest
 
-from codegen import build
-from codegen.cli_codegen import generate_model
-from codegen.plan import plan_model
-from codegen.reference.mlp import MlpReference
-from codegen.verify import MlpCheck, run_checks
-from models.model_file import load_model
+from annfw.codegen import build
+from annfw.codegen.cli_codegen import generate_model
+from annfw.codegen.plan import plan_model
+from annfw.codegen.reference.mlp import MlpReference
+from annfw.codegen.verify import MlpCheck, run_checks
+from annfw.models.model_file import load_model
 from tests.conftest import ROOT, SHIPPED_IDENTIFIER, annfw, random_model_doc, write_json
 
 
@@ -118,7 +118,7 @@ def controller_doc(rng) -> dict:
 
 
 def load_model_doc(doc):
-    from models.model_file import parse_model
+    from annfw.models.model_file import parse_model
     return parse_model(doc)
 
 
@@ -276,8 +276,8 @@ def test_signal_names_that_look_like_locals(tmp_path):
 @pytest.mark.parametrize("float_abi", ["soft", "hard"])
 def test_bit_exact_on_cortex_m4_including_the_asm_kernel(tmp_path, float_abi):
     """The controller's shape takes the hand-scheduled SMLAD/SMLAWB kernel on the M4: same integers."""
-    from codegen.targets import QemuM4Target
-    from codegen.targets.qemu_m4 import missing_tools
+    from annfw.codegen.targets import QemuM4Target
+    from annfw.codegen.targets.qemu_m4 import missing_tools
     if missing_tools():
         pytest.skip(f"missing {missing_tools()} (scripts/bootstrap.sh installs them)")
     p = write_json(tmp_path / "c.json", controller_doc(np.random.default_rng(2026)))

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen import __version__
-from codegen.checks.pid import PidCheck, pid_vectors, render
-from codegen.reference.pid import PidFloat64, PidReference, plan_pid, plan_pid_for_board, run_pid
-from codegen.render import environment, tanh_context, write_sources
-from codegen.verify import run_checks
-from models.board import load_board
-from models.pid_float import PidFloat
+from annfw.codegen import __version__
+from annfw.codegen.checks.pid import PidCheck, pid_vectors, render
+from annfw.codegen.reference.pid import PidFloat64, PidReference, plan_pid, plan_pid_for_board, run_pid
+from annfw.codegen.render import environment, tanh_context, write_sources
+from annfw.codegen.verify import run_checks
+from annfw.models.board import load_board
+from annfw.models.pid_float import PidFloat
 from tests.conftest import ROOT
 
 BOARD = ROOT / "models" / "eps_rack.toml"

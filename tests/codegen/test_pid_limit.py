@@ -14,17 +14,17 @@ import subprocess
 import numpy as np
 import pytest
 
-from codegen.checks.control_step import OUT_CTRL, ControlStepCheck
-from codegen.checks.pid import PidCheck
-from codegen.cli_codegen import generate_board
-from codegen.cli_plant import make_controller
-from codegen.errors import InputError
-from codegen.firmware import plan_firmware
-from codegen.reference.control_step import RUN
-from codegen.reference.pid import PidFloat64, PidReference, plan_pid_for_board, run_pid
-from codegen.verify import run_checks
-from models.board import attach_model, load_board
-from models.model_file import load_model
+from annfw.codegen.checks.control_step import OUT_CTRL, ControlStepCheck
+from annfw.codegen.checks.pid import PidCheck
+from annfw.codegen.cli_codegen import generate_board
+from annfw.hil.cli_sim import make_controller
+from annfw.errors import InputError
+from annfw.codegen.firmware import plan_firmware
+from annfw.codegen.reference.control_step import RUN
+from annfw.codegen.reference.pid import PidFloat64, PidReference, plan_pid_for_board, run_pid
+from annfw.codegen.verify import run_checks
+from annfw.models.board import attach_model, load_board
+from annfw.models.model_file import load_model
 from tests.codegen.test_board import SHIPPED_BOARD, ann_board, board_text, controller_doc, write_board
 from tests.conftest import annfw
 

@@ -17,18 +17,18 @@ import jinja2
 import numpy as np
 import pytest
 
-from codegen.checks.control_step import ControlStepCheck
-from codegen.checks.pid import PidCheck, context, render
-from codegen.cli_codegen import generate_board
-from codegen.cli_plant import make_controller
-from codegen.errors import InputError
-from codegen.firmware import angle_frac_of, plan_firmware
-from codegen.reference.control_step import RUN
-from codegen.reference.pid import PidFloat64, PidReference, plan_pid, plan_pid_for_board, run_pid
-from codegen.verify import run_checks
-from models.board import attach_model, load_board
-from models.model_file import load_model
-from models.pid_float import PidFloat
+from annfw.codegen.checks.control_step import ControlStepCheck
+from annfw.codegen.checks.pid import PidCheck, context, render
+from annfw.codegen.cli_codegen import generate_board
+from annfw.hil.cli_sim import make_controller
+from annfw.errors import InputError
+from annfw.codegen.firmware import angle_frac_of, plan_firmware
+from annfw.codegen.reference.control_step import RUN
+from annfw.codegen.reference.pid import PidFloat64, PidReference, plan_pid, plan_pid_for_board, run_pid
+from annfw.codegen.verify import run_checks
+from annfw.models.board import attach_model, load_board
+from annfw.models.model_file import load_model
+from annfw.models.pid_float import PidFloat
 from tests.codegen.test_board import SHIPPED_BOARD, ann_board, board_text, controller_doc, write_board
 from tests.codegen.test_pid_limit import STRICT, run_control_outputs
 from tests.conftest import ROOT, annfw
@@ -434,11 +434,11 @@ def test_ann_to_rated_pid_bumpless_bit_exact(tmp_path):
 
 
 def test_hil_sim_target_bit_exact(tmp_path):
-    from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
-    from hil.link import ExpectedIdentity, LinkSession
-    from hil.simtarget import SimTarget
-    from hil.transport import SerialMessageTransport, SerialTransport
-    from codegen.drive_sim import run_period
+    from annfw.hil.drive_target import board_identity, build_sim_drive, run_drive_pil
+    from annfw.hil.link import ExpectedIdentity, LinkSession
+    from annfw.hil.simtarget import SimTarget
+    from annfw.hil.transport import SerialMessageTransport, SerialTransport
+    from annfw.hil.drive_sim import run_period
 
     bp = write_board(tmp_path, rate_text())
     run_at = run_period(load_board(bp))

@@ -15,8 +15,8 @@ import time
 
 import pytest
 
-from codegen.errors import BuildError
-from codegen.targets import qemu_m4
+from annfw.errors import BuildError
+from annfw.codegen.targets import qemu_m4
 
 pytestmark = pytest.mark.skipif(
     bool(qemu_m4.missing_tools()),
@@ -293,11 +293,11 @@ def test_verify_mlp_on_m4(tmp_path):
     """annfw verify --target qemu-m4: the generated MLP, bit-exact inside QEMU (small count)."""
     from pathlib import Path
 
-    from codegen.cli_codegen import generate_model
-    from codegen.plan import plan_model
-    from codegen.targets import get_target
-    from codegen.verify import MlpCheck, run_checks
-    from models.model_file import load_model
+    from annfw.codegen.cli_codegen import generate_model
+    from annfw.codegen.plan import plan_model
+    from annfw.codegen.targets import get_target
+    from annfw.codegen.verify import MlpCheck, run_checks
+    from annfw.models.model_file import load_model
 
     model_path = Path(__file__).resolve().parents[2] / "models" / "eps_identifier_5-5-1.json"
     generate_model(str(model_path), str(tmp_path / "gen"))
@@ -384,9 +384,9 @@ int main(void)
 def test_pil_session_against_m4_in_qemu(tmp_path):
     """The C link layer on the M4 (UART0 on TCP, nodelay) answers a hil.LinkSession: PIL steps, bit-exact."""
     pytest.importorskip("serial")
-    from hil.link import LinkSession
-    from hil.protocol import Mode
-    from hil.transport import open_transport
+    from annfw.hil.link import LinkSession
+    from annfw.hil.protocol import Mode
+    from annfw.hil.transport import open_transport
 
     link_dir = qemu_m4.PORTS_DIR.parent / "link"
     app = tmp_path / "pil_app.c"
@@ -420,7 +420,7 @@ def test_verify_cli_target_qemu_m4(tmp_path, capsys):
     import json
     from pathlib import Path
 
-    from codegen.cli import main
+    from annfw.cli import main
 
     model = Path(__file__).resolve().parents[2] / "models" / "eps_identifier_5-5-1.json"
     assert main(["generate", str(model), "-o", str(tmp_path / "gen")]) == 0

@@ -8,9 +8,9 @@ import re
 import numpy as np
 import pytest
 
-from codegen.checks import six_step as six
-from codegen.errors import InputError
-from codegen.reference.six_step import (FLOAT, LOW, OUT_BRAKE, OUT_COAST, OUT_DT_GUARD, OUT_FAULT, OUT_LIMIT,
+from annfw.codegen.checks import six_step as six
+from annfw.errors import InputError
+from annfw.codegen.reference.six_step import (FLOAT, LOW, OUT_BRAKE, OUT_COAST, OUT_DT_GUARD, OUT_FAULT, OUT_LIMIT,
                                         PWM, SixStepReference)
 
 from .motor_util import m0_undefined, patch, strict_compile, strip_comments, verify, verify_on, write
@@ -204,9 +204,9 @@ def test_strict_builds_and_no_float(tmp_path):
 
 def test_blocks_bit_exact_under_qemu_m4(tmp_path):
     """The same runners, unchanged, on the Cortex-M4 under QEMU semihosting (encoder, six_step, hall)."""
-    from codegen.checks import encoder, hall
-    from codegen.targets import QemuM4Target
-    from codegen.targets.qemu_m4 import missing_tools
+    from annfw.codegen.checks import encoder, hall
+    from annfw.codegen.targets import QemuM4Target
+    from annfw.codegen.targets.qemu_m4 import missing_tools
     if missing_tools():
         pytest.skip(f"missing {', '.join(missing_tools())}")
     ep, hp = encoder.EncoderParams(counts_per_rev=4096, pole_pairs=4), hall.HallParams()
@@ -220,7 +220,7 @@ def test_blocks_bit_exact_under_qemu_m4(tmp_path):
 
 
 def test_no_undefined_behaviour_under_ubsan(tmp_path):
-    from codegen.checks import hall
+    from annfw.codegen.checks import hall
     from .motor_util import SanitizedHostTarget, ubsan_available
     if not ubsan_available(tmp_path):
         pytest.skip("no UBSan on the host compiler")

@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from hil.drive_target import board_identity, run_drive_pil
-from hil.link import ExpectedIdentity, LinkSession
-from hil.simtarget import SimTarget
-from hil.transport import SerialMessageTransport, SerialTransport
+from annfw.hil.drive_target import board_identity, run_drive_pil
+from annfw.hil.link import ExpectedIdentity, LinkSession
+from annfw.hil.simtarget import SimTarget
+from annfw.hil.transport import SerialMessageTransport, SerialTransport
 
 
 def drive_pil_on_pty(exe: Path, board: Path, ref: Any, **kw: Any) -> tuple[Any, dict]:

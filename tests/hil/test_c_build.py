@@ -9,8 +9,8 @@ import subprocess
 
 import pytest
 
-from hil import can_layout
-from hil.protocol import Message, MsgType, encode_frame
+from annfw.hil import can_layout
+from annfw.hil.protocol import Message, MsgType, encode_frame
 
 from .conftest import LINK_DIR, STRICT, build_target
 

@@ -14,7 +14,7 @@ import subprocess
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil.protocol import Deframer, Identity, Message, MsgType, ParamValue, PilStep, Result, encode_frame
+from annfw.hil.protocol import Deframer, Identity, Message, MsgType, ParamValue, PilStep, Result, encode_frame
 
 from .test_link_serial import AppModel
 

@@ -10,14 +10,14 @@ import can
 import cantools
 import pytest
 
-from hil import can_layout
-from hil.dbc import write_dbc
-from hil.link import LinkSession
-from hil.protocol import Message, Mode, MsgType, ParamValue, heartbeat, mode_set, param_set
-from hil.recording import Recording
-from hil.simtarget import VirtualCanTarget
-from hil.slcan_emu import EchoBackend, SlcanServer, format_frame, parse_frame
-from hil.transport import CanMessageTransport, CanTransport, FaultyCan
+from annfw.hil import can_layout
+from annfw.hil.dbc import write_dbc
+from annfw.hil.link import LinkSession
+from annfw.hil.protocol import Message, Mode, MsgType, ParamValue, heartbeat, mode_set, param_set
+from annfw.hil.recording import Recording
+from annfw.hil.simtarget import VirtualCanTarget
+from annfw.hil.slcan_emu import EchoBackend, SlcanServer, format_frame, parse_frame
+from annfw.hil.transport import CanMessageTransport, CanTransport, FaultyCan
 
 from .test_link_serial import AppModel
 
@@ -88,7 +88,7 @@ def _pil(s: LinkSession, n: int) -> int:
 
 
 def test_can_session_across_processes_over_slcan(c_target, tmp_path) -> None:
-    p = subprocess.Popen([sys.executable, "-m", "hil.simtarget", "--transport", "slcan", "--",
+    p = subprocess.Popen([sys.executable, "-m", "annfw.hil.simtarget", "--transport", "slcan", "--",
                           str(c_target), "serve", "can"],
                          stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
     try:
@@ -149,7 +149,7 @@ def test_segment_sizes(payload: bytes) -> None:
 
 
 def test_socketcand_emulator_with_python_can_client() -> None:
-    from hil.socketcand_emu import SocketcandServer
+    from annfw.hil.socketcand_emu import SocketcandServer
 
     srv = SocketcandServer(EchoBackend(id_xor=0x400)).start()
     try:

@@ -6,7 +6,7 @@ import json
 
 import cantools
 
-from codegen.cli import main
+from annfw.cli import main
 
 REF = "tests.hil.test_link_serial:AppModel"
 KEYS = {"steps", "mismatches", "frames_sent", "frames_received", "crc_errors", "timeouts",

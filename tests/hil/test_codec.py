@@ -9,9 +9,9 @@ import zlib
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil import can_layout, cobs
-from hil.crc import CHECK_VALUE, crc32, crc32_nibble
-from hil.protocol import (
+from annfw.hil import can_layout, cobs
+from annfw.hil.crc import CHECK_VALUE, crc32, crc32_nibble
+from annfw.hil.protocol import (
     MAX_PAYLOAD, Deframer, Identity, IoFormat, Message, MsgType, PilStep, Status,
     check_baud, decode_frame, encode_frame,
 )

@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.drive_sim import run_period
-from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
-from hil.link import ExpectedIdentity, LinkSession
-from hil.simtarget import SimTarget
-from hil.transport import SerialMessageTransport, SerialTransport
-from models.board import load_board
+from annfw.hil.drive_sim import run_period
+from annfw.hil.drive_target import board_identity, build_sim_drive, run_drive_pil
+from annfw.hil.link import ExpectedIdentity, LinkSession
+from annfw.hil.simtarget import SimTarget
+from annfw.hil.transport import SerialMessageTransport, SerialTransport
+from annfw.models.board import load_board
 
 ROOT = Path(__file__).resolve().parents[2]
 BOARD = ROOT / "models" / "eps_rack.toml"
@@ -76,7 +76,7 @@ def test_sim_drive_source_is_strict_c99(sim_drive, cc, tmp_path) -> None:
 
 
 def test_target_reset_mid_session_is_resynchronised(sim_drive, tmp_path) -> None:
-    from hil.recording import Recording, read_csv
+    from annfw.hil.recording import Recording, read_csv
 
     with SimTarget([str(sim_drive)], "pty") as st:
         s = LinkSession(SerialMessageTransport(SerialTransport(st.endpoint)))

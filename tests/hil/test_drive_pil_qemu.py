@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.targets import qemu_m4
-from hil.drive_target import board_identity, build_sim_drive, build_sim_drive_m4, run_drive_pil
-from hil.link import ExpectedIdentity, LinkSession
-from hil.simtarget import QemuTarget, SimTarget
-from hil.transport import SerialMessageTransport, SerialTransport
+from annfw.codegen.targets import qemu_m4
+from annfw.hil.drive_target import board_identity, build_sim_drive, build_sim_drive_m4, run_drive_pil
+from annfw.hil.link import ExpectedIdentity, LinkSession
+from annfw.hil.simtarget import QemuTarget, SimTarget
+from annfw.hil.transport import SerialMessageTransport, SerialTransport
 
 ROOT = Path(__file__).resolve().parents[2]
 BOARD = ROOT / "models" / "eps_rack.toml"
@@ -87,7 +87,7 @@ def test_annfw_hil_sim_target_qemu_m4(tmp_path, capsys) -> None:
     """annfw hil --sim --target qemu-m4 --mode pil: summary with target, steps/s, 0 mismatches; recorded."""
     import json
 
-    from codegen.cli import main
+    from annfw.cli import main
 
     scen = tmp_path / "ref.csv"
     scen.write_text("time_s,r_deg\n0,5\n0.1,5\n")

@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.checks.control_step import RackPlant
-from codegen.cli_codegen import load_board_and_model
-from codegen.drive_sim import run_period
-from codegen.firmware import plan_firmware
-from hil.drive_target import build_sim_drive
-from hil.fast_rack import ScalarRack
-from models.board import load_board
+from annfw.codegen.checks.control_step import RackPlant
+from annfw.codegen.cli_codegen import load_board_and_model
+from annfw.hil.drive_sim import run_period
+from annfw.codegen.firmware import plan_firmware
+from annfw.hil.drive_target import build_sim_drive
+from annfw.hil.drive_plant import ScalarRack
+from annfw.models.board import load_board
 from tests.hil.pil_helpers import drive_pil_on_pty
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import random
 
-from hil import can_layout
-from hil.faults import ByteFaultInjector, CanFaultInjector, GroundTruth
-from hil.protocol import MAX_PAYLOAD, Deframer, Message, MsgType, encode_frame
+from annfw.hil import can_layout
+from annfw.hil.faults import ByteFaultInjector, CanFaultInjector, GroundTruth
+from annfw.hil.protocol import MAX_PAYLOAD, Deframer, Message, MsgType, encode_frame
 
 N_FRAMES = 100_000
 

@@ -3,7 +3,7 @@
 On a counter board the 400 Hz control step reads the index (``annfw_hal_encoder_index``) while the
 pulse comes during one of the period's fast commutation steps: the timer latches the count at the
 edge and holds it (with a flag) until the control step reads and clears it.  The period generator
-(``codegen.drive_sim.DrivePeriods``) and the simulated target (``sim_drive.c``) model that latch the
+(``annfw.hil.drive_sim.DrivePeriods``) and the simulated target (``sim_drive.c``) model that latch the
 same way, so the pulse homes the encoder in both, bit for bit.  The board copy homes the steering
 zero on an end stop (a long travel, many index pulses), on the calibrated rack."""
 
@@ -15,14 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import hil.drive_target as drive_target
-from codegen.cli_codegen import load_board_and_model
-from codegen.drive_sim import DrivePeriods, scenario_reference, simulate_drive
-from codegen.firmware import plan_firmware
-from hil.drive_target import board_identity, build_sim_drive, run_drive_pil
-from hil.link import ExpectedIdentity, LinkSession
-from hil.simtarget import SimTarget
-from hil.transport import SerialMessageTransport, SerialTransport
+import annfw.hil.drive_target as drive_target
+from annfw.codegen.cli_codegen import load_board_and_model
+from annfw.hil.drive_sim import DrivePeriods, scenario_reference, simulate_drive
+from annfw.codegen.firmware import plan_firmware
+from annfw.hil.drive_target import board_identity, build_sim_drive, run_drive_pil
+from annfw.hil.link import ExpectedIdentity, LinkSession
+from annfw.hil.simtarget import SimTarget
+from annfw.hil.transport import SerialMessageTransport, SerialTransport
 
 ROOT = Path(__file__).resolve().parents[2]
 HOMED = 0x04          # ENCODER_F_HOMED

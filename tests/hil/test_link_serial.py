@@ -7,10 +7,10 @@ import time
 
 import pytest
 
-from hil.link import ExpectedIdentity, IdentityMismatch, LinkNack, LinkSession, TargetReset
-from hil.protocol import Message, Mode, MsgType, PilStep, Result, encode_frame
-from hil.simtarget import SimTarget
-from hil.transport import FaultySerial, SerialMessageTransport, SerialTransport
+from annfw.hil.link import ExpectedIdentity, IdentityMismatch, LinkNack, LinkSession, TargetReset
+from annfw.hil.protocol import Message, Mode, MsgType, PilStep, Result, encode_frame
+from annfw.hil.simtarget import SimTarget
+from annfw.hil.transport import FaultySerial, SerialMessageTransport, SerialTransport
 
 MODEL = bytes(range(32))
 BOARD = bytes(0xA0 + i for i in range(32))

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.drive_sim import default_settle_s, scenario_reference, simulate_drive
-from hil.drive_target import build_sim_drive
-from models.board import load_board
+from annfw.hil.drive_sim import default_settle_s, scenario_reference, simulate_drive
+from annfw.hil.drive_target import build_sim_drive
+from annfw.models.board import load_board
 from tests.hil.pil_helpers import drive_pil_on_pty
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -52,7 +52,7 @@ class _StaleCount:
     step's reading, its edge times the control instant's."""
 
     def __init__(self, monkeypatch):
-        import codegen.drive_sim as ds
+        import annfw.hil.drive_sim as ds
 
         orig = ds.DrivePeriods.prepare
 
@@ -156,7 +156,7 @@ def test_a_target_dropping_the_times_is_caught(tmp_path) -> None:
 
 def test_a_reference_dropping_the_times_is_caught(sim_drive, monkeypatch) -> None:
     """The reference side dropping the times (a harness regression) is caught against the real target."""
-    import codegen.drive_sim as ds
+    import annfw.hil.drive_sim as ds
 
     orig = ds.DrivePeriods.prepare
 

@@ -9,11 +9,11 @@ import subprocess
 import sys
 import time
 
-from hil.recording import Recording, read_csv
+from annfw.hil.recording import Recording, read_csv
 
 WRITER = r"""
 import sys, time
-from hil.recording import Recording
+from annfw.hil.recording import Recording
 rec = Recording(sys.argv[1], [("t", "s"), ("angle", "deg"), ("u", "V")], meta={"scenario": "step"})
 i = 0
 while True:

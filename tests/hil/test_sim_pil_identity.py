@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from codegen.cli import main
-from codegen.drive_sim import default_settle_s, scenario_reference, simulate_drive
-from hil.drive_target import build_sim_drive
-from models.board import load_board
+from annfw.cli import main
+from annfw.hil.drive_sim import default_settle_s, scenario_reference, simulate_drive
+from annfw.hil.drive_target import build_sim_drive
+from annfw.models.board import load_board
 from tests.hil.pil_helpers import drive_pil_on_pty
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -6,10 +6,10 @@ import socket
 
 import pytest
 
-from hil.faults import ByteFaultInjector, CanFaultInjector, GroundTruth
-from hil.protocol import Message, MsgType
-from hil.simtarget import SimTarget
-from hil.transport import (
+from annfw.hil.faults import ByteFaultInjector, CanFaultInjector, GroundTruth
+from annfw.hil.protocol import Message, MsgType
+from annfw.hil.simtarget import SimTarget
+from annfw.hil.transport import (
     FaultySerial, SerialMessageTransport, SerialTransport, open_transport,
 )
 

@@ -2,8 +2,8 @@
 
 import pytest
 
-from models.calibrate import LAG_VARIANT, LAG_VARIANT_U_PID, TARGETS, figures, lag_variant, params_from_design
-from models.closed_loop import run_scenario
+from annfw.models.calibrate import LAG_VARIANT, LAG_VARIANT_U_PID, TARGETS, figures, lag_variant, params_from_design
+from annfw.models.closed_loop import run_scenario
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +36,7 @@ def test_variant_pid_limit_is_what_buys_the_lag_and_what_it_costs():
 
 
 # ---------------------------------------------------------------- the rate variant (reference rate limit)
-from models.calibrate import RATE_VARIANT_RATE_DPS, rate_figures, rate_variant  # noqa: E402
+from annfw.models.calibrate import RATE_VARIANT_RATE_DPS, rate_figures, rate_variant  # noqa: E402
 
 
 @pytest.fixture(scope="module")

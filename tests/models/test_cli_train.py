@@ -4,8 +4,8 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.cli import main
-from models import datasets as ds
+from annfw.cli import main
+from annfw.models import datasets as ds
 from tests.models.synth import pid_loop
 
 
@@ -35,7 +35,7 @@ def test_identifier_best_only_on_user_data(tmp_path, capsys):
     rc = main(["train", "identifier", "--data", str(tmp_path / "data"), "--out-dir", str(tmp_path),
                "--no-grid", "--starts", "1", "--model", str(out), "--quiet"])
     assert rc == 0
-    from models.training.model_io import load_narx
+    from annfw.models.training.model_io import load_narx
 
     m = load_narx(out)
     assert m.metadata["fits_pct"]["sine"]["free_run"] > 80.0

@@ -7,18 +7,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from codegen.cli import main
-from codegen.errors import InputError
-from models import metrics
-from models.closed_loop import (
+from annfw.cli import main
+from annfw.errors import InputError
+from annfw.models import metrics
+from annfw.models.closed_loop import (
     ROBUSTNESS_CASES,
     Perturbation,
     parse_scenario,
     run_closed_loop,
     run_scenario,
 )
-from models.eps_rack import EpsRack, EpsRackParams
-from models.pid_float import PidFloat
+from annfw.models.eps_rack import EpsRack, EpsRackParams
+from annfw.models.pid_float import PidFloat
 
 # 000_3e97e16e7bdeaa94.txt, Table 3 (PID, +-10 deg steps)
 TABLE3 = {

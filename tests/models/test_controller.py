@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from models.training import controller as ct
-from models.training.loop import AnnController
+from annfw.models.training import controller as ct
+from annfw.models.training.loop import AnnController
 
 
 @pytest.fixture(scope="module")
@@ -78,9 +78,9 @@ def test_current_limit_is_the_firmwares_foldback():
     """The float foldback of the training loop: the board's limit, the firmware's law and constants."""
     from types import SimpleNamespace
 
-    from codegen.cli_codegen import load_board_and_model
-    from codegen.firmware import plan_firmware
-    from models.training.loop import BOARD, CurrentLimited, board_current_limit
+    from annfw.codegen.cli_codegen import load_board_and_model
+    from annfw.codegen.firmware import plan_firmware
+    from annfw.models.training.loop import BOARD, CurrentLimited, board_current_limit
 
     lim = board_current_limit()
     drive = plan_firmware(load_board_and_model(str(BOARD), None, warn=False)).drive

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.errors import InputError
-from models import datasets as ds
+from annfw.errors import InputError
+from annfw.models import datasets as ds
 from tests.conftest import annfw
 from tests.models.synth import pid_loop
 
@@ -111,7 +111,7 @@ def test_shipped_records_match_table1():
 
 
 def test_rack_loops_of_the_variants():
-    from models.calibrate import RATE_VARIANT_RATE_DPS
+    from annfw.models.calibrate import RATE_VARIANT_RATE_DPS
 
     r = np.r_[np.zeros(40), np.full(400, 10.0)]
     y = ds.rack_loop("rate-variant")(r)

@@ -6,8 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from models.closed_loop import ideal_commutation
-from models.eps_rack import (
+from annfw.models.closed_loop import ideal_commutation
+from annfw.models.eps_rack import (
     DEG,
     EpsRack,
     EpsRackParams,
@@ -227,7 +227,7 @@ def test_scaled_params():
 def test_params_from_the_board_file():
     from pathlib import Path
 
-    from models.board import load_board
+    from annfw.models.board import load_board
 
     board = load_board(Path(__file__).resolve().parents[2] / "models" / "eps_rack.toml")
     p = EpsRackParams.from_board(board)
@@ -260,7 +260,7 @@ def test_compliant_drive_train_deflects_by_torque_over_stiffness():
 
 
 def test_centring_peak_falls_past_the_peak_and_is_off_by_default():
-    from models.eps_rack import _centring
+    from annfw.models.eps_rack import _centring
 
     k, kmax = 49.4, float("inf")
     at = math.radians(10.0)

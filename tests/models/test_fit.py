@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from models.fit import fit_percent, fits, free_run, max_lag, one_step_ahead, regressor_matrix
+from annfw.models.fit import fit_percent, fits, free_run, max_lag, one_step_ahead, regressor_matrix
 
 
 def test_fit_perfect_mean_and_known_value():

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from codegen.cli import main
-from models import gantry
+from annfw.cli import main
+from annfw.models import gantry
 
 
 def test_linearisation_matches_eq3_within_0p1pct():

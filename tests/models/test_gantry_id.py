@@ -1,6 +1,6 @@
 """Gantry identification (002): LS, NARX and NOE on the nonlinear simulator."""
 
-from models.training.gantry_id import identify, record
+from annfw.models.training.gantry_id import identify, record
 
 
 def test_gantry_velocity_model():

@@ -2,8 +2,8 @@
 
 import pytest
 
-from codegen.cli_train import REPO, _rel
-from models.training.identifier import REGRESSORS, parse_regressors
+from annfw.models.cli_train import REPO, _rel
+from annfw.models.training.identifier import REGRESSORS, parse_regressors
 
 def test_parse_regressors():
     assert parse_regressors("r0,r1,r2,y1,y2") == REGRESSORS

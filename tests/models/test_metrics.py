@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from models import metrics
+from annfw.models import metrics
 
 FS = 400.0
 

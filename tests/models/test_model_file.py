@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from codegen.errors import InputError
-from models.model_file import load_model, model_to_json, parse_model
+from annfw.errors import InputError
+from annfw.models.model_file import load_model, model_to_json, parse_model
 from tests.conftest import SHIPPED_IDENTIFIER, annfw
 
 BASE = json.loads(SHIPPED_IDENTIFIER.read_text())

@@ -1,14 +1,14 @@
-"""The shipped identifier and controllers load with models.model_file and keep their figures."""
+"""The shipped identifier and controllers load with annfw.models.model_file and keep their figures."""
 
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from models import datasets as ds
-from models.model_file import load_model
-from models.training.identifier import evaluate
-from models.training.model_io import load_narx
+from annfw.models import datasets as ds
+from annfw.models.model_file import load_model
+from annfw.models.training.identifier import evaluate
+from annfw.models.training.model_io import load_narx
 
 MODELS = Path(__file__).resolve().parents[2] / "models"
 
@@ -48,8 +48,8 @@ def test_controllers_structure(fname):
 
 
 def test_refmodel_controller_step_figures():
-    from models.closed_loop import run_scenario
-    from models.training.loop import AnnController, default_params
+    from annfw.models.closed_loop import run_scenario
+    from annfw.models.training.loop import AnnController, default_params
 
     ctrl = AnnController(load_narx(_need(MODELS / "eps_controller_6-10-1_refmodel.json")))
     _, fig = run_scenario("step:+10", ctrl, params=default_params())
@@ -62,11 +62,11 @@ def test_refmodel_controller_step_figures():
 
 def test_refmodel_controller_bit_exact_network_meets_table4():
     """The fixed-point reference of the shipped network (codegen) in the same loop."""
-    from codegen.plan import plan_model
-    from codegen.reference.mlp import MlpReference
-    from models.closed_loop import run_scenario
-    from models.training.controller import meets_table4
-    from models.training.loop import default_params
+    from annfw.codegen.plan import plan_model
+    from annfw.codegen.reference.mlp import MlpReference
+    from annfw.models.closed_loop import run_scenario
+    from annfw.models.training.controller import meets_table4
+    from annfw.models.training.loop import default_params
 
     plan = plan_model(load_model(_need(MODELS / "eps_controller_6-10-1_refmodel.json")))
     ref = MlpReference(plan)
@@ -85,8 +85,8 @@ def test_refmodel_controller_bit_exact_network_meets_table4():
 
 
 def _firmware_steps(model):
-    from codegen.drive_sim import default_settle_s, drive_metrics, scenario_reference, simulate_drive
-    from models.board import load_board
+    from annfw.hil.drive_sim import default_settle_s, drive_metrics, scenario_reference, simulate_drive
+    from annfw.models.board import load_board
 
     board = load_board(MODELS / "eps_rack.toml")
     settle = default_settle_s(board)
@@ -102,7 +102,7 @@ def test_refmodel_60a_controller_in_the_board_firmware():
     """The controller trained behind the 60 A foldback, in the composed firmware (``annfw sim eps``) with the
     shipped board: no fold-back collapse (the unlimited refmodel: rise 0.196 s, SSE 6 %), overshoot and
     steady-state error near Table 4; the rise stays above 0.07 s, which the 60 A limit does not allow."""
-    from models.training.controller import meets_table4
+    from annfw.models.training.controller import meets_table4
 
     board, fig = _firmware_steps(_need(MODELS / "eps_controller_6-10-1_refmodel_60A.json"))
     assert board.current_limit_a == 60.0

@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from models.fit import fit_percent, free_run, regressor_matrix
-from models.training import grid as gr
-from models.training.bp import train_bp, train_bp_stacked
-from models.training.linear import SecondOrderTf, arx_regressors, fit_arx, fit_tfe
-from models.training.lm import levenberg_marquardt, train_mlp_lm
-from models.training.mlp import Mlp, init_mlp, init_nguyen_widrow
-from models.training.model_io import NarxModel, Range, load_narx
-from models.training.noe import simulate, train_noe
+from annfw.models.fit import fit_percent, free_run, regressor_matrix
+from annfw.models.training import grid as gr
+from annfw.models.training.bp import train_bp, train_bp_stacked
+from annfw.models.training.linear import SecondOrderTf, arx_regressors, fit_arx, fit_tfe
+from annfw.models.training.lm import levenberg_marquardt, train_mlp_lm
+from annfw.models.training.mlp import Mlp, init_mlp, init_nguyen_widrow
+from annfw.models.training.model_io import NarxModel, Range, load_narx
+from annfw.models.training.noe import simulate, train_noe
 from tests.models.synth import pid_loop
 
 REG = arx_regressors(2, 3, 0)
@@ -196,7 +196,7 @@ def test_model_file_roundtrip_through_loader(tmp_path):
 def test_grid_csv_and_plot(tmp_path, data):
     import csv as _csv
 
-    from models.training import reports
+    from annfw.models.training import reports
 
     tr, te = data
     tests = {"sine": te, "square": te, "triangle": te}

@@ -10,17 +10,28 @@ import argparse
 import importlib
 import sys
 
-from . import __version__
-from .errors import AnnfwError
+from annfw import __version__
+from annfw.errors import AnnfwError
+
+EXIT_CODES = """\
+exit codes (every command):
+  0    done (verify: every output bit matches)
+  1    mismatches: the C and the Python reference differ (verify, hil pil)
+  2    bad input: a file, field or argument, named in the message; nothing is written
+  3    the C does not build, or a built runner fails
+  4    the link failed: the target stopped answering, exited, or the error rate was too high
+  130  interrupted (Ctrl-C); a recording is closed and marked "interrupted"
+"""
 
 # Modules that add subcommands.  Each defines register(subparsers) and sets
 # ``func`` on its parser; func(args) returns the exit code.
 SUBCOMMAND_MODULES = [
-    "codegen.cli_codegen",
-    "codegen.cli_target",
-    "codegen.cli_plant",
-    "codegen.cli_train",
-    "hil.cli",
+    "annfw.codegen.cli_codegen",   # generate, verify
+    "annfw.codegen.cli_target",    # build, bench
+    "annfw.models.cli_plant",      # plant
+    "annfw.models.cli_train",      # train
+    "annfw.hil.cli_sim",           # sim (the firmware's reference on the plant)
+    "annfw.hil.cli",               # hil
 ]
 
 
@@ -33,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
             "in a hardware-in-the-loop harness."
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=EXIT_CODES,
     )
     parser.add_argument("--version", action="version", version=f"annfw {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from codegen.cli import main
+from annfw.cli import main
 from tests.conftest import ROOT
 
 REFMODEL = ROOT / "models" / "eps_controller_6-10-1_refmodel.json"

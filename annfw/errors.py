@@ -30,3 +30,4 @@ class BuildError(AnnfwError):
     """The C does not build, or a runner fails (exit 3)."""
 
     exit_code = 3
+

@@ -1,4 +1,4 @@
-"""codegen.drive_sim / codegen.drive_plant: the composed firmware reference on the calibrated rack.
+"""annfw.hil.drive_sim / annfw.hil.drive_plant: the composed firmware reference on the calibrated rack.
 
 The sim == PIL identity (a target over a link) is in tests/hil/test_sim_pil_identity.py."""
 
@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.cli_codegen import load_board_and_model
-from codegen.drive_plant import CalibratedRack, make_drive_plant
-from codegen.drive_sim import DrivePeriods, default_settle_s, drive_metrics, scenario_reference, simulate_drive
-from codegen.firmware import plan_firmware
-from models.closed_loop import PAPER_TABLE3
-from models.eps_rack import EpsRack, EpsRackParams, Phase
+from annfw.codegen.cli_codegen import load_board_and_model
+from annfw.hil.drive_plant import CalibratedRack, make_drive_plant
+from annfw.hil.drive_sim import DrivePeriods, default_settle_s, drive_metrics, scenario_reference, simulate_drive
+from annfw.codegen.firmware import plan_firmware
+from annfw.models.closed_loop import PAPER_TABLE3
+from annfw.models.eps_rack import EpsRack, EpsRackParams, Phase
 
 ROOT = Path(__file__).resolve().parents[2]
 BOARD = ROOT / "models" / "eps_rack.toml"

@@ -1,9 +1,9 @@
-"""The calibrated rack (``models.eps_rack.EpsRack``) behind the composed drive's HAL.
+"""The calibrated rack (``annfw.models.eps_rack.EpsRack``) behind the composed drive's HAL.
 
-:class:`CalibratedRack` has the interface of :class:`hil.fast_rack.ScalarRack`
-(the scalar twin of the randomised test plant ``codegen.checks.control_step.RackPlant``),
-so the per-period loop of :mod:`codegen.drive_sim` (``annfw sim eps``) and the
-drive PIL of :mod:`hil.drive_target` (``annfw hil --sim --mode pil``) run either:
+:class:`CalibratedRack` has the interface of :class:`annfw.hil.drive_plant.ScalarRack`
+(the scalar twin of the randomised test plant ``annfw.codegen.checks.control_step.RackPlant``),
+so the per-period loop of :mod:`annfw.hil.drive_sim` (``annfw sim eps``) and the
+drive PIL of :mod:`annfw.hil.drive_target` (``annfw hil --sim --mode pil``) run either:
 
 * ``step(states, duty)``: the firmware's six-step outputs of one commutation step
   (phase states packed two bits per phase, U bits 0-1: FLOAT 0, PWM 1, LOW 2; the
@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from models.eps_rack import DEG, TWO_PI, EpsRack, EpsRackParams, Phase, _mech_advance
+from annfw.models.eps_rack import DEG, TWO_PI, EpsRack, EpsRackParams, Phase, _mech_advance
 
 # firmware phase state (codegen/reference/six_step.py: FLOAT 0, PWM 1, LOW 2) -> eps_rack Phase
 _PHASE = (Phase.FLOAT, Phase.PWM, Phase.LOW, Phase.FLOAT)
@@ -110,7 +110,7 @@ class CalibratedRack:
 
         ``EpsRack.step_phases(states, duties, dt)`` operation for operation (its
         ``_phase_loop`` with the outputs fixed, the same module functions in the same
-        order, so bit-identical: tests/codegen/test_drive_sim.py), with the encoder
+        order, so bit-identical: tests/hil/test_drive_sim.py), with the encoder
         count followed per PWM period for the edge timestamp."""
         rk = self.rack
         s = rk.state
@@ -298,7 +298,7 @@ def make_drive_plant(fw: Any, kind: str, dt: float, seed: int = 0) -> Any:
     calibrated physics of models/eps_rack.py, from rest at 0 deg), an ``EpsRackParams``
     (:class:`CalibratedRack` with those physics: ``annfw sim eps --no-stribeck``, rack variants)
     or ``"test"`` (the randomised test plant of the drive vectors, ``RackPlant`` drawn from
-    ``seed``, as :class:`hil.fast_rack.ScalarRack`).  Any object with that interface is passed through."""
+    ``seed``, as :class:`annfw.hil.drive_plant.ScalarRack`).  Any object with that interface is passed through."""
     if isinstance(kind, EpsRackParams):
         return CalibratedRack(fw, dt, kind)
     if not isinstance(kind, str):
@@ -308,12 +308,12 @@ def make_drive_plant(fw: Any, kind: str, dt: float, seed: int = 0) -> Any:
     if kind == "test":
         import numpy as np
 
-        from .checks.control_step import RackPlant
+        from annfw.codegen.checks.control_step import RackPlant
         return ScalarRack(RackPlant(fw, np.random.default_rng(seed), 1, dt))
     raise ValueError(f"plant must be one of {', '.join(PLANTS)}, not {kind!r}")
 
 
-# --- the test plant, scalar (moved here from hil/fast_rack.py, which re-exports it) ---
+# --- the test plant, scalar ---
 _PWM, _LOW = 1, 2
 
 
@@ -333,7 +333,7 @@ class ScalarRack:
     """One rack with the RackPlant interface that run_drive_pil uses, in scalars."""
 
     def __init__(self, plant: Any):
-        from .checks.control_step import KE_PHASE, R_PHASE
+        from annfw.codegen.checks.control_step import KE_PHASE, R_PHASE
 
         if plant.n != 1:
             raise ValueError("ScalarRack takes over a one-rack RackPlant")

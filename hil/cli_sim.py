@@ -1,12 +1,13 @@
-"""``annfw plant`` and ``annfw sim``: the plant simulators on the command line.
+"""``annfw sim``: the simulated plants in closed loop on the command line.
 
-* ``annfw plant linearize gantry [--json]``: A, B, C, D of the gantry crane
-  about rest (002 eq. (3)-(4)).
 * ``annfw sim eps --scenario ...``: the simulated EPS rack in closed loop at
   400 Hz with a controller; prints the issue-4 metrics.
 
+It lives in ``annfw.hil`` because it runs where firmware and plant meet: the
+firmware's bit-exact reference (``annfw.codegen``) on the plant (``annfw.models``).
+
 By default what runs is the composed firmware's bit-exact reference on the
-calibrated rack (:func:`codegen.drive_sim.simulate_drive`: alignment, homing,
+calibrated rack (:func:`annfw.hil.drive_sim.simulate_drive`: alignment, homing,
 the 400 Hz control step with the board's controller, ``k_fast`` commutation
 steps per period driving the rack's phases), the same per-period code as the
 drive PIL of ``annfw hil --sim --mode pil``, so both give the same trajectory
@@ -22,10 +23,7 @@ import math
 
 import numpy as np
 
-from .errors import InputError
-
-PLANTS = ("gantry",)
-
+from annfw.errors import InputError
 
 def _positive_float(text: str) -> float:
     try:
@@ -42,25 +40,6 @@ def _json_safe(d: dict) -> dict:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
-# ------------------------------------------------------------------ plant
-def cmd_linearize(args) -> int:
-    from models import gantry
-
-    if args.plant not in PLANTS:
-        raise InputError(None, "PLANT", f"expected one of {', '.join(PLANTS)}, got {args.plant!r}")
-    a, b, c, d = gantry.linearize()
-    doc = {"A": a.tolist(), "B": b.tolist(), "C": c.tolist(), "D": d.tolist(), "states": list(gantry.STATES)}
-    if args.json:
-        print(json.dumps(doc))
-        return 0
-    print(f"gantry crane (002 eq. (3)-(4)), states {', '.join(gantry.STATES)}, input U_m [V]")
-    for name in ("A", "B", "C", "D"):
-        print(f"{name} =")
-        for row in doc[name]:
-            print("  [" + "  ".join(f"{x:11.5g}" for x in row) + "]")
-    return 0
-
-
 # -------------------------------------------------------------------- sim
 def make_controller(spec: str | None, use_float: bool, board=None):
     """The float64 controller of ``--float`` named on the command line: ``pid`` or a controller
@@ -69,7 +48,7 @@ def make_controller(spec: str | None, use_float: bool, board=None):
     Any object with ``reset()`` and ``step(r_deg, y_meas_deg) -> u_volts``; without
     ``--float`` the composed firmware runs instead (:func:`_cmd_sim_firmware`).
     """
-    from models.pid_float import PidFloat
+    from annfw.models.pid_float import PidFloat
 
     if spec is None:
         spec = board.controller.kind if board is not None else "pid"
@@ -78,13 +57,13 @@ def make_controller(spec: str | None, use_float: bool, board=None):
     if spec != "pid":
         # a controller model file: its float64 network (eq. (13)-(14) of 000) with the same
         # saturations as the firmware, fed back the command it applied
-        from models.training.loop import AnnController
-        from models.training.model_io import load_narx
+        from annfw.models.training.loop import AnnController
+        from annfw.models.training.model_io import load_narx
 
         u_max = 12.0
         if board is not None:  # the board's roles, ranges and sample time, as the firmware checks them
-            from models.board import attach_model
-            from models.model_file import load_model
+            from annfw.models.board import attach_model
+            from annfw.models.model_file import load_model
 
             u_max = attach_model(board, load_model(spec)).controller.output_max
         return AnnController(load_narx(spec), u_max=u_max)
@@ -97,15 +76,15 @@ def make_controller(spec: str | None, use_float: bool, board=None):
 
 
 def cmd_sim(args) -> int:
-    from models.closed_loop import Perturbation, parse_scenario, run_scenario
-    from models.eps_rack import EpsRackParams
+    from annfw.models.closed_loop import Perturbation, parse_scenario, run_scenario
+    from annfw.models.eps_rack import EpsRackParams
 
     if not (args.encoder_noise >= 0 and math.isfinite(args.encoder_noise)):
         raise InputError(None, "--encoder-noise", f"expected a non-negative number of counts, got {args.encoder_noise}")
     scenario = parse_scenario(args.scenario)
     board = None
     if args.board != "none":
-        from models.board import load_board
+        from annfw.models.board import load_board
 
         board = load_board(args.board or _default_board())
     if not args.float:
@@ -144,10 +123,10 @@ def _cmd_sim_firmware(args, scenario, board) -> int:
     """``annfw sim eps`` without ``--float``: the composed firmware reference on the calibrated rack."""
     from dataclasses import replace
 
-    from models.closed_loop import ClosedLoopResult
-    from models.eps_rack import EpsRackParams
+    from annfw.models.closed_loop import ClosedLoopResult
+    from annfw.models.eps_rack import EpsRackParams
 
-    from .drive_sim import drive_metrics, scenario_reference, simulate_drive
+    from annfw.hil.drive_sim import drive_metrics, scenario_reference, simulate_drive
 
     if board is None:
         raise InputError(None, "--board", "the firmware needs a board file ('none' only with --float)")
@@ -158,7 +137,7 @@ def _cmd_sim_firmware(args, scenario, board) -> int:
     if args.controller == "pid" and board.controller.kind != "pid":
         raise InputError(None, "--controller", "this board's controller is an ANN; its PID runs with --float")
     if args.settle is None:
-        from .drive_sim import default_settle_s
+        from annfw.hil.drive_sim import default_settle_s
 
         args.settle = default_settle_s(board)
     if not (args.settle >= 0 and math.isfinite(args.settle)):
@@ -185,11 +164,9 @@ def _cmd_sim_firmware(args, scenario, board) -> int:
 
 
 def _default_board() -> str:
-    from pathlib import Path
+    from annfw.models import SHIPPED_BOARD
 
-    import models
-
-    return str(Path(models.__file__).resolve().parent / "eps_rack.toml")
+    return str(SHIPPED_BOARD)
 
 
 def _plot(res, title: str, path: str) -> None:
@@ -221,18 +198,6 @@ def _plot(res, title: str, path: str) -> None:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("plant", help="plant models: linearisation (docs/plants.md)",
-                       description="Plant models of the source papers.")
-    psub = p.add_subparsers(dest="plant_command", metavar="ACTION")
-    lin = psub.add_parser("linearize", help="A, B, C, D about rest",
-                          description="Linearise a plant about its rest position.  gantry: the crane of "
-                                      "002 eq. (3)-(4), states x_c, alpha, x_c_dot, alpha_dot, input U_m [V].")
-    lin.add_argument("plant", metavar="PLANT", help=f"one of: {', '.join(PLANTS)}")
-    lin.add_argument("--json", action="store_true",
-                     help='print {"A":..,"B":..,"C":..,"D":..,"states":[..]} as one JSON line')
-    lin.set_defaults(func=cmd_linearize)
-    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
-
     s = sub.add_parser("sim", help="closed-loop simulation of a plant (docs/plants.md)",
                        description="Closed-loop simulations on the simulated plants.")
     ssub = s.add_subparsers(dest="sim_plant", metavar="PLANT")

@@ -1,18 +1,18 @@
 """The composed firmware in closed loop with a rack, without a link: ``annfw sim eps``.
 
 :class:`DrivePeriods` is the harness side of one control period of the composed
-drive's bit-exact reference (``codegen.firmware.drive_reference``): the
+drive's bit-exact reference (``annfw.codegen.firmware.drive_reference``): the
 application calls (reference, watchdog feed, arm from period 2), ``k_fast``
 commutation steps each followed by one fast period of the rack driven by their
 phase outputs, then the 400 Hz control step on the HAL readings of that instant.
 It returns the period's HAL inputs as the PIL period record (the words
-``hil.drive_target.run_drive_pil`` sends to the target) and the reference's
+``annfw.hil.drive_target.run_drive_pil`` sends to the target) and the reference's
 output records (the words the target must answer).
 
 :func:`simulate_drive` runs it alone (``annfw sim eps``); ``run_drive_pil`` runs
 the very same object against a target and compares.  So a PIL session and
 ``annfw sim`` give the same trajectory for the same board, controller, plant and
-reference, bit for bit (tests/codegen/test_drive_sim.py).
+reference, bit for bit (tests/hil/test_drive_sim.py).
 
 The control step reads the counter and the edge times itself, at its own instant
 (after the period's fast steps: the rack's then, as a real timer gives them), so
@@ -69,9 +69,9 @@ def ctrl_words(o: dict) -> tuple[int, ...]:
 class DrivePeriods:
     """The composed reference and the rack, one control period per :meth:`prepare`.
 
-    ``fw``: ``codegen.firmware.plan_firmware(board)``; ``plant``: ``"calibrated"``,
-    ``"test"`` or a rack object (``codegen.drive_plant.make_drive_plant``).
-    ``fast_step``: ``"scalar"`` (default: ``codegen.reference.commutation_step.scalar_fast_step``,
+    ``fw``: ``annfw.codegen.firmware.plan_firmware(board)``; ``plant``: ``"calibrated"``,
+    ``"test"`` or a rack object (``annfw.hil.drive_plant.make_drive_plant``).
+    ``fast_step``: ``"scalar"`` (default: ``annfw.codegen.reference.commutation_step.scalar_fast_step``,
     the plain-int twin of the numpy reference, several times cheaper at batch size 1),
     ``None`` (the numpy ``CommutationStepReference``) or a factory
     ``f(drive_reference) -> step(st, counter, idx_valid, idx_cap, faults, t_edge, t_now)``
@@ -79,9 +79,9 @@ class DrivePeriods:
 
     def __init__(self, fw: Any, k_fast: int = 4, plant: Any = "calibrated", seed: int = 0,
                  fast_step: Any = "scalar"):
-        from .drive_plant import make_drive_plant
-        from .firmware import drive_reference
-        from .reference.commutation_step import scalar_fast_step
+        from annfw.hil.drive_plant import make_drive_plant
+        from annfw.codegen.firmware import drive_reference
+        from annfw.codegen.reference.commutation_step import scalar_fast_step
 
         if fast_step == "scalar":
             fast_step = scalar_fast_step
@@ -202,8 +202,8 @@ def simulate_drive(board_path: str | Path, model_path: str | None, ref_deg: Any,
     """The composed firmware reference of ``board_path`` (with ``model_path`` as its
     controller, if given) in closed loop with ``plant`` for ``len(ref_deg)`` control
     periods, ``k_fast`` commutation steps per period (the PIL period records carry 1..4)."""
-    from .cli_codegen import load_board_and_model
-    from .firmware import plan_firmware
+    from annfw.codegen.cli_codegen import load_board_and_model
+    from annfw.codegen.firmware import plan_firmware
 
     if not 1 <= k_fast <= 64:
         raise ValueError("k_fast must be 1..64")
@@ -257,7 +257,7 @@ def scenario_reference(spec: str, loop_hz: float, settle_s: float = 1.0,
     ``sine:F:A``, ``csv:FILE``) of ``duration`` s (default: the scenario's), preceded
     by ``settle_s`` at 0 deg while the drive aligns, homes and settles.  Returns
     (reference, scenario)."""
-    from models.closed_loop import parse_scenario
+    from annfw.models.closed_loop import parse_scenario
 
     sc = parse_scenario(spec)
     n_settle = int(round(settle_s * loop_hz))
@@ -269,7 +269,7 @@ def scenario_reference(spec: str, loop_hz: float, settle_s: float = 1.0,
 def drive_metrics(res: Any, scenario: Any, loop_hz: float, settle_s: float) -> dict[str, float]:
     """The ``annfw sim`` metrics of the scenario part of a drive run (``res.ref_deg``,
     ``res.steer_deg``: a DriveTrajectory or a drive PIL result), on the rack's angle."""
-    from models.metrics import sine_metrics, step_metrics
+    from annfw.models.metrics import sine_metrics, step_metrics
 
     k = int(round(settle_s * loop_hz))
     r = np.asarray(res.ref_deg[k:], dtype=float)

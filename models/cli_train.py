@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import InputError
+from annfw.errors import InputError
 
 REPO = Path(__file__).resolve().parent.parent
 MODELS = REPO / "models"
@@ -25,7 +25,7 @@ def register(sub) -> None:
 
     d = tsub.add_parser("data", help="generate the Table 1 records of 001 on the simulated rack")
     d.add_argument("--out", type=Path, default=MODELS / "data", help="directory for eps_*.csv")
-    d.add_argument("--seed", type=int, default=None, help="random seed (default: models.datasets.SEED)")
+    d.add_argument("--seed", type=int, default=None, help="random seed (default: annfw.models.datasets.SEED)")
     d.add_argument("--rack", choices=("shipped", "lag-variant", "rate-variant"), default="shipped",
                    help="the rack and PID loop the records come from: the shipped rack (default), or a "
                         "variant of models/calibrate.py that also meets the 0.5 Hz lag (docs/plants.md): "
@@ -93,7 +93,7 @@ def register(sub) -> None:
 
 
 def _load_records(data: Path, generate_if_missing: bool, quiet: bool):
-    from models import datasets as ds
+    from annfw.models import datasets as ds
 
     files = [data / f"eps_{n}.csv" for n in ds.TABLE1]
     if not all(f.exists() for f in files):
@@ -108,7 +108,7 @@ def _load_records(data: Path, generate_if_missing: bool, quiet: bool):
 
 
 def cmd_data(args) -> int:
-    from models import datasets as ds
+    from annfw.models import datasets as ds
 
     recs = ds.generate(ds.rack_loop(args.rack), seed=ds.SEED if args.seed is None else args.seed)
     if args.rack != "shipped":
@@ -132,11 +132,11 @@ def _fmt(x: float) -> str:
 
 
 def cmd_identifier(args) -> int:
-    from models import datasets as ds
-    from models.training import grid as gr
-    from models.training import reports
-    from models.training.identifier import parse_regressors, train_identifier
-    from models.training.progress import Progress
+    from annfw.models import datasets as ds
+    from annfw.models.training import grid as gr
+    from annfw.models.training import reports
+    from annfw.models.training.identifier import parse_regressors, train_identifier
+    from annfw.models.training.progress import Progress
 
     try:
         regressors = parse_regressors(args.regressors)
@@ -188,7 +188,7 @@ def cmd_identifier(args) -> int:
         for t, f in best_fits.items():
             print(f"  {t:10s} free run {f['free_run']:7.3f} %   one step {f['one_step']:7.3f} %")
     name = "identifier_summary.json" if not args.no_best else f"identifier_grid_{args.bp_mode}.json"
-    from models.training.model_io import _finite
+    from annfw.models.training.model_io import _finite
 
     (args.out_dir / name).write_text(json.dumps(_finite(summary), indent=2, default=float) + "\n")
     return 0
@@ -199,7 +199,7 @@ FOLDBACK_ITER = 4         # LM iterations behind the foldback after the penalty 
 
 
 def _current_limit(text: str):
-    from models.training.loop import CurrentLimit, board_current_limit
+    from annfw.models.training.loop import CurrentLimit, board_current_limit
 
     if text == "none":
         return None
@@ -228,11 +228,11 @@ def controller_files(out_dir: Path) -> dict[str, Path]:
 
 
 def cmd_controller(args) -> int:
-    from models.training import controller as ct
-    from models.training.controller_report import evaluate_all
-    from models.training.loop import AnnController
-    from models.training.model_io import load_narx
-    from models.training.progress import Progress
+    from annfw.models.training import controller as ct
+    from annfw.models.training.controller_report import evaluate_all
+    from annfw.models.training.loop import AnnController
+    from annfw.models.training.model_io import load_narx
+    from annfw.models.training.progress import Progress
 
     args.out_dir.mkdir(parents=True, exist_ok=True)
     limit = _current_limit(args.current_limit)
@@ -258,7 +258,7 @@ def cmd_controller(args) -> int:
         start = imi.model.net
         stages = {}
         if args.init is not None:
-            from models.training.model_io import load_narx
+            from annfw.models.training.model_io import load_narx
 
             start_model = load_narx(args.init)
             if start_model.regressors != ct.REGRESSORS or start_model.net.n_hidden != ct.HIDDEN:
@@ -324,7 +324,7 @@ def cmd_controller(args) -> int:
                   + ("" if args.init is None else f", started from {Path(args.init).name}"))
         ref.model.save(path)
         models[name] = (ref.model, path)
-    for name, (_, path) in models.items():
+    for name, (_, path) in annfw.models.items():
         print(f"{name} -> {path}")
     # the report covers every shipped controller: those not trained in this run from their files
     for name, path in controller_files(args.out_dir).items():
@@ -332,9 +332,9 @@ def cmd_controller(args) -> int:
             models[name] = (load_narx(path), path)
     models = {k: models[k] for k in sorted(models, key=lambda k: (k != "ANN imitation", k))}
     if not args.no_eval:
-        out = evaluate_all({k: AnnController(m) for k, (m, _) in models.items()}, args.report_dir,
+        out = evaluate_all({k: AnnController(m) for k, (m, _) in annfw.models.items()}, args.report_dir,
                            progress=not args.quiet)
-        for name, (m, path) in models.items():     # the nominal figures travel with the model
+        for name, (m, path) in annfw.models.items():     # the nominal figures travel with the model
             m.metadata["figures"] = out[name]["nominal"]["scenarios"]
             m.metadata["pid_figures"] = out["PID"]["nominal"]["scenarios"]
             lim_case = next((k for k in out[name] if k.startswith("nominal, ")), None)
@@ -345,7 +345,7 @@ def cmd_controller(args) -> int:
 
 
 def cmd_gantry(args) -> int:
-    from models.training.gantry_id import run as run_gantry
+    from annfw.models.training.gantry_id import run as run_gantry
 
     run_gantry(args.report_dir, alpha=args.alpha, progress=not args.quiet)
     return 0
