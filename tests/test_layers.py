@@ -154,3 +154,22 @@ def test_command_line_runs_outside_the_repository(cmd, tmp_path):
     assert out.returncode == 0, out.stderr
     assert "generate" in out.stdout and "hil" in out.stdout
     assert "exit codes" in out.stdout
+
+
+def test_wheel_installs_one_top_level_package(tmp_path):
+    """The wheel holds annfw/ only (no top-level codegen, models, hil, firmware_templates), with the data files."""
+    import zipfile
+
+    out = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path), str(ROOT)],
+                         capture_output=True, text=True, timeout=600)
+    if out.returncode != 0 and "Could not find a version" in out.stderr:
+        pytest.skip("no package index reachable to build the wheel's build environment")
+    assert out.returncode == 0, out.stderr[-2000:]
+    (wheel,) = tmp_path.glob("annfw-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert {n.split("/")[0] for n in names if not n.startswith("annfw-")} == {"annfw"}
+    for needed in ("annfw/__main__.py", "annfw/codegen/plan.py", "annfw/hil/drive_sim.py",
+                   "annfw/models/eps_rack.toml", "annfw/models/data/eps_train.csv",
+                   "annfw/firmware_templates/mlp.c.j2", "annfw/firmware_templates/ports/cortex_m/mps2_an386.ld",
+                   "annfw/firmware_templates/link/annfw_link.c"):
+        assert needed in names, needed
