@@ -73,8 +73,11 @@ def test_pil_over_socketcand(c_target, capsys) -> None:
     assert rc == 0 and out["steps"] == 200 and out["mismatches"] == 0
 
 
-def test_sim_drive_pil_closed_loop(capsys, tmp_path) -> None:
-    """--sim alone: the generated composed drive of the board, in closed loop with the rack."""
+def test_sim_drive_pil_closed_loop(capsys, tmp_path, monkeypatch) -> None:
+    """--sim alone: the generated composed drive of the board, in closed loop with the rack.
+
+    Run from a directory outside the repository: the default board is the installed package's."""
+    monkeypatch.chdir(tmp_path)
     plot = tmp_path / "pil.png"
     ref = tmp_path / "ref.csv"
     ref.write_text("time_s,r_deg\n0,0\n0.05,5\n0.3,5\n")
