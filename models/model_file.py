@@ -1,6 +1,8 @@
-"""The annfw model file (``annfw-mlp/1``): loading and validation.
+"""The annfw model file (``annfw-mlp/1`` and ``annfw-mlp/2``): loading and validation.
 
-See docs/model-format.md.  Every error names the file, the JSON path of the
+See docs/model-format.md.  ``annfw-mlp/2`` (several outputs, more activations, per-signal
+scaling, output ranges from calibration rows) is parsed by :mod:`annfw.models.model_v2`
+into the same dataclasses; a /1 file loads exactly as before.  Every error names the file, the JSON path of the
 field and what was expected, and is an :class:`annfw.errors.InputError`
 (exit code 2 on the command line).
 """
@@ -18,6 +20,7 @@ from typing import Any
 from annfw.errors import InputError
 
 FORMAT = "annfw-mlp/1"
+FORMAT2 = "annfw-mlp/2"
 ACTIVATIONS = ("tanh", "linear")
 C_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 C_KEYWORDS = frozenset(
@@ -30,11 +33,32 @@ TOP_OPTIONAL = ("description", "metadata")
 
 
 @dataclass(frozen=True)
+class Scaling:
+    """How a signal enters (or leaves) the network: ``x_n = (x - norm_centre) / norm_scale``.
+
+    ``minmax`` (eq. (20) of 001, MATLAB mapminmax with ymin = a, ymax = b) maps the signal's
+    [min, max] onto [a, b]; ``std`` is (x - mean) / std (StandardScaler, mapstd); ``none`` is x.
+    annfw-mlp/1 signals are all ``minmax`` with a = -1, b = 1.
+    """
+
+    kind: str = "minmax"
+    a: float = -1.0
+    b: float = 1.0
+    mean: float = 0.0
+    std: float = 1.0
+
+
+DEFAULT_SCALING = Scaling()
+
+
+@dataclass(frozen=True)
 class Signal:
     name: str
     min: float
     max: float
     unit: str = ""
+    scaling: Scaling = DEFAULT_SCALING
+    declared: bool = True     # False: an annfw-mlp/2 output range taken from the calibration rows
 
     @property
     def centre(self) -> float:
@@ -44,12 +68,32 @@ class Signal:
     def half_span(self) -> float:
         return (self.max - self.min) / 2.0
 
+    @property
+    def norm_centre(self) -> float:
+        """The physical value that the scaling maps to 0 (the centre for eq. (20))."""
+        sc = self.scaling
+        if sc.kind == "minmax":   # a = -1, b = 1: exactly (max + min) / 2
+            return (self.min * sc.b - self.max * sc.a) / (sc.b - sc.a)
+        return sc.mean if sc.kind == "std" else 0.0
+
+    @property
+    def norm_scale(self) -> float:
+        """Physical units per normalised unit (the half span for eq. (20))."""
+        sc = self.scaling
+        if sc.kind == "minmax":   # a = -1, b = 1: exactly (max - min) / 2
+            return (self.max - self.min) / (sc.b - sc.a)
+        return sc.std if sc.kind == "std" else 1.0
+
     def normalise(self, x):
-        """Eq. (20) of 001 with a = -1, b = 1."""
-        return (x - self.centre) / self.half_span
+        """Eq. (20) of 001 with a = -1, b = 1 (annfw-mlp/1); the signal's scaling (annfw-mlp/2)."""
+        if self.scaling == DEFAULT_SCALING:
+            return (x - self.centre) / self.half_span
+        return (x - self.norm_centre) / self.norm_scale
 
     def denormalise(self, xn):
-        return xn * self.half_span + self.centre
+        if self.scaling == DEFAULT_SCALING:
+            return xn * self.half_span + self.centre
+        return xn * self.norm_scale + self.norm_centre
 
 
 @dataclass(frozen=True)
@@ -60,9 +104,11 @@ class Input:
 
 @dataclass(frozen=True)
 class Layer:
-    activation: str
+    activation: str          # tanh, linear; annfw-mlp/2 also sigmoid, relu, leaky_relu, clip
     weights: tuple[tuple[float, ...], ...]  # [neuron][input]
     bias: tuple[float, ...] | None
+    alpha: float | None = None                  # leaky_relu: the slope below 0
+    clip: tuple[float, float] | None = None     # clip: (min, max)
 
     @property
     def n_out(self) -> int:
@@ -85,6 +131,38 @@ class Model:
     metadata: dict[str, Any] = field(default_factory=dict)
     path: str | None = None
     sha256: str = ""
+    # annfw-mlp/2 (model_v2.py); a /1 model keeps the defaults
+    version: int = 1
+    outputs: tuple[str, ...] = ()
+    clamp_outputs: bool = False
+    calibration: Any = field(default=None, compare=False, repr=False)   # model_v2.Calibration
+    warnings: tuple[str, ...] = field(default=(), compare=False)
+
+    @property
+    def format(self) -> str:
+        return FORMAT if self.version == 1 else FORMAT2
+
+    @property
+    def output_signals(self) -> tuple[str, ...]:
+        """The signals the network computes, in order (a /1 model: its one output)."""
+        return self.outputs if self.version >= 2 else (self.output,)
+
+    @property
+    def input_signals(self) -> list[str]:
+        """An annfw-mlp/2 step's in[] (NAME_N_IN): the signals that are not outputs, in the order
+        of their first appearance in ``inputs``.  (A /1 step takes every non-output signal.)"""
+        if self.version == 1:
+            return self.step_signals
+        seen: list[str] = []
+        for i in self.inputs:
+            if i.signal not in self.output_signals and i.signal not in seen:
+                seen.append(i.signal)
+        return seen
+
+    @property
+    def is_static(self) -> bool:
+        """No input at a lag above 0: no state (annfw-mlp/2: NAME_eval)."""
+        return all(i.lag == 0 for i in self.inputs)
 
     @property
     def step_signals(self) -> list[str]:
@@ -133,9 +211,12 @@ def _c_name(path, fp, v) -> str:
 
 def parse_model(doc: Any, path: str | None = None, sha256: str = "") -> Model:
     """Validate a decoded JSON document and build a :class:`Model`."""
+    if isinstance(doc, dict) and doc.get("format") == FORMAT2:
+        from .model_v2 import parse_model_v2
+        return parse_model_v2(doc, path, sha256)
     _check_keys(path, "", doc, TOP_REQUIRED, TOP_OPTIONAL)
     if doc["format"] != FORMAT:
-        _fail(path, "format", f"expected {FORMAT!r}, got {doc['format']!r}")
+        _fail(path, "format", f"expected {FORMAT!r} or {FORMAT2!r}, got {doc['format']!r}")
     name = _c_name(path, "name", doc["name"])
     ts = _number(path, "sample_time_s", doc["sample_time_s"])
     if ts <= 0:
@@ -260,6 +341,9 @@ def _reject_constant(name: str):
 
 def model_to_json(model: Model) -> dict:
     """The model as a JSON document (inverse of parse_model)."""
+    if model.version >= 2:
+        from .model_v2 import model_to_json_v2
+        return model_to_json_v2(model)
     doc: dict[str, Any] = {"format": FORMAT, "name": model.name, "sample_time_s": model.sample_time_s}
     if model.description:
         doc["description"] = model.description
