@@ -93,6 +93,9 @@ def print_summary(summary: dict, out=sys.stdout) -> None:
 
 
 def cmd_verify(args) -> int:
+    if getattr(args, "sanitize", False):   # --sanitize: the host build with ASan and UBSan (docs/sanitizers.md)
+        from .targets import sanitized
+        args.target = sanitized(args.target)
     if args.board:
         from .firmware import firmware_checks, plan_firmware
         board = load_board_and_model(args.board, args.model)
@@ -147,4 +150,7 @@ def register(sub) -> None:
     v.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
     v.add_argument("--target", choices=TARGET_NAMES, default="host",
                    help="where the runner runs: host compiler, or qemu-m4 (Cortex-M4 in QEMU, docs/cortex-m.md)")
+    v.add_argument("--sanitize", action="store_true",
+                   help="build the host runners with AddressSanitizer and UBSan (clang, or $CC); a sanitizer report "
+                        "exits 3; not with --target qemu-* (docs/sanitizers.md)")
     v.set_defaults(func=cmd_verify)

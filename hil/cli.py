@@ -68,6 +68,9 @@ def cmd_hil(args: argparse.Namespace) -> int:
         return cmd_drive_sim(args)
     if args.target != "host":
         raise InputError(None, "--target", "--target selects the simulated drive's build; not with --target-cmd")
+    if getattr(args, "sanitize", False):
+        raise InputError(None, "--sanitize", "builds the simulated drive (--sim) with ASan and UBSan; "
+                                             "not with --target-cmd, --serial or --can")
     sim: Any = None
     rec: Recording | None = None
     try:
@@ -184,6 +187,14 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
     if args.mode not in ("pil", "stream"):
         raise InputError(None, "--mode", "the simulated drive runs pil or stream sessions")
     on_m4 = args.target == "qemu-m4"
+    sanitize = getattr(args, "sanitize", False)   # --sanitize: ASan and UBSan (docs/sanitizers.md)
+    if sanitize and on_m4:
+        raise InputError(None, "--sanitize", "builds the host simulated drive with ASan and UBSan; "
+                                             "not with --target qemu-m4")
+    if not on_m4:
+        from annfw.codegen.build import host_cc
+
+        host_cc(sanitize)   # $CC names an executable (exit 2 otherwise), before any work
     if on_m4:
         from annfw.codegen.targets import qemu_m4
 
@@ -207,7 +218,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
 
             exe = build_sim_drive_m4(board_path, d, args.model)
         else:
-            exe = build_sim_drive(board_path, d, args.model)
+            exe = build_sim_drive(board_path, d, args.model, sanitize=sanitize)
         rec = Recording(args.record, meta={**_meta(args), "scenario": args.scenario},
                         can_log=is_can) if args.record else None
         if on_m4:
@@ -327,6 +338,9 @@ def register(sub: Any) -> None:
     g.add_argument("--target", choices=["host", "qemu-m4"], default="host",
                    help="simulated drive: built for the host (a pty), or for the Cortex-M4 and run in "
                         "QEMU mps2-an386 (UART0 on loopback TCP, socket://)")
+    g.add_argument("--sanitize", action="store_true",
+                   help="simulated drive: build it for the host with AddressSanitizer and UBSan (clang, or $CC; "
+                        "docs/sanitizers.md); a report aborts the target")
     g.add_argument("--transport", choices=["serial", "can"], default="serial")
     g.add_argument("--can-mode", choices=["slcan", "socketcand", "virtual"], default="slcan")
     p.add_argument("--board", default=None, help="board file to check the identity against (default: the shipped models/eps_rack.toml)")

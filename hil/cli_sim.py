@@ -26,12 +26,26 @@ import numpy as np
 from annfw.errors import InputError
 
 def _positive_float(text: str) -> float:
+    from annfw.models.closed_loop import MAX_DURATION_S
+
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}") from None
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+        v = math.nan
+    if not (0 < v <= MAX_DURATION_S):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds in (0, {MAX_DURATION_S:g}], got {text!r}")
+    return v
+
+
+def _settle_float(text: str) -> float:
+    from annfw.models.closed_loop import MAX_SETTLE_S
+
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (0 <= v <= MAX_SETTLE_S):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds in [0, {MAX_SETTLE_S:g}], got {text!r}")
     return v
 
 
@@ -76,17 +90,19 @@ def make_controller(spec: str | None, use_float: bool, board=None):
 
 
 def cmd_sim(args) -> int:
-    from annfw.models.closed_loop import Perturbation, parse_scenario, run_scenario
+    from annfw.models.closed_loop import Perturbation, ScenarioLimits, parse_scenario, run_scenario
     from annfw.models.eps_rack import EpsRackParams
 
     if not (args.encoder_noise >= 0 and math.isfinite(args.encoder_noise)):
         raise InputError(None, "--encoder-noise", f"expected a non-negative number of counts, got {args.encoder_noise}")
-    scenario = parse_scenario(args.scenario)
     board = None
     if args.board != "none":
         from annfw.models.board import load_board
 
         board = load_board(args.board or _default_board())
+    # the scenario's limits: the rack's end stops and the loop's Nyquist limit
+    limits = ScenarioLimits.for_board(board) if board is not None else ScenarioLimits(EpsRackParams().stop_deg)
+    scenario = parse_scenario(args.scenario, limits)
     if not args.float:
         return _cmd_sim_firmware(args, scenario, board)
     controller = make_controller(args.controller, args.float, board)
@@ -140,10 +156,8 @@ def _cmd_sim_firmware(args, scenario, board) -> int:
         from annfw.hil.drive_sim import default_settle_s
 
         args.settle = default_settle_s(board)
-    if not (args.settle >= 0 and math.isfinite(args.settle)):
-        raise InputError(None, "--settle", f"expected a non-negative number of seconds, got {args.settle}")
     fs = board.loop_hz
-    ref, _ = scenario_reference(scenario.text, fs, args.settle, args.duration)
+    ref, _ = scenario_reference(scenario.text, fs, args.settle, args.duration, scenario_limits(board))
     plant = "calibrated"
     if args.no_stribeck or args.no_end_stops:
         plant = replace(EpsRackParams.from_board(board), stribeck=not args.no_stribeck,
@@ -161,6 +175,13 @@ def _cmd_sim_firmware(args, scenario, board) -> int:
               f"alignment, homing and settling; bit-exact composed firmware ({ctrl}, {args.k_fast} commutation "
               f"steps per period) on the calibrated rack")
     return _report(args, m)
+
+
+def scenario_limits(board):
+    """The scenario limits of a board's rack (end stops, loop rate)."""
+    from annfw.models.closed_loop import ScenarioLimits
+
+    return ScenarioLimits.for_board(board)
 
 
 def _default_board() -> str:
@@ -211,7 +232,9 @@ def register(sub) -> None:
                "  step:+10, step:-10     a step of that many degrees at t = 0 (2 s by default)\n"
                "  sine:FREQ:AMP          AMP is the peak: sine:0.5:10 swings +-10 deg (two periods)\n"
                "  csv:FILE               columns time_s, r_deg; held between rows (the file's span)\n")
-    e.add_argument("--scenario", required=True, help="step:ANGLE, sine:FREQ:AMP or csv:FILE")
+    e.add_argument("--scenario", required=True,
+                   help="step:ANGLE, sine:FREQ:AMP or csv:FILE; angles within twice the rack's end stop "
+                        "(+-93 deg on the shipped board), FREQ below half the loop rate (200 Hz at 400 Hz)")
     e.add_argument("--board", default=None, metavar="BOARD.toml",
                    help="board file: poles, encoder, gear, supply, stops and the controller "
                         "(default models/eps_rack.toml; 'none' for the plant's built-in defaults)")
@@ -219,13 +242,14 @@ def register(sub) -> None:
                    help="controller: pid (the board's PID; 000 eq. (1) gains in models/eps_rack.toml) or an "
                         "ANN model file (through the board's controller roles, the PID as its fallback)")
     e.add_argument("--duration", type=_positive_float, default=None, metavar="S",
-                   help="seconds to simulate (default: 2 s for steps, two periods for sines, the CSV span)")
+                   help="seconds to simulate, at most 3600 (default: 2 s for steps, two periods for sines, "
+                        "the CSV span)")
     e.add_argument("--float", action="store_true",
                    help="run the controller in float64 (models/pid_float.py) instead of the bit-exact composed "
                         "firmware (alignment, homing, control step, commutation steps)")
-    e.add_argument("--settle", type=float, default=None, metavar="S",
+    e.add_argument("--settle", type=_settle_float, default=None, metavar="S",
                    help="firmware: seconds at 0 deg before the scenario while the drive aligns, homes and "
-                        "settles (default 1 s, or the board's alignment + 0.5 s if longer; as annfw hil --sim)")
+                        "settles, 0..600 (default 1 s, or the board's alignment + 0.5 s if longer; as annfw hil --sim)")
     e.add_argument("--k-fast", type=int, default=4, choices=range(1, 65), metavar="K",
                    help="firmware: commutation steps per control period (default 4, as the drive PIL)")
     e.add_argument("--json", action="store_true", help="print the metrics as one JSON object on the last line")

@@ -252,16 +252,30 @@ def default_settle_s(board: Any) -> float:
 
 
 def scenario_reference(spec: str, loop_hz: float, settle_s: float = 1.0,
-                       duration: float | None = None) -> tuple[np.ndarray, Any]:
+                       duration: float | None = None, limits: Any = None) -> tuple[np.ndarray, Any]:
     """Reference (deg per control step) for an ``annfw sim`` scenario (``step:A``,
     ``sine:F:A``, ``csv:FILE``) of ``duration`` s (default: the scenario's), preceded
     by ``settle_s`` at 0 deg while the drive aligns, homes and settles.  Returns
-    (reference, scenario)."""
-    from annfw.models.closed_loop import parse_scenario
+    (reference, scenario).
 
-    sc = parse_scenario(spec)
+    Checked before anything is allocated (bad input raises ``InputError``): the scenario
+    against ``limits`` (``annfw.models.closed_loop.ScenarioLimits``, default: the plant's
+    46 deg stops at ``loop_hz``), ``settle_s`` within ``[0, MAX_SETTLE_S]``, the duration
+    within ``(0, MAX_DURATION_S]``, both together at most ``MAX_PERIODS`` control periods."""
+    from annfw.errors import InputError
+    from annfw.models.closed_loop import (MAX_PERIODS, MAX_SETTLE_S, ScenarioLimits, parse_scenario,
+                                          scenario_duration)
+
+    if not (0 <= settle_s <= MAX_SETTLE_S):
+        raise InputError(None, "--settle", f"expected a number of seconds in [0, {MAX_SETTLE_S:g}], got {settle_s}")
+    sc = parse_scenario(spec, limits if limits is not None else ScenarioLimits(loop_hz=loop_hz))
+    d = scenario_duration(sc, duration)
     n_settle = int(round(settle_s * loop_hz))
-    n = int(round((sc.default_duration if duration is None else duration) * loop_hz))
+    n = int(round(d * loop_hz))
+    if n_settle + n > MAX_PERIODS:
+        raise InputError(None, "--duration", f"{settle_s:g} s of settle time and {d:g} s of scenario are "
+                                             f"{n_settle + n} control periods at {loop_hz:g} Hz, more than the "
+                                             f"{MAX_PERIODS} allowed")
     t = np.arange(n) / loop_hz
     return np.concatenate([np.zeros(n_settle), sc.reference(t)]), sc
 

@@ -62,23 +62,38 @@ def _plant_macros(fw: Any) -> str:
 
 
 def build_sim_drive(board_path: str | Path, out_dir: str | Path, model_path: str | None = None,
-                    cc: str = "gcc", patch: Callable[[Path], None] | None = None) -> Path:
+                    cc: str | None = None, patch: Callable[[Path], None] | None = None,
+                    sanitize: bool = False) -> Path:
     """Generate and compile the simulated drive target; returns the executable.
 
+    ``cc``: the host compiler (default ``$CC``, else cc, gcc or clang: :func:`annfw.codegen.build.host_cc`).
+    ``sanitize``: with AddressSanitizer and UBSan (:data:`annfw.codegen.build.SANITIZE_FLAGS`,
+    clang by default); a report aborts the target (run it with :func:`annfw.codegen.build.sanitizer_env`
+    in its environment, or its defaults: halt on the first report, exit code 1).
     ``patch`` may edit the generated sources before compiling (tests use it to
     change one constant and require PIL mismatches)."""
+    from annfw.codegen import build
+
+    cc = cc or build.host_cc(sanitize)   # before any work: a $CC that names no executable is exit 2
     out = Path(out_dir)
     src = generate_sim_drive_sources(board_path, out, model_path, patch)
     sources = sorted(str(p) for p in src.glob("*.c")) + [str(LINK_DIR / "annfw_link.c"),
                                                          str(LINK_DIR / "sim_drive.c")]
     exe = out / "sim_drive"
-    r = subprocess.run([cc, *CFLAGS, *(f"-D{d}" for d in DEFINES), f"-I{src}", f"-I{LINK_DIR}", *sources,
-                        "-o", str(exe), "-lm"],
-                       capture_output=True, text=True, timeout=120)
+    flags = ([f for f in CFLAGS if f != "-O2"] + build.SANITIZE_FLAGS) if sanitize else CFLAGS
+    try:
+        r = subprocess.run([cc, *flags, *(f"-D{d}" for d in DEFINES), f"-I{src}", f"-I{LINK_DIR}", *sources,
+                            "-o", str(exe), "-lm"],
+                           capture_output=True, text=True, timeout=120)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        from annfw.errors import BuildError
+
+        raise BuildError(f"building the simulated drive: cannot run {cc}: {exc}") from None
     if r.returncode != 0:
         from annfw.errors import BuildError
 
-        raise BuildError(f"building the simulated drive failed:\n{r.stderr[-3000:]}")
+        raise BuildError(f"building the simulated drive failed ({cc}):\n{r.stderr[-3000:]}"
+                         + build.build_hint(r.stderr, sanitize))
     return exe
 
 
@@ -198,6 +213,12 @@ def run_drive_stream(session: Any, board_path: str | Path, reference: Callable[[
     return res, trace
 
 
+def _watchdog_ms(session: Any) -> int:
+    """The target's link watchdog for a PIL session: 5 s, and above twice the step budget
+    (a step being re-sent must not trip it)."""
+    return max(5000, int(2000 * getattr(session, "step_budget", 2.0)))
+
+
 def _s32(x: int) -> int:
     x &= 0xFFFFFFFF
     return x - 0x100000000 if x & 0x80000000 else x
@@ -299,7 +320,7 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
     latch, latch_cap = np.zeros(1, dtype=bool), np.zeros(1, dtype=np.int64)
     last_out = {"states": np.zeros(1, dtype=np.int64), "duty": np.zeros(1, dtype=np.int64)}
     res = DrivePilResult()
-    session.set_watchdog(5000)
+    session.set_watchdog(_watchdog_ms(session))
     session.set_mode(Mode.PIL)
     if recording is not None and not recording.has_columns:
         recording.set_columns(PIL_COLUMNS)
@@ -335,7 +356,7 @@ def run_drive_pil(session: Any, board_path: str | Path, ref_deg: Any, k_fast: in
             try:
                 got = session.pil_step(ev, words).values
             except (TargetReset, LinkNack) as exc:
-                resync_pil(session, exc, res, max_resyncs, 5000)
+                resync_pil(session, exc, res, max_resyncs, _watchdog_ms(session))
                 st = drv.init_state(1)
                 pend = np.zeros(1, dtype=bool)
                 latch = np.zeros(1, dtype=bool)
@@ -432,7 +453,7 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
     last_states = 0
     spd_lsb = 2.0 ** -periods.drv.enc.k.speed_frac
     res = DrivePilResult()
-    session.set_watchdog(5000)
+    session.set_watchdog(_watchdog_ms(session))
     session.set_mode(Mode.PIL)
     if recording is not None and not recording.has_columns:
         recording.set_columns(PIL_COLUMNS)
@@ -460,7 +481,7 @@ def _run_drive_pil_periods(session: Any, board_path: str | Path, ref_deg: Any, k
         try:
             got = session.pil_step(kc, cur["words"], overlap=ahead if _OVERLAP else None).values
         except (TargetReset, LinkNack) as exc:
-            resync_pil(session, exc, res, max_resyncs, 5000)
+            resync_pil(session, exc, res, max_resyncs, _watchdog_ms(session))
             # the reference restarts from init with the target; the next period computed ahead
             # (from the old state) is dropped too, its rack motion is part of the gap
             periods.restart_drive()

@@ -7,7 +7,10 @@ interrupt: the encoder counter is latched at ``t_k``, the controller turns
 
 Scenarios (issue 4): ``step:+10``, ``step:-10``, ``sine:FREQ:AMP`` (AMP is the
 peak, ``sine:0.5:10`` swings +-10 deg), ``csv:FILE`` (columns ``time_s``,
-``r_deg``; the reference is held between rows).
+``r_deg``; the reference is held between rows).  Limits (:class:`ScenarioLimits`):
+angles within twice the rack's end stop (+-92 deg for the plant's defaults, +-93
+on the shipped board), sines below the loop's Nyquist limit, at most
+:data:`MAX_DURATION_S` (1 h) of scenario.
 """
 
 from __future__ import annotations
@@ -26,6 +29,14 @@ from . import metrics
 from .eps_rack import EpsRack, EpsRackParams, six_step_outputs
 
 STEP_DURATION_S = 2.0
+
+# Limits of a scenario (``annfw sim eps`` and ``annfw hil --sim``), so that a typo cannot ask for
+# an absurd reference or fill memory (the reference and the record are arrays of one entry per
+# control period):
+MAX_DURATION_S = 3600.0     # the scenario: at most one hour (1.44 M control periods at 400 Hz)
+MAX_SETTLE_S = 600.0        # the settle time before it: at most ten minutes
+MAX_PERIODS = 2_000_000     # settle time and scenario together, in control periods (1 h 23 min at 400 Hz)
+ANGLE_LIMIT_FACTOR = 2.0    # references up to twice the rack's end stop (past it, to test the stops)
 
 
 class Controller(Protocol):
@@ -167,6 +178,53 @@ class Scenario:
         return result.step_metrics() if self.kind == "step" else result.sine_metrics()
 
 
+@dataclass(frozen=True)
+class ScenarioLimits:
+    """What a scenario may ask of the rack and the loop.
+
+    ``travel_deg``: the rack's end stop (the board's steering limit plus its
+    ``home_stop_offset_deg``; 46 deg for the plant's defaults); step angles, sine
+    peaks and CSV references are allowed up to ``ANGLE_LIMIT_FACTOR`` times that
+    (a reference past the stops tests them).  ``loop_hz``: the control loop rate;
+    a sine must stay below its Nyquist limit ``loop_hz / 2``."""
+
+    travel_deg: float = 46.0
+    loop_hz: float = 400.0
+
+    @property
+    def max_angle_deg(self) -> float:
+        return ANGLE_LIMIT_FACTOR * self.travel_deg
+
+    @property
+    def nyquist_hz(self) -> float:
+        return self.loop_hz / 2.0
+
+    @classmethod
+    def for_board(cls, board) -> "ScenarioLimits":
+        """The limits of a board's rack (``annfw.models.board.Board``)."""
+        return cls(max(-board.steer_min_deg, board.steer_max_deg) + board.home_stop_offset_deg, board.loop_hz)
+
+    def angle(self, x: float, what: str, scenario: str) -> float:
+        if abs(x) > self.max_angle_deg:
+            raise InputError(None, "--scenario", f"{what} must be within +-{self.max_angle_deg:g} deg (twice the "
+                                                 f"rack's end stop at {self.travel_deg:g} deg), got {scenario!r}")
+        return x
+
+
+def scenario_duration(sc: "Scenario", duration: float | None) -> float:
+    """The scenario's duration: ``duration`` (``--duration``) or its default, checked against
+    :data:`MAX_DURATION_S`; bad values raise :class:`InputError`."""
+    if duration is None:
+        d = sc.default_duration
+        if not d <= MAX_DURATION_S:
+            raise InputError(None, "--scenario", f"{sc.text!r} lasts {d:g} s by default, more than the "
+                                                 f"{MAX_DURATION_S:g} s limit; give a shorter --duration")
+        return d
+    if not (0 < duration <= MAX_DURATION_S):
+        raise InputError(None, "--duration", f"expected a number of seconds in (0, {MAX_DURATION_S:g}], got {duration}")
+    return float(duration)
+
+
 def _number(text: str, what: str, scenario: str) -> float:
     try:
         x = float(text)
@@ -177,8 +235,12 @@ def _number(text: str, what: str, scenario: str) -> float:
     return x
 
 
-def parse_scenario(text: str) -> Scenario:
-    """Parse ``step:A``, ``sine:FREQ:AMP`` or ``csv:FILE``; bad input raises :class:`InputError`."""
+def parse_scenario(text: str, limits: ScenarioLimits | None = None) -> Scenario:
+    """Parse ``step:A``, ``sine:FREQ:AMP`` or ``csv:FILE``; bad input raises :class:`InputError`.
+
+    ``limits`` (default: the plant's defaults, 46 deg stops, 400 Hz): angles within
+    ``limits.max_angle_deg``, a sine's frequency below ``limits.nyquist_hz``."""
+    lim = limits or ScenarioLimits()
     kind, _, rest = text.partition(":")
     if kind == "step":
         if not rest or ":" in rest:
@@ -186,6 +248,7 @@ def parse_scenario(text: str) -> Scenario:
         a = _number(rest, "the step angle", text)
         if a == 0:
             raise InputError(None, "--scenario", f"the step angle must be non-zero, got {text!r}")
+        lim.angle(a, "the step angle", text)
         return Scenario("step", text, amplitude=a)
     if kind == "sine":
         parts = rest.split(":")
@@ -195,11 +258,19 @@ def parse_scenario(text: str) -> Scenario:
         a = _number(parts[1], "the amplitude", text)
         if f <= 0:
             raise InputError(None, "--scenario", f"the frequency must be positive, got {text!r}")
+        if f >= lim.nyquist_hz:
+            raise InputError(None, "--scenario", f"the frequency must be below {lim.nyquist_hz:g} Hz (the Nyquist "
+                                                 f"limit of the {lim.loop_hz:g} Hz loop), got {text!r}")
+        lim.angle(a, "the amplitude", text)
         return Scenario("sine", text, amplitude=a, freq_hz=f)
     if kind == "csv":
         if not rest:
             raise InputError(None, "--scenario", "expected csv:FILE")
         times, values = read_reference_csv(rest)
+        worst = float(np.max(np.abs(values)))
+        if worst > lim.max_angle_deg:
+            raise InputError(rest, "r_deg", f"references must be within +-{lim.max_angle_deg:g} deg (twice the "
+                                            f"rack's end stop at {lim.travel_deg:g} deg), got {worst:g}")
         return Scenario("csv", text, times=times, values=values)
     raise InputError(None, "--scenario", f"expected step:ANGLE, sine:FREQ:AMP or csv:FILE, got {text!r}")
 
@@ -275,7 +346,7 @@ def run_scenario(
     six_step: bool = False,
 ) -> tuple[ClosedLoopResult, dict[str, float]]:
     """Run a scenario on a fresh rack and return the record and its metrics."""
-    sc = parse_scenario(scenario) if isinstance(scenario, str) else scenario
+    sc = parse_scenario(scenario, ScenarioLimits(loop_hz=fs)) if isinstance(scenario, str) else scenario
     pert = perturbation or Perturbation("nominal")
     p = (params or EpsRackParams()).scaled(friction=pert.friction, inertia=pert.inertia)
     plant = EpsRack(p)
@@ -284,7 +355,7 @@ def run_scenario(
         controller,
         sc.reference,
         fs=fs,
-        duration=duration if duration is not None else sc.default_duration,
+        duration=scenario_duration(sc, duration),
         extra_delay=pert.extra_delay,
         encoder_noise_counts=pert.encoder_noise_counts,
         seed=seed,

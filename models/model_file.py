@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from annfw.errors import InputError
+from annfw.files import read_bytes_capped
 
 FORMAT = "annfw-mlp/1"
 FORMAT2 = "annfw-mlp/2"
@@ -318,16 +319,15 @@ def parse_model(doc: Any, path: str | None = None, sha256: str = "") -> Model:
 def load_model(path: str | Path) -> Model:
     """Read and validate a model file."""
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise InputError(str(p), None, f"cannot read model file: {exc.strerror or exc}") from None
+    raw = read_bytes_capped(p, "model file")   # missing, a directory, unreadable, over 16 MiB: InputError
     try:
         doc = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
     except _NonFinite as exc:
         raise InputError(str(p), None, f"expected finite numbers, got {exc.args[0]}") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise InputError(str(p), None, f"expected valid JSON: {exc}") from None
+    except RecursionError:
+        raise InputError(str(p), None, "expected valid JSON: nested too deeply") from None
     return parse_model(doc, str(p), hashlib.sha256(raw).hexdigest())
 
 
