@@ -147,6 +147,34 @@ def tanh_q16_q15(z):
     return (y ^ m) - m
 
 
+# --- annfw-mlp/2 activations (firmware_templates/annfw_act.h.j2) --------------
+# sigmoid(x) = (1 + tanh(x/2)) / 2: the input is int32 Q15 of x, which is Q16 of x/2, so the
+# tanh table serves both; the output is int16 Q15 in [0, 32767], rounded half up and saturated
+# (one USAT).  leaky_relu: x >= 0 ? x : round_half_up(x * alpha_q / 2**15), alpha_q = round(alpha * 2**15)
+# (0 <= alpha_q <= 32768; the product of an int16 and alpha_q fits int32); input and output in the
+# same Q format.  relu and clip are clamps of the shifted accumulator (annfw_clamp32), no function.
+SIGMOID_IN_FRAC = 15
+SIGMOID_OUT_FRAC = 15
+LEAKY_FRAC = 15
+
+
+def sigmoid_q15_q15(z):
+    """sigmoid of an int32 Q15 value (|z| <= 2**29), as int16 Q15 in [0, 32767]."""
+    t = tanh_q16_q15(z)
+    return usat((t + 32769) >> 1, 15)
+
+
+def leaky_alpha_q(alpha: float) -> int:
+    """The leaky_relu slope as a Q15 multiplier (0 <= alpha <= 1 -> 0..32768)."""
+    return int(round(alpha * (1 << LEAKY_FRAC)))
+
+
+def leaky_q15(x, alpha_q: int):
+    """leaky_relu of int16 values x: x where x >= 0, else (x * alpha_q + 2**14) >> 15."""
+    x = np.asarray(x, dtype=np.int64)
+    return np.where(x >= 0, x, (x * alpha_q + (1 << (LEAKY_FRAC - 1))) >> LEAKY_FRAC)
+
+
 def wrap32(x):
     """Two's-complement int32 view of x mod 2**32 (C: annfw_wrap32 of a uint32_t)."""
     x = np.asarray(x, dtype=np.int64)
