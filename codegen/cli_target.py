@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from annfw.errors import InputError
+from annfw.files import check_output_dir, read_bytes_capped
 
 TARGETS = ("qemu-m4",)
 
@@ -82,15 +83,25 @@ class _BuildOnlyTarget:
 
 def cmd_build(args) -> int:
     from .targets import qemu_m4
-    from .verify import read_manifest
+    from .verify import expect_blocks, read_manifest
 
+    out = check_output_dir(args.output)   # before any work: not a file, not under a file, writable
     manifest = read_manifest(Path(args.source))
-    out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
+    run_data = None
+    if args.run not in (None, "-"):   # missing or a directory: exit 2 before the build
+        run_data = read_bytes_capped(args.run, "input file", "--run", limit=1 << 30)
     extra = [Path(m) for m in args.main or []]
+    for m in extra:
+        if not m.is_file():
+            raise InputError(str(m), "--main", "expected a C source file: " + ("it is a directory" if m.is_dir()
+                                                                                 else "no such file"))
+    if args.loop and not extra:
+        raise InputError(None, "--loop", "expected --main FILE.c with app_init() and app_step()")
+    checks = [] if extra else _checks(args)
+    if checks:
+        expect_blocks(manifest, checks, bool(args.board), "build")
+    out.mkdir(parents=True, exist_ok=True)
     if args.loop:
-        if not extra:
-            raise InputError(None, "--loop", "expected --main FILE.c with app_init() and app_step()")
         extra += [qemu_m4.PORTS_DIR / "loop_400hz.c", qemu_m4.PORT_DIR / "port_cortex_m.c",
                   qemu_m4.PORT_DIR / "uart_cmsdk.c"]
     elfs = []
@@ -100,7 +111,6 @@ def cmd_build(args) -> int:
     else:
         import tempfile
 
-        checks = _checks(args)
         target = _BuildOnlyTarget(out, args.float_abi, args.opt)
         with tempfile.TemporaryDirectory(prefix="annfw-build-") as tmp:
             for i, check in enumerate(checks):
@@ -114,15 +124,18 @@ def cmd_build(args) -> int:
         print(f"wrote {elf}  (flash {sz['flash']} B, static RAM {sz['ram']} B)",
               file=sys.stderr if args.run is not None else sys.stdout)
     if args.run is not None:
-        data = sys.stdin.buffer.read() if args.run == "-" else Path(args.run).read_bytes()
+        data = sys.stdin.buffer.read() if args.run == "-" else run_data
         sys.stdout.buffer.write(qemu_m4.run_elf(elfs[0], data, timeout=args.timeout))
     return 0
 
 
 def cmd_bench(args) -> int:
     from .targets import bench
+    from .verify import expect_blocks, read_manifest
 
-    summary = bench.bench_checks(_checks(args), args.source, args.calls, args.seed,
+    checks = _checks(args)
+    expect_blocks(read_manifest(Path(args.source)), checks, bool(args.board), "bench")
+    summary = bench.bench_checks(checks, args.source, args.calls, args.seed,
                                  float_abi=args.float_abi, opt=args.opt)
     if args.json:
         bench.print_bench(summary, sys.stderr)

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import jinja2
@@ -14,6 +12,7 @@ import numpy as np
 from annfw.firmware_templates import TEMPLATE_DIR
 
 from annfw import __version__
+from annfw.files import write_files_atomic
 from annfw.codegen import fixed
 from .emit_mlp import emit_step
 from .plan import MlpPlan
@@ -87,29 +86,17 @@ def sha256_text(text: str) -> str:
 
 def write_sources(out_dir: Path, files: dict[str, tuple[str, str]], inputs: dict[str, dict],
                   blocks: list[dict]) -> Path:
-    """Write files plus the manifest.  Each file goes to a temporary name first and is
-    renamed into place, so an interrupted run never leaves a half-written file."""
+    """Write files plus the manifest into ``out_dir``, all or nothing (annfw.files.write_files_atomic):
+    each file goes to a temporary name first and all are renamed into place at the end, so a full
+    disk, a read-only file system or an interrupted run leaves the directory as it was (InputError)."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     manifest = {
         "annfw_version": __version__,
         "inputs": inputs,
         "blocks": blocks,
         "files": [{"path": n, "role": role, "sha256": sha256_text(t)} for n, (role, t) in sorted(files.items())],
     }
-    all_files = dict(files)
-    all_files[MANIFEST] = ("manifest", json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-    tmp = []
-    try:
-        for fname, (_, text) in all_files.items():
-            fd, tpath = tempfile.mkstemp(prefix=f".{fname}.", dir=out_dir)
-            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(text)
-            tmp.append((tpath, out_dir / fname))
-        for tpath, final in tmp:
-            os.replace(tpath, final)
-    finally:
-        for tpath, _ in tmp:
-            if os.path.exists(tpath):
-                os.unlink(tpath)
+    texts = {n: t for n, (_, t) in files.items()}
+    texts[MANIFEST] = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
+    write_files_atomic(out_dir, texts)
     return out_dir / MANIFEST

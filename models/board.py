@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from annfw.errors import InputError
+from annfw.files import decode_utf8, read_bytes_capped
 
 from .model_file import C_IDENT, C_KEYWORDS, Model, load_model
 
@@ -454,6 +456,11 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
                 raise InputError(path, f"controller.{k}", "not used by kind = 'ann' (remove it, or set kind = 'pid')")
         rel = ct.str("model")
         mpath = (Path(path).parent if path else Path(".")) / rel
+        if not mpath.is_file():
+            why = "a directory" if mpath.is_dir() else "not a file" if os.path.lexists(mpath) else "missing"
+            raise InputError(path, "controller.model",
+                             f"expected a model file (annfw-mlp JSON, relative to the board file), got {rel!r}, "
+                             f"which resolves to {mpath}: {why}")
         model = load_model(mpath)
         lo, hi, w = check_controller_model(model, roles, omin, omax, loop_hz, smin, smax)
         warnings += w
@@ -472,14 +479,11 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
 def load_board(path: str | Path) -> Board:
     """Read and validate a board file."""
     p = Path(path)
+    raw = read_bytes_capped(p, "board file")   # missing, a directory, unreadable, over 16 MiB: InputError
     try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise InputError(str(p), None, f"cannot read board file: {exc.strerror or exc}") from None
-    try:
-        doc = tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise InputError(str(p), None, f"expected UTF-8 text: {exc}") from None
+        doc = tomllib.loads(decode_utf8(raw, p))
     except tomllib.TOMLDecodeError as exc:
         raise InputError(str(p), None, f"expected valid TOML: {exc}") from None
+    except RecursionError:
+        raise InputError(str(p), None, "expected valid TOML: nested too deeply") from None
     return parse_board(doc, str(p), hashlib.sha256(raw).hexdigest())

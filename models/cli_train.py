@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from annfw.errors import InputError
+from annfw.files import check_output_dir, check_output_file
 
 REPO = Path(__file__).resolve().parent.parent
 MODELS = REPO / "models"
@@ -110,6 +111,7 @@ def _load_records(data: Path, generate_if_missing: bool, quiet: bool):
 def cmd_data(args) -> int:
     from annfw.models import datasets as ds
 
+    check_output_dir(args.out, "--out")   # before any work: not a file, not under a file, writable
     recs = ds.generate(ds.rack_loop(args.rack), seed=ds.SEED if args.seed is None else args.seed)
     if args.rack != "shipped":
         for rec in recs.values():
@@ -142,6 +144,9 @@ def cmd_identifier(args) -> int:
         regressors = parse_regressors(args.regressors)
     except ValueError as exc:
         raise InputError(None, "--regressors", str(exc)) from None
+    check_output_dir(args.out_dir, "--out-dir")   # before any work: not a file, not under a file, writable
+    if not args.no_best:
+        check_output_file(args.model, "--model")
     recs = _load_records(args.data, args.data == MODELS / "data", args.quiet)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     summary: dict = {}
@@ -234,6 +239,11 @@ def cmd_controller(args) -> int:
     from annfw.models.training.model_io import load_narx
     from annfw.models.training.progress import Progress
 
+    check_output_dir(args.out_dir, "--out-dir")   # before any work: not a file, not under a file, writable
+    if not args.no_eval:
+        check_output_dir(args.report_dir, "--report-dir")
+    if args.init is not None:
+        load_narx(args.init)   # a missing or bad --init: exit 2 before the training
     args.out_dir.mkdir(parents=True, exist_ok=True)
     limit = _current_limit(args.current_limit)
     wn = args.wn
@@ -324,7 +334,7 @@ def cmd_controller(args) -> int:
                   + ("" if args.init is None else f", started from {Path(args.init).name}"))
         ref.model.save(path)
         models[name] = (ref.model, path)
-    for name, (_, path) in annfw.models.items():
+    for name, (_, path) in models.items():
         print(f"{name} -> {path}")
     # the report covers every shipped controller: those not trained in this run from their files
     for name, path in controller_files(args.out_dir).items():
@@ -332,9 +342,9 @@ def cmd_controller(args) -> int:
             models[name] = (load_narx(path), path)
     models = {k: models[k] for k in sorted(models, key=lambda k: (k != "ANN imitation", k))}
     if not args.no_eval:
-        out = evaluate_all({k: AnnController(m) for k, (m, _) in annfw.models.items()}, args.report_dir,
+        out = evaluate_all({k: AnnController(m) for k, (m, _) in models.items()}, args.report_dir,
                            progress=not args.quiet)
-        for name, (m, path) in annfw.models.items():     # the nominal figures travel with the model
+        for name, (m, path) in models.items():     # the nominal figures travel with the model
             m.metadata["figures"] = out[name]["nominal"]["scenarios"]
             m.metadata["pid_figures"] = out["PID"]["nominal"]["scenarios"]
             lim_case = next((k for k in out[name] if k.startswith("nominal, ")), None)
@@ -347,5 +357,6 @@ def cmd_controller(args) -> int:
 def cmd_gantry(args) -> int:
     from annfw.models.training.gantry_id import run as run_gantry
 
+    check_output_dir(args.report_dir, "--report-dir")   # before any work
     run_gantry(args.report_dir, alpha=args.alpha, progress=not args.quiet)
     return 0

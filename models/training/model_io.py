@@ -83,7 +83,11 @@ class NarxModel:
         }
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_json(), indent=2) + "\n")
+        """Write the model file, whole or not at all (a full disk: InputError, the old file kept)."""
+        from annfw.files import write_files_atomic
+
+        p = Path(path)
+        write_files_atomic(p.parent, {p.name: json.dumps(self.to_json(), indent=2) + "\n"}, field=None)
 
 
 def _finite(obj: Any) -> Any:
