@@ -11,6 +11,7 @@ from annfw.models.board import Board, attach_model, load_board
 from annfw.models.model_file import load_model
 
 from annfw.errors import InputError
+from annfw.files import check_output_dir
 from .plan import plan_model
 from .render import render_mlp, write_sources
 from .targets import TARGET_NAMES, get_target
@@ -64,6 +65,7 @@ def generate_board(board_path: str, out_dir: str, model_path: str | None = None,
 
 
 def cmd_generate(args) -> int:
+    check_output_dir(args.output)   # before any work: not a file, not under a file, writable
     if args.board:
         manifest = generate_board(args.board, args.output, args.model)
     elif args.model:
@@ -104,14 +106,16 @@ def cmd_verify(args) -> int:
         if board.controller.model is not None:
             expected["model"] = board.controller.model.sha256
         summary = run_checks(firmware_checks(fw), Path(args.source), args.vectors, args.seed,
-                             target=get_target(args.target), expected_sha=expected)
+                             target=get_target(args.target), expected_sha=expected, expect_board=True,
+                             strict_manifest=args.strict_manifest)
     else:
         if not args.model:
             raise InputError(None, "MODEL", "expected a model file, or --board BOARD")
         model = load_model(args.model)
         plan = plan_model(model)
         summary = run_checks([MlpCheck(plan)], Path(args.source), args.vectors, args.seed,
-                             target=get_target(args.target), expected_sha={"model": model.sha256})
+                             target=get_target(args.target), expected_sha={"model": model.sha256},
+                             expect_board=False, strict_manifest=args.strict_manifest)
     if args.json:
         print_summary(summary, out=sys.stderr)
         print(json.dumps(summary, sort_keys=True))
@@ -148,6 +152,9 @@ def register(sub) -> None:
     v.add_argument("--vectors", metavar="N", type=_positive_int, default=100000, help="steps per block (default 100000)")
     v.add_argument("--seed", metavar="S", type=int, default=1, help="random seed of the vectors (default 1)")
     v.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
+    v.add_argument("--strict-manifest", action="store_true",
+                   help="exit 2 if a file's sha256 differs from the manifest's (edited since generate); without it "
+                        "such files are listed in a warning and under \"edited_files\" of --json, and verified as they are")
     v.add_argument("--target", choices=TARGET_NAMES, default="host",
                    help="where the runner runs: host compiler, or qemu-m4 (Cortex-M4 in QEMU, docs/cortex-m.md)")
     v.add_argument("--sanitize", action="store_true",
