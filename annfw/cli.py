@@ -18,6 +18,8 @@ exit codes (every command):
   0    done (verify: every output bit matches)
   1    mismatches: the C and the Python reference differ (verify, hil pil)
   2    bad input: a file, field or argument, named in the message; nothing is written
+       (also an output that fails mid-run, e.g. hil --record on a full disk: the CSV ends
+       at its last full row and the sidecar says "failed")
   3    the C does not build, or a built runner fails
   4    the link failed: the target stopped answering, exited, or the error rate was too high
   130  interrupted (Ctrl-C); a recording is closed and marked "interrupted"

@@ -6,6 +6,19 @@ through it (every output compared with the Python reference).  ``--sim
 --target-cmd CMD`` runs any other host build that speaks the link on
 stdin/stdout (PIL comparisons then take ``--reference MODULE:FACTORY``).
 ``--serial`` / ``--can`` talk to a board.
+
+Every argument is checked before anything is generated, built or written (exit 2,
+naming the option and what was expected), including that ``--record DIR``,
+``--plot FILE`` and ``--write-dbc FILE`` can be written.
+
+``--record DIR`` writes ``session.csv`` (one row per control period or telemetry
+frame, each row written whole) and ``session.json``, whose ``status`` is
+``running`` while the session runs and then always one of ``complete``,
+``interrupted`` (Ctrl-C, exit 130) or ``failed`` (the link or the target failed,
+exit 4; the build failed, exit 3; the recording itself could not be written, e.g.
+a full disk, exit 2, the CSV cut back to its last full row), with ``reason``,
+``rows`` (data rows in the CSV) and the ``link`` counters (docs/hil-protocol.md,
+"Recordings").
 """
 
 from __future__ import annotations
@@ -13,6 +26,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -44,6 +59,68 @@ def _load(spec: str) -> Any:
     return getattr(importlib.import_module(mod), attr)
 
 
+# ------------------------------------------------------------ argument checks (argparse types)
+MAX_FAULT_RATE = 0.5     # per byte (UART) or frame (CAN); far above it hardly a frame gets through
+MAX_TIMEOUT_S = 60.0
+MAX_RETRIES = 100
+MAX_STEPS = 100_000_000
+MAX_SIGNALS = 12         # values per PIL step or telemetry frame (docs/hil-protocol.md)
+
+
+def _real(lo: float, hi: float, what: str, lo_open: bool = False) -> Any:
+    """An argparse type: a finite number in [lo, hi] (``(lo, hi]`` with ``lo_open``)."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not ((lo < v if lo_open else lo <= v) and v <= hi):
+            raise argparse.ArgumentTypeError(f"expected {what} in {'(' if lo_open else '['}{lo:g}, {hi:g}], "
+                                             f"got {text!r}")
+        return v
+    return parse
+
+
+def _integer(lo: int, hi: int, what: str) -> Any:
+    """An argparse type: an integer in [lo, hi]."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text, 10)
+        except ValueError:
+            v = None
+        if v is None or not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"expected {what} in [{lo}, {hi}], got {text!r}")
+        return v
+    return parse
+
+
+def _check_output_file(path: str, field: str) -> None:
+    """Before any work: ``path`` can be written as a file (its directory exists and is writable)."""
+    from annfw.errors import InputError
+    from annfw.files import check_output_dir
+
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(path, field, "expected a file name, got a directory")
+    parent = p.parent
+    if not parent.is_dir():
+        raise InputError(path, field, f"expected a file in an existing directory, but {parent} is "
+                                      f"{'not a directory' if os.path.lexists(parent) else 'missing'}")
+    check_output_dir(parent, field)
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Before any work: every output path given can be written (exit 2 otherwise)."""
+    from annfw.files import check_output_dir
+
+    if args.record:
+        check_output_dir(args.record, "--record")
+    if getattr(args, "plot", None):
+        _check_output_file(args.plot, "--plot")
+    if args.write_dbc:
+        _check_output_file(args.write_dbc, "--write-dbc")
+
+
 def cmd_hil(args: argparse.Namespace) -> int:
     from annfw.errors import InputError
 
@@ -56,13 +133,8 @@ def cmd_hil(args: argparse.Namespace) -> int:
     from .transport import (CanMessageTransport, CanTransport, FaultyCan, FaultySerial,
                             SerialMessageTransport, SerialTransport)
 
-    if args.write_dbc:
-        from .dbc import write_dbc
-
-        print(f"wrote {write_dbc(args.write_dbc, args.node)}", file=sys.stderr)
-        if not (args.serial or args.can or args.sim):
-            return 0
-    if sum(bool(x) for x in (args.serial, args.can, args.sim)) != 1:
+    links = sum(bool(x) for x in (args.serial, args.can, args.sim))
+    if links != 1 and not (links == 0 and args.write_dbc):
         raise InputError(None, "link", "give exactly one of --serial URL, --can INTERFACE:CHANNEL, --sim")
     if args.sim and not args.target_cmd:
         return cmd_drive_sim(args)
@@ -71,9 +143,18 @@ def cmd_hil(args: argparse.Namespace) -> int:
     if getattr(args, "sanitize", False):
         raise InputError(None, "--sanitize", "builds the simulated drive (--sim) with ASan and UBSan; "
                                              "not with --target-cmd, --serial or --can")
+    _check_outputs(args)
+    if args.write_dbc:
+        from .dbc import write_dbc
+
+        print(f"wrote {write_dbc(args.write_dbc, args.node)}", file=sys.stderr)
+        if not links:
+            return 0
     sim: Any = None
     rec: Recording | None = None
     try:
+        if args.record:
+            rec = Recording(args.record, meta=_meta(args), can_log=bool(args.can) or (args.sim and args.transport == "can"))
         if args.sim:
             cmd = shlex.split(args.target_cmd)
             can_cmd = cmd if "can" in cmd else cmd + ["can"]
@@ -93,8 +174,6 @@ def cmd_hil(args: argparse.Namespace) -> int:
             else:
                 sim = SimTarget(can_cmd, "slcan")
                 args.can = f"slcan:{sim.start()}"
-        if args.record:
-            rec = Recording(args.record, meta=_meta(args), can_log=bool(args.can))
         if args.serial:
             warn = check_baud(args.baud, args.signals, warn=False)
             if warn:
@@ -115,6 +194,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
         board = Path(args.board or DEFAULT_BOARD)
         expected = ExpectedIdentity(sha256_file(args.model) if args.model else b"",
                                     sha256_file(board) if board.exists() else b"")
+        outcome: BaseException | None = None   # how the session ended, for the recording's sidecar
         try:
             ident = s.handshake()
             problems = [p for p in identity_problems(ident, expected)
@@ -147,15 +227,23 @@ def cmd_hil(args: argparse.Namespace) -> int:
                 io = transport.io
                 summary["faults_injected"] = io.rx_faults.counts.total + io.tx_faults.counts.total
         except LinkError as exc:
+            outcome = exc
             print(f"annfw hil: {exc}", file=sys.stderr)
             summary = {"error": str(exc), **s.summary()}
             if args.json:
                 print(json.dumps(summary))
             return 1
+        except BaseException as exc:
+            outcome = exc
+            raise
         finally:
             s.close()
             if rec is not None:
-                rec.close(stats=s.summary())
+                rec.finish(outcome, stats=s.summary(), target=sim)
+    except BaseException as exc:
+        if rec is not None:
+            rec.finish(exc, target=sim)   # an ending before the session (nothing if already closed)
+        raise
     finally:
         if sim is not None:
             sim.stop()
@@ -176,6 +264,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
     from annfw.codegen.cli_codegen import load_board_and_model
     from annfw.errors import InputError
 
+    from .cli_sim import scenario_limits
     from .drive_target import (board_identity, build_sim_drive, drive_metrics, run_drive_pil,
                                run_drive_stream, scenario_reference)
     from .link import ExpectedIdentity, LinkError, LinkSession, sha256_file
@@ -209,70 +298,87 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
         from annfw.hil.drive_sim import default_settle_s
 
         args.settle = default_settle_s(board)
-    ref, sc = scenario_reference(args.scenario, board.loop_hz, args.settle, args.duration)
+    # the scenario within the rack's stops and the loop's Nyquist limit, settle + duration bounded
+    ref, sc = scenario_reference(args.scenario, board.loop_hz, args.settle, args.duration, scenario_limits(board))
+    _check_outputs(args)   # every output writable, before anything is generated or built
+    if args.write_dbc:
+        from .dbc import write_dbc
+
+        print(f"wrote {write_dbc(args.write_dbc, args.node)}", file=sys.stderr)
     is_can = args.transport == "can"
-    with tempfile.TemporaryDirectory(prefix="annfw-sim-") as d:
-        if on_m4:
-            from .drive_target import build_sim_drive_m4
-            from .simtarget import QemuTarget
+    rec = Recording(args.record, meta={**_meta(args), "scenario": args.scenario, "target": args.target},
+                    can_log=is_can) if args.record else None
+    sim: Any = None
+    try:
+        with tempfile.TemporaryDirectory(prefix="annfw-sim-") as d:
+            if on_m4:
+                from .drive_target import build_sim_drive_m4
+                from .simtarget import QemuTarget
 
-            exe = build_sim_drive_m4(board_path, d, args.model)
-        else:
-            exe = build_sim_drive(board_path, d, args.model, sanitize=sanitize)
-        rec = Recording(args.record, meta={**_meta(args), "scenario": args.scenario},
-                        can_log=is_can) if args.record else None
-        if on_m4:
-            sim: Any = QemuTarget(exe)    # the harness opens its socket:// URL like a board's
-        elif not is_can:
-            sim = SimTarget([str(exe)], "pty")
-        elif args.can_mode == "virtual":
-            sim = VirtualCanTarget([str(exe), "can"], channel="annfw-hil-drive")
-        else:
-            sim = SimTarget([str(exe), "can"], args.can_mode)
-        endpoint = sim.start()
-        try:
-            if not is_can:
-                bt: Any = SerialTransport(endpoint, args.baud)
-                if args.fault_rate:
-                    bt = FaultySerial(bt, args.fault_rate, args.seed)
-                transport: Any = SerialMessageTransport(bt)
+                exe = build_sim_drive_m4(board_path, d, args.model)
             else:
-                if args.can_mode == "virtual":
-                    ft: Any = CanTransport("virtual", endpoint, log=rec)
-                elif args.can_mode == "slcan":
-                    ft = CanTransport("slcan", endpoint, args.bitrate or 1_000_000, log=rec)
-                else:
-                    host, _, port = endpoint.partition(":")
-                    ft = CanTransport("socketcand", "can0", log=rec, host=host, port=int(port), tcp_tune=True)
-                if args.fault_rate:
-                    ft = FaultyCan(ft, args.fault_rate, args.seed)
-                bt = ft
-                transport = CanMessageTransport(ft, args.node)
-            s = LinkSession(transport, timeout=args.timeout, retries=args.retries)
+                exe = build_sim_drive(board_path, d, args.model, sanitize=sanitize)
+            if on_m4:
+                sim = QemuTarget(exe)    # the harness opens its socket:// URL like a board's
+            elif not is_can:
+                sim = SimTarget([str(exe)], "pty")
+            elif args.can_mode == "virtual":
+                sim = VirtualCanTarget([str(exe), "can"], channel="annfw-hil-drive")
+            else:
+                sim = SimTarget([str(exe), "can"], args.can_mode)
+            endpoint = sim.start()
             try:
-                model_sha = sha256_file(args.model) if args.model else bytes(32)
-                s.handshake(ExpectedIdentity(model_sha, board_identity(board_path)), force=args.force)
-                if args.mode == "pil":
-                    res = run_drive_pil(s, board_path, ref, recording=rec, model_path=args.model)
+                if not is_can:
+                    bt: Any = SerialTransport(endpoint, args.baud)
+                    if args.fault_rate:
+                        bt = FaultySerial(bt, args.fault_rate, args.seed)
+                    transport: Any = SerialMessageTransport(bt)
                 else:
-                    def reference(t: float) -> float:
-                        k = int(t * board.loop_hz)
-                        return float(ref[min(k, len(ref) - 1)])
+                    if args.can_mode == "virtual":
+                        ft: Any = CanTransport("virtual", endpoint, log=rec)
+                    elif args.can_mode == "slcan":
+                        ft = CanTransport("slcan", endpoint, args.bitrate or 1_000_000, log=rec)
+                    else:
+                        host, _, port = endpoint.partition(":")
+                        ft = CanTransport("socketcand", "can0", log=rec, host=host, port=int(port), tcp_tune=True)
+                    if args.fault_rate:
+                        ft = FaultyCan(ft, args.fault_rate, args.seed)
+                    bt = ft
+                    transport = CanMessageTransport(ft, args.node)
+                s = LinkSession(transport, timeout=args.timeout, retries=args.retries)
+                outcome: BaseException | None = None   # how the session ended, for the sidecar
+                try:
+                    model_sha = sha256_file(args.model) if args.model else bytes(32)
+                    s.handshake(ExpectedIdentity(model_sha, board_identity(board_path)), force=args.force)
+                    if args.mode == "pil":
+                        res = run_drive_pil(s, board_path, ref, recording=rec, model_path=args.model)
+                    else:
+                        def reference(t: float) -> float:
+                            k = int(t * board.loop_hz)
+                            return float(ref[min(k, len(ref) - 1)])
 
-                    sres, res = run_drive_stream(s, board_path, reference, len(ref) / board.loop_hz, rec)
-                    stream_info = {k: v for k, v in sres.as_dict().items()
-                                   if k in ("telemetry", "resyncs", "seconds")}
-            except LinkError as exc:
-                print(f"annfw hil: {exc}", file=sys.stderr)
-                if args.json:
-                    print(json.dumps({"error": str(exc), **s.summary()}))
-                return 1
+                        sres, res = run_drive_stream(s, board_path, reference, len(ref) / board.loop_hz, rec)
+                        stream_info = {k: v for k, v in sres.as_dict().items()
+                                       if k in ("telemetry", "resyncs", "seconds")}
+                except LinkError as exc:
+                    outcome = exc
+                    print(f"annfw hil: {exc}", file=sys.stderr)
+                    if args.json:
+                        print(json.dumps({"error": str(exc), **s.summary()}))
+                    return 1
+                except BaseException as exc:
+                    outcome = exc
+                    raise
+                finally:
+                    s.close()
+                    if rec is not None:   # before the target is stopped: the sidecar says how it ended
+                        rec.finish(outcome, stats=s.summary(), target=sim)
             finally:
-                s.close()
-                if rec is not None:
-                    rec.close(stats=s.summary())
-        finally:
-            sim.stop()
+                sim.stop()
+    except BaseException as exc:
+        if rec is not None:
+            rec.finish(exc, target=sim)   # ended before the session: build, target start (else nothing)
+        raise
     metrics = {k: (None if isinstance(v, float) and math.isnan(v) else v)
                for k, v in drive_metrics(res, sc, board.loop_hz, args.settle).items()}
     summary: dict[str, Any] = {"scenario": args.scenario, "mode": args.mode, "target": args.target, **metrics}
@@ -314,25 +420,35 @@ def _plot(res: Any, loop_hz: float, path: str, title: str) -> None:
     ax.grid(True)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    try:
+        fig.savefig(path, dpi=100)
+    except OSError as exc:
+        from annfw.errors import InputError
+        from .recording import describe_write_error
+
+        raise InputError(path, "--plot", f"cannot write the plot: {describe_write_error(exc)}") from None
+    finally:
+        plt.close(fig)
 
 
 def _meta(args: argparse.Namespace) -> dict[str, Any]:
-    return {"mode": args.mode, "board": args.board, "model": args.model,
+    return {"mode": args.mode, "board": args.board or DEFAULT_BOARD, "model": args.model,
             "fault_rate": args.fault_rate, "seed": args.seed}
 
 
 def register(sub: Any) -> None:
+    from annfw.models.closed_loop import MAX_DURATION_S, MAX_SETTLE_S
+
     p = sub.add_parser("hil", help="HIL sessions over UART or CAN (docs/hil-protocol.md)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     g = p.add_argument_group("link (one of)")
     g.add_argument("--serial", metavar="URL", help="pyserial URL: /dev/ttyUSB0, COM3, socket://HOST:PORT, a pty")
-    g.add_argument("--baud", type=int, default=921600)
+    g.add_argument("--baud", type=_integer(1, 100_000_000, "a baud rate"), default=921600,
+                   help="UART baud rate (default 921600)")
     g.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can bus, e.g. slcan:/dev/ttyACM0")
-    g.add_argument("--bitrate", type=int, default=None)
+    g.add_argument("--bitrate", type=_integer(1, 8_000_000, "a CAN bit rate in bit/s"), default=None)
     g.add_argument("--can-opt", action="append", metavar="KEY=VALUE", help="extra python-can settings")
-    g.add_argument("--node", type=int, default=0, help="CAN node id 0..7")
+    g.add_argument("--node", type=_integer(0, 7, "a CAN node id"), default=0, help="CAN node id 0..7")
     g.add_argument("--sim", action="store_true", help="simulated target (host build of the firmware)")
     g.add_argument("--target-cmd", help="command of the simulated target's host build")
     g.add_argument("--target", choices=["host", "qemu-m4"], default="host",
@@ -347,22 +463,35 @@ def register(sub: Any) -> None:
     p.add_argument("--model", default=None, help="model file to check the identity against")
     p.add_argument("--force", action="store_true", help="run even if the identity does not match")
     p.add_argument("--mode", choices=["probe", "pil", "stream"], default="probe")
-    p.add_argument("--steps", type=int, default=1000, help="PIL steps (with --target-cmd)")
+    p.add_argument("--steps", type=_integer(1, MAX_STEPS, "a number of PIL steps"), default=1000,
+                   help=f"PIL steps (with --target-cmd), 1..{MAX_STEPS:.0e}".replace("e+0", "e"))
     p.add_argument("--scenario", default="step:+10",
-                   help="simulated drive: step:A, sine:FREQ:AMP or csv:FILE, as in annfw sim")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="simulated drive: seconds of the scenario after the settle time (default: as annfw sim)")
-    p.add_argument("--settle", type=float, default=None,
-                   help="simulated drive: seconds at 0 deg before the scenario (alignment, homing)")
+                   help="simulated drive: step:A, sine:FREQ:AMP or csv:FILE, as in annfw sim; angles within "
+                        "twice the rack's end stop (+-93 deg on the shipped board), FREQ below half the loop "
+                        "rate (200 Hz at 400 Hz)")
+    p.add_argument("--duration", type=_real(0, MAX_DURATION_S, "a number of seconds", lo_open=True), default=None,
+                   metavar="S", help=f"simulated drive: seconds of the scenario after the settle time, at most "
+                                     f"{MAX_DURATION_S:g} (1 h; default: as annfw sim)")
+    p.add_argument("--settle", type=_real(0, MAX_SETTLE_S, "a number of seconds"), default=None, metavar="S",
+                   help=f"simulated drive: seconds at 0 deg before the scenario (alignment, homing), "
+                        f"0..{MAX_SETTLE_S:g}")
     p.add_argument("--plot", metavar="FILE", help="simulated drive: plot reference and steering angle")
-    p.add_argument("--seconds", type=float, default=5.0, help="stream duration")
-    p.add_argument("--signals", type=int, default=4, help="signals per step/telemetry (baud check, CSV columns)")
+    p.add_argument("--seconds", type=_real(0, MAX_DURATION_S, "a number of seconds", lo_open=True), default=5.0,
+                   metavar="S", help=f"stream duration (with --target-cmd), at most {MAX_DURATION_S:g}")
+    p.add_argument("--signals", type=_integer(1, MAX_SIGNALS, "a number of signals"), default=4,
+                   help=f"signals per step/telemetry (baud check, CSV columns), 1..{MAX_SIGNALS}")
     p.add_argument("--reference", metavar="MODULE:FACTORY", help="Python reference for PIL comparison")
-    p.add_argument("--fault-rate", type=float, default=0.0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--timeout", type=float, default=0.2)
-    p.add_argument("--retries", type=int, default=3)
-    p.add_argument("--record", metavar="DIR")
+    p.add_argument("--fault-rate", type=_real(0, MAX_FAULT_RATE, "a fault probability per byte (UART) or frame (CAN)"),
+                   default=0.0, metavar="P",
+                   help=f"inject faults with probability P per byte (UART) or frame (CAN), 0..{MAX_FAULT_RATE:g}")
+    p.add_argument("--seed", type=_integer(0, 2**32 - 1, "a seed"), default=0, help="seed of the fault injection")
+    p.add_argument("--timeout", type=_real(0, MAX_TIMEOUT_S, "a number of seconds", lo_open=True), default=0.2,
+                   metavar="S", help=f"seconds to wait for each answer, in (0, {MAX_TIMEOUT_S:g}] (default 0.2)")
+    p.add_argument("--retries", type=_integer(0, MAX_RETRIES, "a number of retries"), default=3,
+                   help=f"re-sends of an unanswered request, 0..{MAX_RETRIES} (default 3)")
+    p.add_argument("--record", metavar="DIR",
+                   help="write session.csv and session.json (status running, then complete, interrupted or "
+                        "failed, with reason, rows and the link counters) into DIR (created if missing)")
     p.add_argument("--write-dbc", metavar="FILE", help="write the DBC of the CAN layout")
     p.add_argument("--json", action="store_true", help="last line: one JSON object")
     p.set_defaults(func=cmd_hil)
