@@ -232,7 +232,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
             summary = {"error": str(exc), **s.summary()}
             if args.json:
                 print(json.dumps(summary))
-            return 1
+            return getattr(exc, "exit_code", 1)   # 4: the link failed (1: the identity was refused)
         except BaseException as exc:
             outcome = exc
             raise
@@ -365,7 +365,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
                     print(f"annfw hil: {exc}", file=sys.stderr)
                     if args.json:
                         print(json.dumps({"error": str(exc), **s.summary()}))
-                    return 1
+                    return getattr(exc, "exit_code", 1)   # 4: the link failed (1: the identity was refused)
                 except BaseException as exc:
                     outcome = exc
                     raise

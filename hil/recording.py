@@ -152,7 +152,7 @@ def ending(exc: BaseException | None, target: Any = None) -> tuple[str, str | No
     if isinstance(exc, SystemExit):
         reason = f"exit {exc.code}"
     gone = target_exit(target)
-    if gone is not None:
+    if gone is not None and gone.removeprefix("was ") not in reason:   # not said by the error already
         reason = f"{reason}; the target {gone}"
     return "failed", reason
 
