@@ -103,6 +103,10 @@ def cmd_sim(args) -> int:
     # the scenario's limits: the rack's end stops and the loop's Nyquist limit
     limits = ScenarioLimits.for_board(board) if board is not None else ScenarioLimits(EpsRackParams().stop_deg)
     scenario = parse_scenario(args.scenario, limits)
+    if args.plot:   # writable, before the run
+        from .cli import _check_output_file
+
+        _check_output_file(args.plot, "--plot")
     if not args.float:
         return _cmd_sim_firmware(args, scenario, board)
     controller = make_controller(args.controller, args.float, board)

@@ -59,6 +59,7 @@ SIM_CASES = [   # annfw sim eps: the same scenario limits
     (["--scenario", "step:+10", "--duration", "1e7"], "--duration", "in (0, 3600]"),
     (["--scenario", "step:+10", "--settle", "1e9"], "--settle", "in [0, 600]"),
     (["--scenario", "step:+10", "--settle", "-1"], "--settle", "in [0, 600]"),
+    (["--scenario", "step:+10", "--plot", "/nonexistent-dir/p.png"], "--plot", "is missing"),
 ]
 
 
