@@ -25,3 +25,12 @@ __version__ = "0.1.0"
 _here = _Path(__file__).resolve().parent
 if not (_here / "codegen").is_dir() and (_here.parent / "codegen" / "__init__.py").is_file():
     __path__.append(str(_here.parent))  # type: ignore[name-defined]  # noqa: F821
+
+
+def __getattr__(name: str):
+    """``annfw.import_sklearn``: the scikit-learn importer (annfw.codegen.importers), loaded on first use
+    so that ``import annfw`` stays light and loads no layer."""
+    if name == "import_sklearn":
+        import importlib
+        return importlib.import_module("annfw.codegen.importers").import_sklearn
+    raise AttributeError(f"module 'annfw' has no attribute {name!r}")

@@ -65,7 +65,7 @@ stamp=.venv/.annfw-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   echo "[bootstrap] installing pip packages"
   .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-  .venv/bin/python -m pip install -q -e ".[test,plot]"
+  .venv/bin/python -m pip install -q -e ".[test,plot,import]"
   touch "$stamp"
 fi
 # benchmark-only dependency of benchmarks/emlearn_compare.py

@@ -1,0 +1,413 @@
+#!/usr/bin/env python3
+"""Regenerate tests/fixtures/importers/: small networks trained and saved by the frameworks themselves.
+
+    .venv/bin/python scripts/make_importer_fixtures.py [--only sklearn,onnx,keras,matlab]
+
+Each case is a model file, a calibration CSV (the inputs x0.., an extra column ``t`` that
+the importer ignores, and for a NARX the measured outputs) and an expected CSV: the
+framework's own inference on those rows (scikit-learn ``predict`` / ``predict_proba`` in
+float64, onnxruntime and Keras in float32, Octave for the MATLAB JSON).  ``manifest.json``
+lists the cases for tests/codegen/importers/test_fixtures.py.
+
+Needs the ``import`` extra plus skl2onnx; Keras (``pip install keras jax``, run with
+KERAS_BACKEND=jax) for the Keras cases and ``octave`` for the MATLAB cases; a part whose
+framework is missing is skipped and keeps the files it had.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import shutil
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+OUT = ROOT / "tests" / "fixtures" / "importers"
+N_ROWS = 160
+
+
+def inputs(rng, n=N_ROWS) -> np.ndarray:
+    """Three inputs on different physical scales."""
+    return np.c_[rng.uniform(-2, 2, n), rng.uniform(0, 10, n), rng.uniform(-50, 50, n)]
+
+
+def targets(X: np.ndarray, m: int) -> np.ndarray:
+    cols = [np.sin(1.3 * X[:, 0]) + 0.05 * X[:, 1],
+            np.tanh(X[:, 2] / 25) * X[:, 1] / 5,
+            0.2 * X[:, 0] * X[:, 1] - 0.01 * X[:, 2]]
+    return np.stack(cols[:m], axis=1)
+
+
+def write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
+    names = list(cols)
+    rows = [",".join(names)]
+    for k in range(len(cols[names[0]])):
+        rows.append(",".join(f"{float(cols[n][k]):.17g}" for n in names))
+    path.write_text("\n".join(rows) + "\n")
+
+
+class Manifest:
+    def __init__(self):
+        self.path = OUT / "manifest.json"
+        self.cases = json.loads(self.path.read_text())["cases"] if self.path.is_file() else []
+
+    def add(self, **case):
+        self.cases = [c for c in self.cases if c["id"] != case["id"]] + [case]
+
+    def save(self):
+        self.cases.sort(key=lambda c: c["id"])
+        self.path.write_text(json.dumps({"cases": self.cases}, indent=1) + "\n")
+
+
+def save_case(man: Manifest, framework: str, cid: str, model_file: str, X: np.ndarray, expected: np.ndarray,
+              *, dtype: str, kind: str = "regressor", hidden: list[int], activations: list[str],
+              extra_cal: dict | None = None, options: dict | None = None, note: str = "") -> None:
+    d = OUT / framework
+    d.mkdir(parents=True, exist_ok=True)
+    cal = {f"x{i}": X[:, i] for i in range(X.shape[1])}
+    cal["t"] = np.arange(len(X)) * 0.01            # an extra column the importer ignores
+    cal.update(extra_cal or {})
+    write_csv(d / f"{cid}.calibration.csv", cal)
+    prefix = "p" if kind != "regressor" else "y"
+    write_csv(d / f"{cid}.expected.csv", {f"{prefix}{j}": expected[:, j] for j in range(expected.shape[1])})
+    man.add(id=cid, framework=framework, model=f"{framework}/{model_file}", calibration=f"{framework}/{cid}.calibration.csv",
+            expected=f"{framework}/{cid}.expected.csv", dtype=dtype, kind=kind, hidden=hidden,
+            activations=activations, options=options or {}, note=note)
+
+
+# --------------------------------------------------------------------------- scikit-learn
+
+def sklearn_cases():
+    from sklearn.neural_network import MLPClassifier, MLPRegressor
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import MinMaxScaler, StandardScaler
+
+    rng = np.random.default_rng(11)
+    X = inputs(rng, 600)
+    Xc = inputs(rng)
+    cls3 = np.digitize(targets(X, 1)[:, 0], [-0.4, 0.5])
+    cls2 = (targets(X, 2)[:, 1] > 0).astype(int)
+    mk = dict(random_state=0, max_iter=3000, tol=1e-7)
+    return {
+        "skl_reg_tanh1": (make_pipeline(StandardScaler(), MLPRegressor(hidden_layer_sizes=(12,), activation="tanh",
+                                                                       solver="lbfgs", **mk)), X, targets(X, 2), Xc,
+                          "regressor", [12], ["tanh"]),
+        "skl_reg_relu3": (make_pipeline(MinMaxScaler((-1, 1)), MLPRegressor(hidden_layer_sizes=(10, 8, 6),
+                                                                            activation="relu", **mk)),
+                          X, targets(X, 3), Xc, "regressor", [10, 8, 6], ["relu"] * 3),
+        "skl_reg_sigmoid2": (MLPRegressor(hidden_layer_sizes=(8, 6), activation="logistic", solver="lbfgs", **mk),
+                             X, targets(X, 2), Xc, "regressor", [8, 6], ["sigmoid"] * 2),
+        "skl_clf_softmax": (make_pipeline(StandardScaler(), MLPClassifier(hidden_layer_sizes=(10,), activation="relu",
+                                                                          **mk)),
+                            X, cls3, Xc, "softmax", [10], ["relu"]),
+        "skl_clf_binary": (make_pipeline(StandardScaler(), MLPClassifier(hidden_layer_sizes=(6, 6), activation="tanh",
+                                                                         solver="lbfgs", **mk)),
+                           X, cls2, Xc, "logistic", [6, 6], ["tanh"] * 2),
+    }
+
+
+def make_sklearn(man: Manifest, fitted: dict) -> None:
+    import skops.io as sio
+    for cid, (est, X, y, Xc, kind, hidden, acts) in fitted.items():
+        d = OUT / "sklearn"
+        d.mkdir(parents=True, exist_ok=True)
+        small = copy.deepcopy(est)       # the training history is not the model: keep the fixture small
+        mlp = small.steps[-1][1] if hasattr(small, "steps") else small
+        for attr in ("_optimizer", "loss_curve_", "validation_scores_", "_random_state"):
+            if hasattr(mlp, attr):
+                delattr(mlp, attr)
+        sio.dump(small, d / f"{cid}.skops")
+        exp = est.predict(Xc) if kind == "regressor" else est.predict_proba(Xc)
+        exp = exp.reshape(len(Xc), -1)
+        save_case(man, "sklearn", cid, f"{cid}.skops", Xc, exp, dtype="float64", kind=kind, hidden=hidden,
+                  activations=acts, note=f"scikit-learn {__import__('sklearn').__version__}, skops")
+
+
+# --------------------------------------------------------------------------- ONNX
+
+def make_onnx(man: Manifest, fitted: dict) -> None:
+    import onnx
+    import onnxruntime as ort
+    from onnx import TensorProto, helper, numpy_helper
+    from skl2onnx import to_onnx
+
+    d = OUT / "onnx"
+    d.mkdir(parents=True, exist_ok=True)
+
+    def run(model, X):
+        s = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+        return s.run(None, {s.get_inputs()[0].name: X.astype(np.float32)})
+
+    # skl2onnx: the regressors and the classifiers (ZipMap on and off), opsets in 11..21
+    for cid, opset, zipmap in [("skl_reg_relu3", 15, None), ("skl_reg_tanh1", 17, None),
+                               ("skl_clf_softmax", 13, True), ("skl_clf_binary", 21, False)]:
+        est, X, y, Xc, kind, hidden, acts = fitted[cid]
+        opts = None if zipmap is None else {type(est.steps[-1][1]): {"zipmap": zipmap}}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = to_onnx(est, X[:1].astype(np.float32), target_opset={"": opset, "ai.onnx.ml": 1}, options=opts)
+        oid = "onnx_" + cid
+        onnx.save(model, d / f"{oid}.onnx")
+        out = run(model, Xc)
+        if kind == "regressor":
+            exp = out[0].reshape(len(Xc), -1)
+        else:
+            probs = out[1]
+            exp = np.array([[row[k] for k in sorted(row)] for row in probs]) if zipmap else probs
+        save_case(man, "onnx", oid, f"{oid}.onnx", Xc, exp.astype(np.float64), dtype="float32", kind=kind,
+                  hidden=hidden, activations=acts,
+                  note=f"skl2onnx {__import__('skl2onnx').__version__} opset {opset}, onnxruntime {ort.__version__}")
+
+    # the graph torch.onnx.export writes for nn.Sequential(Linear, Tanh, Linear, ReLU, Linear, Sigmoid, Linear):
+    # Gemm(alpha=1, beta=1, transB=1) with the Linear's [out, in] weight, input "input" [batch, n]
+    est = fitted["skl_reg_sigmoid2"][0]
+    rng = np.random.default_rng(5)
+    Xc = fitted["skl_reg_sigmoid2"][3]
+    sizes = [3, 10, 8, 6, 2]
+    acts = ["Tanh", "Relu", "Sigmoid"]
+    # weights of a trained network: scikit-learn fits the same 3-10-8-6-2 shape with each activation in turn
+    from sklearn.neural_network import MLPRegressor
+    Xt = inputs(rng, 600)
+    Yt = targets(Xt, 2)
+    Xn = (Xt - Xt.mean(0)) / Xt.std(0)
+    ws, bs = [], []
+    h = Xn
+    warnings.simplefilter("ignore")
+    for li, act in enumerate(acts):
+        m = MLPRegressor(hidden_layer_sizes=(sizes[li + 1],), activation={"Tanh": "tanh", "Relu": "relu",
+                                                                         "Sigmoid": "logistic"}[act],
+                         solver="lbfgs", max_iter=400, random_state=li).fit(h, Yt)
+        ws.append(m.coefs_[0].T.astype(np.float32))
+        bs.append(m.intercepts_[0].astype(np.float32))
+        h = {"Tanh": np.tanh, "Relu": lambda z: np.maximum(z, 0), "Sigmoid": lambda z: 1 / (1 + np.exp(-z))}[act](
+            h @ m.coefs_[0] + m.intercepts_[0])
+    last = np.linalg.lstsq(np.c_[h, np.ones(len(h))], Yt, rcond=None)[0]
+    ws.append(last[:-1].T.astype(np.float32))
+    bs.append(last[-1].astype(np.float32))
+    # fold the input standardisation into the first Linear, as a torch model trained on raw inputs would hold it
+    mu, sd = Xt.mean(0), Xt.std(0)
+    w0 = ws[0].astype(np.float64) / sd
+    bs[0] = (bs[0] - w0 @ mu).astype(np.float32)
+    ws[0] = w0.astype(np.float32)
+    inits, nodes = [], []
+    cur = "input"
+    for li in range(4):
+        inits += [numpy_helper.from_array(ws[li], f"{2 * li}.weight"), numpy_helper.from_array(bs[li], f"{2 * li}.bias")]
+        nodes.append(helper.make_node("Gemm", [cur, f"{2 * li}.weight", f"{2 * li}.bias"], [f"/{2 * li}/Gemm_output_0"],
+                                      name=f"/{2 * li}/Gemm", alpha=1.0, beta=1.0, transB=1))
+        cur = f"/{2 * li}/Gemm_output_0"
+        if li < 3:
+            out = "output" if False else f"/{2 * li + 1}/{acts[li]}_output_0"
+            nodes.append(helper.make_node(acts[li], [cur], [out], name=f"/{2 * li + 1}/{acts[li]}"))
+            cur = out
+    nodes[-1].output[0] = "output"
+    graph = helper.make_graph(nodes, "main_graph",
+                              [helper.make_tensor_value_info("input", TensorProto.FLOAT, ["batch", 3])],
+                              [helper.make_tensor_value_info("output", TensorProto.FLOAT, ["batch", 2])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="pytorch",
+                              producer_version="2.x (hand-built: the graph torch.onnx.export writes)")
+    onnx.checker.check_model(model)
+    onnx.save(model, d / "onnx_torch_sequential.onnx")
+    exp = run(model, Xc)[0]
+    save_case(man, "onnx", "onnx_torch_sequential", "onnx_torch_sequential.onnx", Xc, exp.astype(np.float64),
+              dtype="float32", hidden=[10, 8, 6], activations=["tanh", "relu", "sigmoid"],
+              note="hand-built with onnx.helper in torch.onnx.export's shape (Gemm transB=1), weights fitted "
+                   f"layer by layer by scikit-learn; onnxruntime {ort.__version__}")
+
+    # the graph tf2onnx / keras2onnx write for a Keras Dense chain: MatMul + Add, Relu, LeakyRelu,
+    # Clip with Constant bounds (ReLU(max_value=6)), Identity, a Flatten and a Reshape with a Constant shape
+    if not KERAS_WEIGHTS:
+        print("onnx_tf2onnx_dense skipped: it takes the Keras case's weights (--only keras,onnx)")
+        return
+    z = KERAS_WEIGHTS
+    kws = [z[f"k{i}"] for i in range(3)]
+    kbs = [z[f"b{i}"] for i in range(3)]
+    mean, var = z["mean"], z["var"]
+    src_note = "the trained weights of the Keras fixture keras_seq_relu_tanh"
+    std = np.maximum(np.sqrt(var), 1e-7).astype(np.float32)
+    inits = [numpy_helper.from_array(mean.astype(np.float32), "normalization/mean"),
+             numpy_helper.from_array(std, "normalization/std")]
+    nodes = [helper.make_node("Flatten", ["dense_input"], ["flat"], name="flatten", axis=1),
+             helper.make_node("Sub", ["flat", "normalization/mean"], ["sub"], name="normalization/sub"),
+             helper.make_node("Div", ["sub", "normalization/std"], ["norm"], name="normalization/truediv")]
+    cur = "norm"
+    kacts = [("Relu", {}), ("LeakyRelu", {"alpha": 0.1}), None]
+    for li in range(3):
+        inits += [numpy_helper.from_array(kws[li].astype(np.float32), f"dense_{li}/kernel"),
+                  numpy_helper.from_array(kbs[li].astype(np.float32), f"dense_{li}/bias")]
+        nodes += [helper.make_node("MatMul", [cur, f"dense_{li}/kernel"], [f"dense_{li}/MatMul:0"], name=f"dense_{li}/MatMul"),
+                  helper.make_node("Add", [f"dense_{li}/MatMul:0", f"dense_{li}/bias"], [f"dense_{li}/BiasAdd:0"],
+                                   name=f"dense_{li}/BiasAdd")]
+        cur = f"dense_{li}/BiasAdd:0"
+        if kacts[li]:
+            op, at = kacts[li]
+            nodes.append(helper.make_node(op, [cur], [f"{op}_{li}:0"], name=f"dense_{li}/{op}", **at))
+            cur = f"{op}_{li}:0"
+        if li == 0:   # ReLU(max_value=6) after the first Relu, bounds as Constant nodes
+            nodes += [helper.make_node("Constant", [], ["clip_min"], value=numpy_helper.from_array(np.float32(0.0))),
+                      helper.make_node("Constant", [], ["clip_max"], value=numpy_helper.from_array(np.float32(6.0))),
+                      helper.make_node("Clip", [cur, "clip_min", "clip_max"], ["relu6:0"], name="re_lu/Clip"),
+                      helper.make_node("Identity", ["relu6:0"], ["id:0"], name="dropout/Identity")]
+            cur = "id:0"
+    nodes += [helper.make_node("Constant", [], ["shape"], value=numpy_helper.from_array(np.array([-1, 2], np.int64))),
+              helper.make_node("Reshape", [cur, "shape"], ["dense_2"], name="reshape")]
+    graph = helper.make_graph(nodes, "tf2onnx", [helper.make_tensor_value_info("dense_input", TensorProto.FLOAT,
+                                                                                ["unk__6", 3])],
+                              [helper.make_tensor_value_info("dense_2", TensorProto.FLOAT, ["unk__7", 2])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)], producer_name="tf2onnx",
+                              producer_version="hand-built: the graph tf2onnx writes for a Keras Dense chain")
+    onnx.checker.check_model(model)
+    onnx.save(model, d / "onnx_tf2onnx_dense.onnx")
+    Xc = inputs(np.random.default_rng(7))
+    exp = run(model, Xc)[0]
+    save_case(man, "onnx", "onnx_tf2onnx_dense", "onnx_tf2onnx_dense.onnx", Xc, exp.astype(np.float64),
+              dtype="float32", hidden=[16, 8], activations=["relu+clip(0,6)", "leaky_relu"],
+              note=f"hand-built with onnx.helper in tf2onnx's shape (MatMul + Add, Constant Clip bounds and "
+                   f"Reshape shape), {src_note}; onnxruntime {ort.__version__}")
+
+
+# --------------------------------------------------------------------------- main
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--only", default="sklearn,keras,onnx,matlab")
+    args = ap.parse_args(argv)
+    parts = args.only.split(",")
+    OUT.mkdir(parents=True, exist_ok=True)
+    man = Manifest()
+    fitted = None
+    if "sklearn" in parts or "onnx" in parts:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fitted = {}
+            for cid, (est, X, y, Xc, kind, hidden, acts) in sklearn_cases().items():
+                fitted[cid] = (est.fit(X, y), X, y, Xc, kind, hidden, acts)
+    if "sklearn" in parts:
+        make_sklearn(man, fitted)
+    if "keras" in parts:
+        try:
+            make_keras(man)
+        except ImportError as exc:
+            print(f"keras cases skipped: {exc}")
+    if "onnx" in parts:
+        make_onnx(man, fitted)
+    if "matlab" in parts:
+        if shutil.which("octave-cli") or shutil.which("octave"):
+            make_matlab(man)
+        else:
+            print("matlab cases skipped: no octave")
+    man.save()
+    print(f"{len(man.cases)} cases in {OUT.relative_to(ROOT)}")
+    return 0
+
+
+KERAS_WEIGHTS: dict = {}
+
+
+def make_keras(man: Manifest) -> None:
+    os.environ.setdefault("KERAS_BACKEND", "jax")
+    import h5py
+    import keras
+
+    d = OUT / "keras"
+    d.mkdir(parents=True, exist_ok=True)
+    keras.utils.set_random_seed(3)
+    rng = np.random.default_rng(3)
+    X = inputs(rng, 800).astype(np.float32)
+    Xc = inputs(rng)
+    L = keras.layers
+
+    # 1. Sequential: Normalization (adapted), Dense relu, Dense tanh, Dense linear; 3 -> 2
+    norm = L.Normalization()
+    norm.adapt(X)
+    seq = keras.Sequential([keras.Input((3,)), norm, L.Dense(16, activation="relu"), L.Dense(8, activation="tanh"),
+                            L.Dense(2)], name="seq_relu_tanh")
+    # 2. Functional: Rescaling, Dense + LeakyReLU, Dense sigmoid, Dense + ReLU(max_value=6) + Dropout, Dense; 3 -> 3
+    inp = keras.Input((3,), name="u")
+    h = L.Rescaling(scale=[0.5, 0.2, 0.02], offset=[0.0, -1.0, 0.0])(inp)
+    h = L.Dense(12)(h)
+    h = L.LeakyReLU(negative_slope=0.1)(h)
+    h = L.Dense(10, activation="sigmoid")(h)
+    h = L.Dense(6)(h)
+    h = L.ReLU(max_value=6.0)(h)
+    h = L.Dropout(0.1)(h)
+    out = L.Dense(3)(h)
+    func = keras.Model(inp, out, name="func_mixed")
+    cases = [("keras_seq_relu_tanh", seq, 2, [16, 8], ["relu", "tanh"]),
+             ("keras_func_mixed", func, 3, [12, 10, 6], ["leaky_relu(0.1)", "sigmoid", "clip(0,6)"])]
+    for cid, model, m, hidden, acts in cases:
+        model.compile(optimizer=keras.optimizers.Adam(0.01), loss="mse")
+        model.fit(X, targets(X.astype(np.float64), m).astype(np.float32), epochs=150, batch_size=64, verbose=0)
+        model.save(d / f"{cid}.keras")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model.save(d / f"{cid}.h5")
+        exp = np.asarray(model.predict(Xc.astype(np.float32), verbose=0), dtype=np.float64)
+        note = f"Keras {keras.__version__} ({keras.backend.backend()} backend), trained by model.fit"
+        for suffix in ("keras", "h5"):
+            save_case(man, "keras", f"{cid}_{suffix}", f"{cid}.{suffix}", Xc, exp, dtype="float32", hidden=hidden,
+                      activations=acts, note=note + f", saved as .{suffix}")
+    # the ONNX tf2onnx-style case and the tf.keras 2 .h5 reuse the Sequential's trained weights
+    dense = [l for l in seq.layers if isinstance(l, L.Dense)]
+    KERAS_WEIGHTS.update({f"k{i}": np.asarray(l.kernel) for i, l in enumerate(dense)})
+    KERAS_WEIGHTS.update({f"b{i}": np.asarray(l.bias) for i, l in enumerate(dense)})
+    KERAS_WEIGHTS.update(mean=np.asarray(norm.mean).reshape(-1), var=np.asarray(norm.variance).reshape(-1))
+
+    # 3. The legacy .h5 of tf.keras 2 (TensorFlow is not installed here: written with h5py in tf.keras 2.15's
+    #    layout, model_config + model_weights/<layer>/<layer>/<var>:0, the Sequential's weights)
+    cfg = {"class_name": "Sequential", "config": {"name": "sequential", "layers": [
+        {"class_name": "InputLayer", "config": {"batch_input_shape": [None, 3], "dtype": "float32", "sparse": False,
+                                                "ragged": False, "name": "input_1"}},
+        {"class_name": "Normalization", "config": {"name": "normalization", "trainable": True, "dtype": "float32",
+                                                   "batch_input_shape": [None, 3], "axis": [-1], "mean": None,
+                                                   "variance": None, "invert": False}},
+        {"class_name": "Dense", "config": {"name": "dense", "trainable": True, "dtype": "float32", "units": 16,
+                                           "activation": "relu", "use_bias": True}},
+        {"class_name": "Dense", "config": {"name": "dense_1", "trainable": True, "dtype": "float32", "units": 8,
+                                           "activation": "tanh", "use_bias": True}},
+        {"class_name": "Dense", "config": {"name": "dense_2", "trainable": True, "dtype": "float32", "units": 2,
+                                           "activation": "linear", "use_bias": True}}]},
+        "keras_version": "2.15.0", "backend": "tensorflow"}
+    path = d / "keras_tfkeras2_seq.h5"
+    with h5py.File(path, "w") as f:
+        f.attrs["keras_version"] = "2.15.0"
+        f.attrs["backend"] = "tensorflow"
+        f.attrs["model_config"] = json.dumps(cfg)
+        mw = f.create_group("model_weights")
+        names = ["normalization", "dense", "dense_1", "dense_2"]
+        mw.attrs["layer_names"] = np.array([n.encode() for n in names])
+        mw.attrs["backend"] = b"tensorflow"
+        mw.attrs["keras_version"] = b"2.15.0"
+        g = mw.create_group("normalization")
+        wn = ["normalization/mean:0", "normalization/variance:0", "normalization/count:0"]
+        g.attrs["weight_names"] = np.array([w.encode() for w in wn])
+        g.create_dataset(wn[0], data=KERAS_WEIGHTS["mean"].astype(np.float32))
+        g.create_dataset(wn[1], data=KERAS_WEIGHTS["var"].astype(np.float32))
+        g.create_dataset(wn[2], data=np.int64(len(X)))
+        for i, n in enumerate(names[1:]):
+            g = mw.create_group(n)
+            wn = [f"{n}/kernel:0", f"{n}/bias:0"]
+            g.attrs["weight_names"] = np.array([w.encode() for w in wn])
+            g.create_dataset(wn[0], data=KERAS_WEIGHTS[f"k{i}"].astype(np.float32))
+            g.create_dataset(wn[1], data=KERAS_WEIGHTS[f"b{i}"].astype(np.float32))
+    exp = np.asarray(seq.predict(Xc.astype(np.float32), verbose=0), dtype=np.float64)
+    save_case(man, "keras", "keras_tfkeras2_seq_h5", "keras_tfkeras2_seq.h5", Xc, exp, dtype="float32",
+              hidden=[16, 8], activations=["relu", "tanh"],
+              note=f"tf.keras 2.15 legacy .h5 layout written with h5py (no TensorFlow here), weights and expected "
+                   f"outputs of keras_seq_relu_tanh (Keras {keras.__version__})")
+
+
+def make_matlab(man):
+    raise ImportError("not yet")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
