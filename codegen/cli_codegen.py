@@ -15,7 +15,8 @@ from annfw.files import check_output_dir
 from .plan import plan_model
 from .render import render_mlp, write_sources
 from .targets import TARGET_NAMES, get_target
-from .verify import MlpCheck, run_checks
+from .check_mlp2 import mlp_check
+from .verify import MlpCheck, run_checks  # noqa: F401  (MlpCheck: the board's checks, tests)
 
 
 def _positive_int(text: str) -> int:
@@ -29,11 +30,14 @@ def _positive_int(text: str) -> int:
 
 
 def generate_model(model_path: str, out_dir: str) -> Path:
+    from .check_mlp2 import mlp_block, plan_warnings
     model = load_model(model_path)
     plan = plan_model(model)
+    for w in plan_warnings(plan):
+        print(f"annfw: warning: {w}", file=sys.stderr)
     files = render_mlp(plan)
     inputs = {"model": {"path": Path(model_path).name, "sha256": model.sha256}}
-    blocks = [{"name": model.name, "kind": "mlp", "files": [f"{model.name}.h", f"{model.name}.c"]}]
+    blocks = [mlp_block(plan)]
     return write_sources(Path(out_dir), files, inputs, blocks)
 
 
@@ -76,6 +80,10 @@ def cmd_generate(args) -> int:
     for f in doc["files"]:
         print(f"wrote {Path(args.output) / f['path']}  ({f['role']})")
     print(f"wrote {manifest}")
+    for b in doc["blocks"]:
+        if "error_bound_lsb" in b:
+            figs = ", ".join(f"{o} {v:.2f} LSB" for o, v in b["error_bound_lsb"].items())
+            print(f"{b['name']}: proven |C - float64| per step: {figs}")
     return 0
 
 
@@ -88,8 +96,13 @@ def print_summary(summary: dict, out=sys.stdout) -> None:
               file=out)
         fm = b["first_mismatch"]
         if fm:
-            print(f"    first mismatch: sequence {fm['sequence']} step {fm['step']} inputs {fm['inputs']} "
+            what = f" output {fm['output']}" if "output" in fm else ""
+            print(f"    first mismatch: sequence {fm['sequence']} step {fm['step']}{what} inputs {fm['inputs']} "
                   f"expected {fm['expected']} got {fm['got']}", file=out)
+        for o, ob in (b.get("outputs") or {}).items():   # ANN blocks: per output (codegen/check_mlp2.py)
+            over = "  EXCEEDS THE BOUND" if ob["max_lsb_error_vs_float"] > ob["bound_lsb"] else ""
+            print(f"    {o:<18} max error {ob['max_lsb_error_vs_float']:.2f} LSB (proven bound {ob['bound_lsb']:.2f})"
+                  f"  clamped {100 * ob['clamped_share']:.2f} % of steps{over}", file=out)
     verdict = "bit-exact" if summary["mismatches"] == 0 else f"{summary['mismatches']} mismatches"
     print(f"total: {summary['vectors']} vectors, {verdict}", file=out)
 
@@ -113,7 +126,7 @@ def cmd_verify(args) -> int:
             raise InputError(None, "MODEL", "expected a model file, or --board BOARD")
         model = load_model(args.model)
         plan = plan_model(model)
-        summary = run_checks([MlpCheck(plan)], Path(args.source), args.vectors, args.seed,
+        summary = run_checks([mlp_check(plan)], Path(args.source), args.vectors, args.seed,
                              target=get_target(args.target), expected_sha={"model": model.sha256},
                              expect_board=False, strict_manifest=args.strict_manifest)
     if args.json:
@@ -121,7 +134,10 @@ def cmd_verify(args) -> int:
         print(json.dumps(summary, sort_keys=True))
     else:
         print_summary(summary)
-    return 0 if summary["mismatches"] == 0 else 1
+    exceeded = any(b.get("bound_exceeded") for b in summary["blocks"].values())
+    if exceeded:
+        print("annfw: error: a measured error against float64 exceeds the proven bound", file=sys.stderr)
+    return 0 if summary["mismatches"] == 0 and not exceeded else 1
 
 
 def register(sub) -> None:

@@ -38,8 +38,8 @@ def _acc_expr(n: Neuron, inputs: list[str]) -> str:
     return "(" + " + ".join(terms) + ")" if terms else f"({t})0"
 
 
-def neuron_expr(n: Neuron, inputs: list[str], tanh: bool, force_clamp: bool) -> str:
-    """Unrolled C expression of one neuron."""
+def neuron_expr(n: Neuron, inputs: list[str], tanh: bool, force_clamp: bool, lp: LayerPlan | None = None) -> str:
+    """Unrolled C expression of one neuron (``lp``: its layer, for the annfw-mlp/2 activations)."""
     acc = _acc_expr(n, inputs)
     bits = "64" if n.acc64 else "32"
     if n.shift < 0:
@@ -54,13 +54,20 @@ def neuron_expr(n: Neuron, inputs: list[str], tanh: bool, force_clamp: bool) -> 
                 pre = f"annfw_clamp32({shifted}, {n.out_lo}, {n.out_hi})"
         else:
             pre = shifted
-    return f"annfw_tanh_q16_q15({pre})" if tanh else f"(int16_t){pre}"
+    if tanh:
+        return f"annfw_tanh_q16_q15({pre})"
+    act = lp.activation if lp is not None and not lp.is_output else "linear"
+    if act == "sigmoid":
+        return f"annfw_sigmoid_q15_q15({pre})"
+    if act == "leaky_relu":
+        return f"annfw_leaky_q15((int16_t){pre}, {lp.alpha_q})"
+    return f"(int16_t){pre}"
 
 
 def packable(lp: LayerPlan) -> bool:
     """int32 accumulators and right shifts; tanh layers need shift >= 2 so that the
     unclamped pre-activation already lies within +/-2**29 (the tanh input range)."""
-    tanh = lp.activation == "tanh" and not lp.is_output
+    tanh = lp.activation in ("tanh", "sigmoid") and not lp.is_output
     return all(not n.acc64 and n.shift >= (2 if tanh else 1) for n in lp.neurons)
 
 
@@ -82,12 +89,22 @@ def _activation(lp: LayerPlan, n: Neuron | None, x: str) -> str:
     tanh = lp.activation == "tanh" and not lp.is_output
     if tanh:
         return f"annfw_tanh_q16_q15({x})"
+    if lp.activation == "sigmoid" and not lp.is_output:
+        return f"annfw_sigmoid_q15_q15({x})"
     lo, hi = (n.out_lo, n.out_hi) if n is not None else (fixed.INT16_MIN, fixed.INT16_MAX)
+    if lp.activation == "leaky_relu" and not lp.is_output:
+        return f"annfw_leaky_q15((int16_t)annfw_clamp32({x}, {lo}, {hi}), {lp.alpha_q})"
     return f"(int16_t)annfw_clamp32({x}, {lo}, {hi})"
 
 
 def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
     """(const tables, statements of the step body, C expression of the centred output)."""
+    tables, body, results = emit_step_outputs(plan)
+    return tables, body, results[0]
+
+
+def emit_step_outputs(plan: MlpPlan) -> tuple[list[str], list[str], list[str]]:
+    """(const tables, statements of the step body, C expressions of the centred outputs, in order)."""
     m = plan.model
     name = m.name
     vals = [f"d_{i.signal}" if i.lag == 0 else f"s->{i.signal}_hist[{i.lag - 1}]" for i in m.inputs]
@@ -100,7 +117,7 @@ def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
         if not packable(lp):
             tanh = lp.activation == "tanh" and not lp.is_output
             for j, n in enumerate(lp.neurons):
-                body.append(f"const int16_t v{li}_{j} = {neuron_expr(n, vals, tanh, lp.is_output)};")
+                body.append(f"const int16_t v{li}_{j} = {neuron_expr(n, vals, tanh, lp.is_output, lp)};")
             vals = [f"v{li}_{j}" for j in range(len(lp.neurons))]
             words = None
             continue
@@ -110,13 +127,14 @@ def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
             body.append(f"const int32_t xw{li}[{nw}] = {{ {', '.join(packs)} }};")
             words = [f"xw{li}[{k}]" for k in range(nw)]
         if lp.is_output:
-            n = lp.neurons[0]
-            body.append(f"int32_t acc{li} = {c_int32(n.bias + (1 << (n.shift - 1)))};")
-            for k, w in enumerate(_packed_weights(n, nw)):
-                if w:
-                    body.append(f"acc{li} = annfw_smlad({c_int32(w)}, {words[k]}, acc{li});")
-            body.append(f"const int16_t v{li}_0 = {_activation(lp, n, f'acc{li} >> {n.shift}')};")
-            vals, words = [f"v{li}_0"], None
+            for j, n in enumerate(lp.neurons):
+                a = f"acc{li}" if len(lp.neurons) == 1 else f"acc{li}_{j}"
+                body.append(f"int32_t {a} = {c_int32(n.bias + (1 << (n.shift - 1)))};")
+                for k, w in enumerate(_packed_weights(n, nw)):
+                    if w:
+                        body.append(f"{a} = annfw_smlad({c_int32(w)}, {words[k]}, {a});")
+                body.append(f"const int16_t v{li}_{j} = {_activation(lp, n, f'{a} >> {n.shift}')};")
+            vals, words = [f"v{li}_{j}" for j in range(len(lp.neurons))], None
             continue
         rows = []
         neurons: list[Neuron | None] = list(lp.neurons) + ([None] if len(lp.neurons) % 2 else [])
@@ -134,7 +152,7 @@ def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
         # every real neuron of a packable hidden layer has the same activation bounds
         act = lambda x: _activation(lp, lp.neurons[0], x)  # noqa: E731
         nxt = plan.layers[li + 1]
-        fuse = nxt.is_output and packable(nxt)
+        fuse = nxt.is_output and packable(nxt) and len(nxt.neurons) == 1
         if fuse:
             # the output neuron accumulates pair by pair inside this loop: no hidden vector in memory
             on = nxt.neurons[0]
@@ -173,4 +191,4 @@ def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
             break
         words = [f"h{li}[{k}]" for k in range(npairs)]
         vals = [f"annfw_{'hi' if j % 2 else 'lo'}16(h{li}[{j // 2}])" for j in range(len(lp.neurons))]
-    return tables, body, f"v{len(plan.layers) - 1}_0"
+    return tables, body, [f"v{len(plan.layers) - 1}_{j}" for j in range(len(plan.layers[-1].neurons))]

@@ -68,15 +68,19 @@ class Neuron:
     pre_hi: int = 0
     post_lo: int = 0         # proven bounds after the activation
     post_hi: int = 0
+    w_eff: tuple[float, ...] = ()   # the exact (float64) weights and bias the integers approximate,
+    b_eff: float = 0.0              # in the accumulator's real scale (codegen/bound.py)
 
 
 @dataclass
 class LayerPlan:
-    activation: str          # "tanh" or "linear"
+    activation: str          # "tanh" or "linear"; annfw-mlp/2 also sigmoid, relu, leaky_relu, clip
     neurons: list[Neuron]
     in_frac: list[float]     # real value of one input LSB, per input (for docs)
-    out_frac: list[int]      # output Q format per neuron (tanh: 15; last layer: output frac)
+    out_frac: list[int]      # output Q format per neuron (tanh, sigmoid: 15; last layer: output frac)
     is_output: bool = False
+    alpha_q: int | None = None   # leaky_relu: the slope as a Q15 multiplier (fixed.leaky_alpha_q)
+    clip_q: int | None = None    # clip: the layer's output Q format (every neuron), bounds out_lo/out_hi
 
 
 @dataclass
@@ -94,6 +98,16 @@ class MlpPlan:
     @property
     def output(self) -> SignalFormat:
         return self.signals[self.model.output]
+
+    @property
+    def outputs(self) -> list[SignalFormat]:
+        """Every output's format, in the model's order (a /1 model: its one output)."""
+        return [self.signals[s] for s in self.model.output_signals]
+
+    @property
+    def in_signals(self) -> list[SignalFormat]:
+        """An annfw-mlp/2 step's in[] (Model.input_signals)."""
+        return [self.signals[s] for s in self.model.input_signals]
 
     @property
     def step_signals(self) -> list[SignalFormat]:
@@ -145,8 +159,35 @@ def _tanh_range(lo: int, hi: int) -> tuple[int, int]:
     return int(y.min()), int(y.max())
 
 
+def _q_holding(m: float) -> int:
+    """The largest Q format (at most Q_MAX, at least -16) in which the real magnitude m fits int16."""
+    return Q_MAX if m == 0 else max(-16, min(Q_MAX, math.floor(math.log2(32767.0 / max(m, 1e-300)))))
+
+
+def _clip_format(lo: float, hi: float) -> tuple[int, int, int]:
+    """(Q, lo_q, hi_q) of a clip layer: the largest Q holding both bounds, the bounds rounded to it."""
+    q = _q_holding(max(abs(lo), abs(hi)))
+    while q > -16 and max(abs(round(lo * 2.0**q)), abs(round(hi * 2.0**q))) > 32767:
+        q -= 1
+    return q, int(round(lo * 2.0**q)), int(round(hi * 2.0**q))
+
+
+def _post_range(activation: str, lo: int, hi: int, alpha_q: int | None) -> tuple[int, int]:
+    if activation == "tanh":
+        return _tanh_range(lo, hi)
+    if activation == "sigmoid":
+        lim = fixed.TANH_A_MAX + 1
+        z = np.arange(max(lo, -lim), min(hi, lim) + 1, dtype=np.int64)
+        y = fixed.sigmoid_q15_q15(z)
+        return int(y.min()), int(y.max())
+    if activation == "leaky_relu":
+        return int(fixed.leaky_q15(lo, alpha_q)), int(fixed.leaky_q15(hi, alpha_q))   # monotone (alpha >= 0)
+    return lo, hi
+
+
 def _neuron(w_eff: np.ndarray, b_eff: float, e: int, x_lo: list[int], x_hi: list[int], activation: str,
-            last: bool, out: SignalFormat, path, fp: str) -> Neuron:
+            last: bool, out: SignalFormat, path, fp: str, clip: tuple[int, int, int] | None = None,
+            alpha_q: int | None = None) -> Neuron:
     """Integer weights, shift, accumulator type and proven ranges of one neuron at weight exponent e."""
     W = [int(v) for v in np.round(w_eff * 2.0**e)]
     B = int(round(float(b_eff) * 2.0**e))
@@ -156,8 +197,15 @@ def _neuron(w_eff: np.ndarray, b_eff: float, e: int, x_lo: list[int], x_hi: list
         tgt, lo_c, hi_c = fixed.TANH_IN_FRAC, -fixed.TANH_Z_LIM, fixed.TANH_Z_LIM
     elif last:
         tgt, lo_c, hi_c = 0, out.lo - out.centre, out.hi - out.centre
+    elif activation == "sigmoid":
+        tgt, lo_c, hi_c = fixed.SIGMOID_IN_FRAC, -fixed.TANH_Z_LIM, fixed.TANH_Z_LIM
+    elif activation == "clip":
+        tgt, lo_c, hi_c = clip
+    elif activation == "relu":
+        # the largest Q that holds the positive part; the negative part clamps to 0
+        tgt, lo_c, hi_c = _q_holding(max(acc_hi, 0) * 2.0**-e), 0, fixed.INT16_MAX
     else:
-        # linear hidden neuron: largest Q that holds the proven real range
+        # linear (and leaky_relu) hidden neuron: largest Q that holds the proven real range
         m = max(abs(acc_lo), abs(acc_hi)) * 2.0**-e
         tgt = Q_MAX if m == 0 else max(-16, min(Q_MAX, math.floor(math.log2(32767.0 / max(m, 1e-300)))))
         lo_c, hi_c = fixed.INT16_MIN, fixed.INT16_MAX
@@ -171,7 +219,13 @@ def _neuron(w_eff: np.ndarray, b_eff: float, e: int, x_lo: list[int], x_hi: list
     # int32 needs every partial sum in range, and a C shift count below 31 either way
     acc64 = absum + rnd > fixed.INT32_MAX or sh > 30
     n = Neuron(W, B, e, sh, lo_c, hi_c, acc64, acc_lo, acc_hi, int(pre[0]), int(pre[1]))
-    n.post_lo, n.post_hi = _tanh_range(n.pre_lo, n.pre_hi) if tanh else (n.pre_lo, n.pre_hi)
+    n.w_eff, n.b_eff = tuple(float(v) for v in w_eff), float(b_eff)
+    if tanh:
+        n.post_lo, n.post_hi = _tanh_range(n.pre_lo, n.pre_hi)
+    elif not last and activation != "linear":
+        n.post_lo, n.post_hi = _post_range(activation, n.pre_lo, n.pre_hi, alpha_q)
+    else:
+        n.post_lo, n.post_hi = n.pre_lo, n.pre_hi
     return n
 
 
@@ -180,13 +234,15 @@ def plan_model(model: Model) -> MlpPlan:
     hist = model.history
     sigs = {s.name: signal_format(s.name, s.min, s.max, s.unit, hist[s.name], model.path)
             for s in model.signals.values()}
-    out = sigs[model.output]
-    out_sig = model.signals[model.output]
+    outs = [sigs[s] for s in model.output_signals]
+    out_sigs = [model.signals[s] for s in model.output_signals]
 
     layers_f: list[Layer] = list(model.layers)
     appended = False
     if layers_f[-1].activation != "linear":
-        layers_f.append(Layer("linear", ((1.0,),), None))
+        n_out = len(outs)
+        layers_f.append(Layer("linear", tuple(tuple(1.0 if j == i else 0.0 for j in range(n_out))
+                                              for i in range(n_out)), None))
         appended = True
 
     # Per model input: integer range (centred) and the real value per LSB, and
@@ -197,8 +253,8 @@ def plan_model(model: Model) -> MlpPlan:
         sg = model.signals[inp.signal]
         x_lo.append(f.lo - f.centre)
         x_hi.append(f.hi - f.centre)
-        scale.append(f.lsb / sg.half_span)
-        offset.append((f.centre * f.lsb - sg.centre) / sg.half_span)
+        scale.append(f.lsb / sg.norm_scale)
+        offset.append((f.centre * f.lsb - sg.norm_centre) / sg.norm_scale)
 
     plans: list[LayerPlan] = []
     n_layers = len(layers_f)
@@ -209,28 +265,48 @@ def plan_model(model: Model) -> MlpPlan:
         sc = np.array(scale)
         w_eff = w * sc[None, :]
         b_eff = b + w @ np.array(offset)
-        if last:  # fold de-normalisation into the output layer
-            k = out_sig.half_span * 2.0**out.frac
-            w_eff = w_eff * k
-            b_eff = b_eff * k + out_sig.centre * 2.0**out.frac - out.centre
+        if last:  # fold de-normalisation into the output layer, per output
+            k = np.array([sg.norm_scale * 2.0**f.frac for sg, f in zip(out_sigs, outs)])
+            c = np.array([sg.norm_centre * 2.0**f.frac for sg, f in zip(out_sigs, outs)])
+            cq = np.array([float(f.centre) for f in outs])
+            w_eff = w_eff * k[:, None]
+            b_eff = b_eff * k + c - cq     # the /1 order of operations, element by element
+        act = layer.activation if not last else "linear"
+        clip = _clip_format(*layer.clip) if act == "clip" else None
+        alpha_q = fixed.leaky_alpha_q(layer.alpha) if act == "leaky_relu" else None
         neurons, out_fracs = [], []
         for i in range(layer.n_out):
             e_max = _weight_exp(w_eff[i])
             fp = f"layers[{min(li, len(model.layers) - 1)}].weights[{i}]"
+            out = outs[i] if last else outs[0]
+            # a bias (or an output centre) far larger than the weights: lower E until the accumulator fits
+            # (only where the weights' E alone would not fit at all, so no plan that fitted changes)
+            while True:
+                try:
+                    _neuron(w_eff[i], b_eff[i], e_max, x_lo, x_hi, layer.activation, last, out, model.path, fp,
+                            clip, alpha_q)
+                    break
+                except InputError as exc:
+                    if "62 bits" not in exc.expected or e_max <= -60:
+                        raise
+                    e_max -= 1
             # int32 first: give up at most INT32_DROP_MAX bits of weight precision to keep the
             # accumulator in int32 (one SMLAD per two MACs on the M4); beyond that, int64.
             for e in range(e_max, e_max - INT32_DROP_MAX - 1, -1):
-                n = _neuron(w_eff[i], b_eff[i], e, x_lo, x_hi, layer.activation, last, out, model.path, fp)
+                n = _neuron(w_eff[i], b_eff[i], e, x_lo, x_hi, layer.activation, last, out, model.path, fp,
+                            clip, alpha_q)
                 if not n.acc64:
                     break
             else:
-                n = _neuron(w_eff[i], b_eff[i], e_max, x_lo, x_hi, layer.activation, last, out, model.path, fp)
-            if layer.activation == "tanh" and not last:
+                n = _neuron(w_eff[i], b_eff[i], e_max, x_lo, x_hi, layer.activation, last, out, model.path, fp,
+                            clip, alpha_q)
+            if layer.activation in ("tanh", "sigmoid") and not last:
                 out_fracs.append(fixed.TANH_OUT_FRAC)
             else:
                 out_fracs.append(0 if last else n.exp - n.shift)
             neurons.append(n)
-        plans.append(LayerPlan(layer.activation if not last else "linear", neurons, list(scale), out_fracs, last))
+        plans.append(LayerPlan(act, neurons, list(scale), out_fracs, last, alpha_q,
+                               clip[0] if clip is not None else None))
         # next layer's inputs
         x_lo = [n.post_lo for n in neurons]
         x_hi = [n.post_hi for n in neurons]

@@ -68,6 +68,9 @@ def mlp_context(plan: MlpPlan) -> dict:
 
 def render_mlp(plan: MlpPlan) -> dict[str, tuple[str, str]]:
     """{file name: (role, text)} of the ANN block and the shared fixed-point files."""
+    if plan.model.version >= 2:   # annfw-mlp/2: its own templates (codegen/render_mlp2.py)
+        from .render_mlp2 import render_mlp2
+        return render_mlp2(plan)
     env = environment()
     ctx = mlp_context(plan)
     common = {"version": __version__, "tanh": tanh_context()}

@@ -56,3 +56,71 @@ def act_header() -> dict[str, tuple[str, str]]:
 
 def uses_tanh_table(plan: MlpPlan) -> bool:
     return any(lp.activation in ("tanh", "sigmoid") and not lp.is_output for lp in plan.layers)
+
+
+def _macro_check(plan: MlpPlan) -> None:
+    """The header's macros must be distinct (signal names differing only in case, or a signal called N)."""
+    from annfw.errors import InputError
+    NAME = plan.name.upper()
+    seen: dict[str, str] = {f"{NAME}_N_IN": "N_IN", f"{NAME}_N_OUT": "N_OUT", f"{NAME}_H": "the include guard"}
+    for s in plan.model.signals:
+        for suf in ("FRAC", "MIN_Q", "MAX_Q"):
+            mac = f"{NAME}_{s.upper()}_{suf}"
+            if mac in seen:
+                raise InputError(plan.model.path, f"signals.{s}",
+                                 f"expected signal names whose header macros differ: {mac} is also that of {seen[mac]}")
+            seen[mac] = f"signals.{s}"
+
+
+def mlp2_context(plan: MlpPlan) -> dict:
+    import re
+
+    from .emit_mlp import emit_step_outputs
+    m = plan.model
+    _macro_check(plan)
+    tables, body, results = emit_step_outputs(plan)
+    sigs = [plan.signals[s] for s in m.signals]
+    in_idx = {s: k for k, s in enumerate(m.input_signals)}
+    out_idx = {s: k for k, s in enumerate(m.output_signals)}
+    res_of = dict(zip(m.output_signals, results))
+    hist = []
+    for f in sigs:
+        if not f.history:
+            continue
+        src = f"in[{in_idx[f.name]}]" if f.name in in_idx else f"out[{out_idx[f.name]}]"
+        new = res_of[f.name] if f.name in out_idx else f"d_{f.name}"
+        hist.append({"name": f.name, "history": f.history, "lo": f.lo, "hi": f.hi, "centre": f.centre,
+                     "init": f.init, "src": src, "new": new})
+    text = "\n".join(body) + "\n" + "\n".join(h["new"] for h in hist) + "\n" + "\n".join(results)
+    unused = [s for s in m.input_signals if not re.search(rf"\bd_{s}\b", text)]
+    arch = "-".join([str(len(m.inputs))] + [str(l.n_out) for l in m.layers])
+    return {
+        "name": m.name, "NAME": m.name.upper(), "version": __version__, "model_sha256": m.sha256,
+        "arch": arch, "sample_time_s": m.sample_time_s, "signals": sigs,
+        "in_signals": plan.in_signals, "outputs": plan.outputs,
+        "declared": {s: m.signals[s].declared for s in m.signals},
+        "static": m.is_static, "hist_signals": hist,
+        "fed_back": [plan.signals[s] for s in m.output_signals if plan.signals[s].history],
+        "out_index": out_idx, "reset_uses_in": any(h["src"].startswith("in[") for h in hist),
+        "reset_uses_out": any(h["src"].startswith("out[") for h in hist),
+        "tables": tables, "body": body, "results": results, "unused": unused,
+    }
+
+
+def render_mlp2(plan: MlpPlan) -> dict[str, tuple[str, str]]:
+    """{file name: (role, text)} of an annfw-mlp/2 model and the shared files it needs."""
+    from .render import environment, tanh_context
+    env = environment()
+    ctx = mlp2_context(plan)
+    common = {"version": __version__, "tanh": tanh_context()}
+    files = {
+        f"{plan.name}.h": ("header", env.get_template("mlp2.h.j2").render(ctx)),
+        f"{plan.name}.c": ("source", env.get_template("mlp2.c.j2").render(ctx)),
+        "annfw_fixed.h": ("header", env.get_template("annfw_fixed.h.j2").render(common)),
+        **act_header(),
+    }
+    if uses_tanh_table(plan):
+        from annfw.firmware_templates import TEMPLATE_DIR
+        files["annfw_tanh.c"] = ("source", env.get_template("annfw_tanh.c.j2").render(common))
+        files["annfw_kernels_m4.S"] = ("source", (TEMPLATE_DIR / "annfw_kernels_m4.S").read_text())
+    return files

@@ -430,7 +430,10 @@ def _resolve_ranges(model: Model, cdoc, path) -> Model:
             _fail(path, f"signals.{s}", f"expected outputs that vary on the calibration rows to take a range from "
                                         f"(all are {lo[k]:.6g}); give min and max")
         rlo, rhi = lo[k] - RANGE_MARGIN * span[k], hi[k] + RANGE_MARGIN * span[k]
-        _check_range(path, f"signals.{s}", rlo, rhi)
+        if max(abs(rlo), abs(rhi)) > 1e9 or rhi - rlo < 1e-9 * max(1.0, abs(rlo), abs(rhi)):
+            _fail(path, f"signals.{s}", f"expected float outputs on the calibration rows whose range [{rlo:.6g}, "
+                                        f"{rhi:.6g}] (widened 5 %) has a relative width of at least 1e-9 and a "
+                                        f"magnitude of at most 1e9; give min and max")
         signals[s] = replace(sg, min=float(rlo), max=float(rhi))
         if hy is not None and (hy[:, k].min() < rlo or hy[:, k].max() > rhi):
             warnings.append(f"{path}: the held-out float outputs of {s} reach [{hy[:, k].min():.6g}, "
