@@ -69,7 +69,8 @@ class Manifest:
 
 def save_case(man: Manifest, framework: str, cid: str, model_file: str, X: np.ndarray, expected: np.ndarray,
               *, dtype: str, kind: str = "regressor", hidden: list[int], activations: list[str],
-              extra_cal: dict | None = None, options: dict | None = None, note: str = "") -> None:
+              extra_cal: dict | None = None, options: dict | None = None, evaluate: dict | None = None,
+              note: str = "") -> None:
     d = OUT / framework
     d.mkdir(parents=True, exist_ok=True)
     cal = {f"x{i}": X[:, i] for i in range(X.shape[1])}
@@ -80,7 +81,7 @@ def save_case(man: Manifest, framework: str, cid: str, model_file: str, X: np.nd
     write_csv(d / f"{cid}.expected.csv", {f"{prefix}{j}": expected[:, j] for j in range(expected.shape[1])})
     man.add(id=cid, framework=framework, model=f"{framework}/{model_file}", calibration=f"{framework}/{cid}.calibration.csv",
             expected=f"{framework}/{cid}.expected.csv", dtype=dtype, kind=kind, hidden=hidden,
-            activations=activations, options=options or {}, note=note)
+            activations=activations, options=options or {}, evaluate=evaluate or {}, note=note)
 
 
 # --------------------------------------------------------------------------- scikit-learn
@@ -405,8 +406,77 @@ def make_keras(man: Manifest) -> None:
                    f"outputs of keras_seq_relu_tanh (Keras {keras.__version__})")
 
 
-def make_matlab(man):
-    raise ImportError("not yet")
+def narx_data(rng, n):
+    """Two smooth inputs and a two-output nonlinear plant with memory."""
+    def smooth(k):
+        e = rng.normal(size=n + 50)
+        return np.convolve(e, np.ones(k) / np.sqrt(k), mode="same")[50:]
+    x = np.stack([smooth(6), 0.5 * smooth(10) + 1.0])
+    y = np.zeros((2, n))
+    for t in range(2, n):
+        y[0, t] = 0.6 * y[0, t - 1] - 0.15 * y[0, t - 2] + 0.5 * np.tanh(x[0, t - 1]) + 0.2 * x[1, t - 2]
+        y[1, t] = 0.5 * y[1, t - 1] + 0.2 * y[0, t - 1] + 0.3 * x[1, t - 1] ** 2 - 0.2 * x[0, t - 2]
+    return x, y
+
+
+def make_matlab(man: Manifest) -> None:
+    """Octave trains each network (Octave has no Deep Learning Toolbox: full-batch Adam in
+    make_matlab_fixtures.m), builds a struct with the network's fields as fitnet,
+    feedforwardnet and narxnet hold them, writes it with the shipped annfw_export_net.m and
+    computes its outputs the way sim does (annfw_sim_net.m)."""
+    import tempfile
+    d = OUT / "matlab"
+    d.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(21)
+    Xt, Xc = inputs(rng, 400), inputs(rng)
+    # fitnet: a fourth input that is constant (removeconstantrows drops it)
+    X4t, X4c = np.c_[Xt, np.full(len(Xt), 5.0)], np.c_[Xc, np.full(len(Xc), 5.0)]
+    xn, yn = narx_data(rng, 600)
+    xc, yc = narx_data(rng, N_ROWS)
+    cases = [
+        dict(id="matlab_fitnet", kind="fitnet", X=X4t.T.tolist(), T=targets(Xt, 2).T.tolist(), Xcal=X4c.T.tolist(),
+             hidden=[12], transfer=["tansig", "purelin"], inproc=["removeconstantrows", "mapminmax"],
+             outproc=["removeconstantrows", "mapminmax"], iters=4000, lr=0.01, seed=1),
+        dict(id="matlab_feedforwardnet3", kind="feedforwardnet", X=Xt.T.tolist(), T=targets(Xt, 3).T.tolist(),
+             Xcal=Xc.T.tolist(), hidden=[8, 6, 5], transfer=["logsig", "poslin", "tansig", "purelin"],
+             inproc=["mapstd"], outproc=["mapminmax"], iters=4000, lr=0.01, seed=2),
+        dict(id="matlab_narx_open", kind="narx_open", X=xn.tolist(), T=yn.tolist(), Xcal=xc.tolist(), Tcal=yc.tolist(),
+             hidden=[10], transfer=["tansig", "purelin"], inproc=["removeconstantrows", "mapminmax"],
+             outproc=["removeconstantrows", "mapminmax"], delays=[1, 2], iters=4000, lr=0.01, seed=3,
+             sample_time_s=0.01),
+    ]
+    cases.append(dict(cases[-1], id="matlab_narx_closed", kind="narx_closed"))   # the same training: closeloop
+    here = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp) / "cases.json"
+        data.write_text(json.dumps(cases))
+        octave = shutil.which("octave-cli") or shutil.which("octave")
+        code = (f"addpath('{here / 'codegen' / 'importers' / 'matlab'}'); addpath('{d}'); "
+                f"make_matlab_fixtures('{data}', '{d}');")
+        out = subprocess.run([octave, "--no-gui", "--quiet", "--eval", code], capture_output=True, text=True,
+                             timeout=1800)
+        print(out.stdout.strip())
+        if out.returncode:
+            raise SystemExit(f"octave failed:\n{out.stderr}")
+    version = subprocess.run([octave, "--version"], capture_output=True, text=True).stdout.splitlines()[0]
+    for c in cases:
+        cid = c["id"]
+        X = np.asarray(c["Xcal"]).T
+        from annfw.codegen.importers import read_csv
+        exp_cols = read_csv(d / f"{cid}.expected.csv")
+        exp = np.stack([exp_cols[k] for k in exp_cols], axis=1)
+        extra = {}
+        if c["kind"].startswith("narx"):
+            extra = {f"y{j}": np.asarray(c["Tcal"])[j] for j in range(2)}
+        (d / f"{cid}.expected.csv").unlink()      # save_case writes it again, in the common layout
+        save_case(man, "matlab", cid, f"{cid}.json", X, exp, dtype="float64", hidden=c["hidden"],
+                  activations=c["transfer"][:-1], extra_cal=extra,
+                  evaluate={"feedback": "free" if c["kind"] == "narx_closed" else "measured"}
+                  if c["kind"].startswith("narx") else {},
+                  note=f"trained and written by {version} (make_matlab_fixtures.m, annfw_export_net.m); expected "
+                       f"outputs from annfw_sim_net.m" + ("" if not c["kind"].startswith("narx") else
+                                                          ("; free run (closed loop)" if c["kind"] == "narx_closed"
+                                                           else "; one step ahead on the measured y (open loop)")))
 
 
 if __name__ == "__main__":

@@ -141,6 +141,7 @@ class Network:
     name: str | None = None
     sample_time_s: float | None = None
     description: str = ""
+    ranges: dict[str, tuple[float, float]] = field(default_factory=dict)   # the file's own, beside the scaling's
 
     def __post_init__(self):
         if self.inputs is None:
@@ -339,6 +340,10 @@ def build_document(net: Network, *, name: str | None = None, calibration=None,
             raise InputError(cal_where, "--calibration", "expected columns of one length")
 
     scal = {rename[k]: v for k, v in net.scaling.items()}
+    own = {rename[k]: v for k, v in net.ranges.items()}
+    for k, sc in scal.items():
+        if sc.own_range() and k not in own:
+            own[k] = sc.own_range()
     final: dict[str, tuple[float, float]] = {}
     origin: dict[str, str] = {}
     missing = []
@@ -347,8 +352,8 @@ def build_document(net: Network, *, name: str | None = None, calibration=None,
             final[s], origin[s] = tuple(map(float, ranges[s])), "--range"
         elif cal is not None:
             final[s], origin[s] = _widen(float(cal[s].min()), float(cal[s].max())), "calibration"
-        elif s in scal and scal[s].own_range():
-            final[s], origin[s] = scal[s].own_range(), "model scaling"
+        elif s in own:
+            final[s], origin[s] = own[s], "model scaling"
         else:
             missing.append(s)
     if missing:
@@ -407,8 +412,8 @@ def build_document(net: Network, *, name: str | None = None, calibration=None,
             if not len(col):
                 raise InputError(cal_where, "--calibration", f"the network's output {s} is not finite on any row")
             out_final[s], origin[s] = _widen(float(col.min()), float(col.max())), "calibration outputs"
-        elif s in scal and scal[s].own_range():
-            out_final[s], origin[s] = scal[s].own_range(), "model scaling"
+        elif s in own:
+            out_final[s], origin[s] = own[s], "model scaling"
         else:
             missing.append(s)
     if missing:

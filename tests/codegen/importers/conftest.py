@@ -17,10 +17,10 @@ def cases() -> list[dict]:
     return json.loads((FIXTURES / "manifest.json").read_text())["cases"]
 
 
-def framework_outputs(doc: dict, data, kind: str, dtype: str) -> np.ndarray:
+def framework_outputs(doc: dict, data, kind: str, dtype: str, **evaluate_options) -> np.ndarray:
     """The document's outputs as the framework reports them: regressors as they are, classifiers'
     logits through softmax or logistic (predict_proba)."""
-    y = evaluate(doc, data, dtype=dtype)            # the head in the same precision as the framework's
+    y = evaluate(doc, data, dtype=dtype, **evaluate_options)            # the head in the same precision as the framework's
     one = y.dtype.type(1)
     if kind == "softmax":
         z = np.exp(y - y.max(axis=1, keepdims=True))

@@ -20,7 +20,7 @@ def test_fixture_matches_the_framework(case):
     assert doc["format"] == FORMAT
     assert doc["metadata"]["source_dtype"] == case["dtype"]
     exp = expected_of(case)
-    got = framework_outputs(doc, read_csv(cal), case["kind"], case["dtype"])
+    got = framework_outputs(doc, read_csv(cal), case["kind"], case["dtype"], **case.get("evaluate", {}))
     share = share_of_span(got, exp)
     print(f"{case['id']}: max share of span {share:.3g}")
     assert share <= TOL[case["dtype"]], f"{case['id']}: {share:.3g} of the span"
@@ -34,7 +34,7 @@ def test_fixture_matches_the_framework(case):
 
 def test_every_framework_has_fixtures():
     frameworks = {c["framework"] for c in CASES}
-    assert {"sklearn", "onnx", "keras"} <= frameworks
+    assert {"sklearn", "onnx", "keras", "matlab"} <= frameworks
     # multi-output networks with relu, sigmoid and tanh and one to three hidden layers
     for fw in frameworks:
         mine = [c for c in CASES if c["framework"] == fw]
