@@ -340,6 +340,23 @@ def build_document(net: Network, *, name: str | None = None, calibration=None,
             raise InputError(cal_where, "--calibration", "expected columns of one length")
 
     scal = {rename[k]: v for k, v in net.scaling.items()}
+    layers = [Dense(l.weights.copy(), None if l.bias is None else l.bias.copy(), l.activation) for l in net.layers]
+    for k, sc in list(scal.items()):
+        if sc.kind == "std" and sc.std < 0:
+            # a negative gain (Rescaling with a negative scale): std > 0 and the sign into the weights
+            scal[k] = Scaling("std", mean=sc.mean, std=-sc.std)
+            if k in in_names:
+                for c, (sig, _) in enumerate(inputs):
+                    if sig == k:
+                        layers[0].weights[:, c] *= -1
+            elif layers[-1].activation == "linear":
+                j = out_names.index(k)
+                layers[-1].weights[j] *= -1
+                if layers[-1].bias is not None:
+                    layers[-1].bias[j] *= -1
+            else:
+                raise InputError(src, f"signals.{k}.scaling", "a negative output gain after a non-linear last "
+                                                              "layer is not supported")
     own = {rename[k]: v for k, v in net.ranges.items()}
     for k, sc in scal.items():
         if sc.own_range() and k not in own:
@@ -390,7 +407,7 @@ def build_document(net: Network, *, name: str | None = None, calibration=None,
         doc["inputs"] = [{"signal": s, "lag": int(lag)} for s, lag in inputs]
         doc["outputs"] = list(out_names)
         doc["layers"] = [{"activation": l.activation, "weights": l.weights.tolist(),
-                          "bias": None if l.bias is None else l.bias.tolist()} for l in net.layers]
+                          "bias": None if l.bias is None else l.bias.tolist()} for l in layers]
         doc["clamp_outputs"] = bool(clamp_outputs)
         return doc
 
@@ -438,10 +455,10 @@ def validate_document(doc: dict, where: str | None = None) -> None:
         if not (math.isfinite(sd["min"]) and math.isfinite(sd["max"]) and sd["min"] < sd["max"]):
             fail(f"signals.{s}", f"expected finite min < max, got {sd['min']}:{sd['max']}")
         sc = sd["scaling"]
-        if sc["kind"] == "minmax" and not (math.isfinite(sc["a"]) and math.isfinite(sc["b"]) and sc["a"] != sc["b"]):
-            fail(f"signals.{s}.scaling", "expected finite a != b")
-        if sc["kind"] == "std" and not (math.isfinite(sc["mean"]) and math.isfinite(sc["std"]) and sc["std"] != 0):
-            fail(f"signals.{s}.scaling", "expected a finite mean and a finite non-zero std")
+        if sc["kind"] == "minmax" and not (math.isfinite(sc["a"]) and math.isfinite(sc["b"]) and sc["a"] < sc["b"]):
+            fail(f"signals.{s}.scaling", f"expected finite a < b, got a={sc['a']} b={sc['b']}")
+        if sc["kind"] == "std" and not (math.isfinite(sc["mean"]) and math.isfinite(sc["std"]) and sc["std"] > 0):
+            fail(f"signals.{s}.scaling", f"expected a finite mean and a positive std, got std={sc['std']}")
     n = len(doc["inputs"])
     for i, layer in enumerate(doc["layers"]):
         w = np.asarray(layer["weights"], dtype=np.float64)
@@ -451,7 +468,10 @@ def validate_document(doc: dict, where: str | None = None) -> None:
             fail(f"layers[{i}].weights", "expected finite numbers")
         if layer["bias"] is not None and (len(layer["bias"]) != w.shape[0] or not np.isfinite(layer["bias"]).all()):
             fail(f"layers[{i}].bias", f"expected null or {w.shape[0]} finite numbers")
-        _activation(layer["activation"], f"layers[{i}].activation", where)
+        act = layer["activation"]
+        _activation(act, f"layers[{i}].activation", where)
+        if isinstance(act, dict) and act.get("type") == "leaky_relu" and not 0.0 <= act["alpha"] <= 1.0:
+            fail(f"layers[{i}].activation.alpha", f"expected a leaky_relu slope from 0 to 1, got {act['alpha']}")
         n = w.shape[0]
     if n != len(doc["outputs"]):
         fail(f"layers[{len(doc['layers']) - 1}].weights", f"expected one neuron per output ({len(doc['outputs'])}), got {n}")

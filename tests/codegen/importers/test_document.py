@@ -149,3 +149,16 @@ def test_compose_activations():
 def test_float32_evaluation_is_float32():
     doc = build_document(net(), calibration=RNG.uniform(size=(10, 2)))
     assert evaluate(doc, RNG.uniform(size=(5, 2)), dtype="float32").dtype == np.float32
+
+
+def test_negative_gain_folds_into_the_weights():
+    sc = {"x0": Scaling.affine(-2.0, 1.0), "y0": Scaling.affine(-0.5, 0.0)}
+    n = Network("test", "t", [Dense([[1.5]], [0.2], "tanh"), Dense([[2.0]], [0.1], "linear")], 1, 1, scaling=sc)
+    doc = build_document(n, ranges={"x0": (-1, 1), "y0": (-10, 10)})
+    assert doc["signals"]["x0"]["scaling"]["std"] > 0 and doc["signals"]["y0"]["scaling"]["std"] > 0
+    x = np.linspace(-1, 1, 9)[:, None]
+    want = (2.0 * np.tanh(1.5 * (-2.0 * x + 1.0) + 0.2) + 0.1) / -0.5
+    np.testing.assert_allclose(evaluate(doc, x), want, rtol=1e-14, atol=1e-14)
+    n2 = Network("test", "t", [Dense([[1.0]], None, {"type": "leaky_relu", "alpha": 1.5})], 1, 1)
+    with pytest.raises(InputError, match="slope from 0 to 1"):
+        build_document(n2, ranges={"x0": (-1, 1), "y0": (-1, 1)})
