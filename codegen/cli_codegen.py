@@ -68,12 +68,67 @@ def generate_board(board_path: str, out_dir: str, model_path: str | None = None,
     return write_sources(Path(out_dir), render_firmware(fw), board_inputs(board), manifest_blocks(fw))
 
 
+def split_models(model_paths: list[str], board: bool) -> tuple[str | None, list[str]]:
+    """(the board's controller, the other models) of ``annfw generate A B ... [--board BOARD]``:
+    with --board an annfw-mlp/1 model replaces the board's controller (at most one) and every
+    annfw-mlp/2 model is a block of its own; without, every model is a block."""
+    if not board:
+        return None, list(model_paths)
+    ctrl = [p for p in model_paths if load_model(p).version == 1]
+    if len(ctrl) > 1:
+        raise InputError(None, "MODEL", f"expected at most one annfw-mlp/1 model with --board (the controller that "
+                                        f"replaces the board's), got {len(ctrl)}: {', '.join(map(str, ctrl))}")
+    return (ctrl[0] if ctrl else None), [p for p in model_paths if p not in ctrl]
+
+
+def generate_set(model_paths: list[str], out_dir: str, board_path: str | None = None) -> Path:
+    """Several models (and a board's firmware) into one directory with one manifest: each shared file
+    (annfw_fixed.h, annfw_act.h, annfw_tanh.c, annfw_kernels_m4.S, ...) once, so they link into one firmware."""
+    from .check_mlp2 import mlp_block, plan_warnings
+    ctrl, extra = split_models(model_paths, bool(board_path))
+    files: dict[str, tuple[str, str]] = {}
+    blocks: list[dict] = []
+    inputs: dict[str, dict] = {}
+    owner: dict[str, str] = {}
+    if board_path:
+        from .firmware import manifest_blocks, plan_firmware, render_firmware
+        board = load_board_and_model(board_path, ctrl)
+        fw = plan_firmware(board)
+        files.update(render_firmware(fw))
+        owner.update({n: f"the board {Path(board_path).name}" for n in files})
+        blocks += manifest_blocks(fw)
+        inputs.update(board_inputs(board))
+    names = {b["name"] for b in blocks}
+    for mp in extra:
+        model = load_model(mp)
+        if model.name in names:
+            raise InputError(mp, "name", f"expected a name of its own: {model.name!r} is already a block of this "
+                                         f"directory (another model or the board's)")
+        names.add(model.name)
+        plan = plan_model(model)
+        for w in plan_warnings(plan):
+            print(f"annfw: warning: {w}", file=sys.stderr)
+        for fname, (role, text) in render_mlp(plan).items():
+            if fname in files and files[fname][1] != text:
+                raise InputError(mp, "name", f"expected file names of its own: {fname} is also written by "
+                                             f"{owner.get(fname, 'another block')}, with other contents")
+            files.setdefault(fname, (role, text))
+            owner.setdefault(fname, str(mp))
+        blocks.append(mlp_block(plan))
+        inputs[f"model:{model.name}"] = {"path": Path(mp).name, "sha256": model.sha256}
+    return write_sources(Path(out_dir), files, inputs, blocks)
+
+
 def cmd_generate(args) -> int:
     check_output_dir(args.output)   # before any work: not a file, not under a file, writable
-    if args.board:
-        manifest = generate_board(args.board, args.output, args.model)
-    elif args.model:
-        manifest = generate_model(args.model, args.output)
+    models = list(args.model or [])
+    ctrl, extra = split_models(models, bool(args.board)) if models else (None, [])
+    if args.board and not extra:
+        manifest = generate_board(args.board, args.output, ctrl)
+    elif args.board or len(models) > 1:
+        manifest = generate_set(models, args.output, args.board)
+    elif models:
+        manifest = generate_model(models[0], args.output)
     else:
         raise InputError(None, "MODEL", "expected a model file, or --board BOARD")
     doc = json.loads(manifest.read_text())
@@ -111,23 +166,28 @@ def cmd_verify(args) -> int:
     if getattr(args, "sanitize", False):   # --sanitize: the host build with ASan and UBSan (docs/sanitizers.md)
         from .targets import sanitized
         args.target = sanitized(args.target)
+    models = list(args.model or [])
+    ctrl, extra = split_models(models, bool(args.board)) if models else (None, [])
+    checks, expected = [], {}
+    for mp in extra:   # the models of ``annfw generate A B ...``: one check each
+        model = load_model(mp)
+        checks.append(mlp_check(plan_model(model)))
+        expected[f"model:{model.name}" if args.board or len(models) > 1 else "model"] = model.sha256
     if args.board:
         from .firmware import firmware_checks, plan_firmware
-        board = load_board_and_model(args.board, args.model)
+        board = load_board_and_model(args.board, ctrl)
         fw = plan_firmware(board)
-        expected = {"board": board.sha256}
+        expected["board"] = board.sha256
         if board.controller.model is not None:
             expected["model"] = board.controller.model.sha256
-        summary = run_checks(firmware_checks(fw), Path(args.source), args.vectors, args.seed,
+        summary = run_checks(firmware_checks(fw) + checks, Path(args.source), args.vectors, args.seed,
                              target=get_target(args.target), expected_sha=expected, expect_board=True,
                              strict_manifest=args.strict_manifest)
     else:
-        if not args.model:
+        if not models:
             raise InputError(None, "MODEL", "expected a model file, or --board BOARD")
-        model = load_model(args.model)
-        plan = plan_model(model)
-        summary = run_checks([mlp_check(plan)], Path(args.source), args.vectors, args.seed,
-                             target=get_target(args.target), expected_sha={"model": model.sha256},
+        summary = run_checks(checks, Path(args.source), args.vectors, args.seed,
+                             target=get_target(args.target), expected_sha=expected,
                              expect_board=False, strict_manifest=args.strict_manifest)
     if args.json:
         print_summary(summary, out=sys.stderr)
@@ -148,8 +208,10 @@ def register(sub) -> None:
                     "controller, the composed control_step/commutation_step and the HAL header); the controller "
                     "comes from the board, or MODEL replaces it (it must fit the board's roles and sample time). "
                     "The output is byte-identical for the same input.")
-    g.add_argument("model", metavar="MODEL", nargs="?",
-                   help="model file (annfw-mlp/1 JSON, see docs/model-format.md); with --board: the ANN controller")
+    g.add_argument("model", metavar="MODEL", nargs="*",
+                   help="model files (annfw-mlp/1 or /2 JSON, see docs/model-format.md), several into one directory "
+                        "with one manifest and each shared file once; with --board: an annfw-mlp/1 model replaces "
+                        "the board's ANN controller, annfw-mlp/2 models are blocks beside the firmware")
     g.add_argument("--board", metavar="BOARD", help="board file (annfw-board/1 TOML, see docs/board-config.md)")
     g.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory (created if missing)")
     g.set_defaults(func=cmd_generate)
@@ -160,7 +222,8 @@ def register(sub) -> None:
                     "and free-run vectors, and compare every output bit with the Python reference. Also measures the "
                     "error against float64 on the same saturated inputs. Exit 0: bit-exact; 1: mismatches; "
                     "2: bad input; 3: the C does not build or the runner fails.")
-    v.add_argument("model", metavar="MODEL", nargs="?", help="model file the sources must implement")
+    v.add_argument("model", metavar="MODEL", nargs="*",
+                   help="model files the sources must implement (as given to `annfw generate`)")
     v.add_argument("--board", metavar="BOARD",
                    help="board file: verify every block of the firmware (encoder, six_step, hall, pid or the ANN, "
                         "control_step, commutation_step); --vectors counts steps per block")

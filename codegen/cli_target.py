@@ -37,12 +37,12 @@ def _board_checks(args) -> list:
 def _checks(args) -> list:
     if getattr(args, "board", None):
         return _board_checks(args)
-    from .verify import MlpCheck
+    from .check_mlp2 import mlp_check   # annfw-mlp/1 and /2 models alike
 
     plans = _plans(args.model)
     if not plans:
         raise InputError(None, "MODEL", "expected a model file, or --board BOARD")
-    return [MlpCheck(p) for p in plans.values()]
+    return [mlp_check(p) for p in plans.values()]
 
 
 class _Built(Exception):

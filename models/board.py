@@ -235,6 +235,10 @@ def check_controller_model(model: Model, roles: Roles, board_min: float, board_m
     everything that does not fit.
     """
     mp = model.path
+    if model.version >= 2:   # issue 12: the drive calls the /1 step API of one output
+        raise InputError(mp, "format", "expected an annfw-mlp/1 model as the board's controller (the drive calls "
+                                       "its one-output step); an annfw-mlp/2 model goes beside the firmware: "
+                                       "`annfw generate MODEL ... --board BOARD -o DIR`")
     out = model.signals[model.output]
     # An identifier predicts the plant angle; it is not a controller.
     if model.output == roles.measured or _is_angle(out.unit):

@@ -262,7 +262,7 @@ def dumps_last_line(summary: dict) -> str:
 def bench_sources(src_dir: str | Path, plans: dict, *, calls: int = 2000, seed: int = 1,
                   float_abi: str = "soft", opt: str = "-O2") -> dict:
     """Bench the MLP blocks of ``src_dir`` given their plans ({name: MlpPlan})."""
-    from ..verify import MlpCheck
+    from ..check_mlp2 import mlp_check   # annfw-mlp/1 and /2 models alike
 
-    return bench_checks([MlpCheck(p) for p in plans.values()], src_dir, calls, seed,
+    return bench_checks([mlp_check(p) for p in plans.values()], src_dir, calls, seed,
                         float_abi=float_abi, opt=opt)
