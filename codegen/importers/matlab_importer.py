@@ -229,6 +229,9 @@ def from_export(doc: dict, src: str = "<matlab>") -> Network:
             for r in range(size):
                 net_inputs.append((f"x{first + r}", lag))
                 cols.append(block[:, keep.index(r)] if r in keep else np.zeros(sizes[0]))
+    if fb_input is not None and ("lw", 0, L - 1) in by_layer:
+        _fail(src, "layerWeights", "expected one feedback path: the open-loop feedback input and the closed-loop "
+                                   "layer weight are both present")
     fb = by_layer.get(("iw", 0, fb_input)) if fb_input is not None else by_layer.get(("lw", 0, L - 1))
     mode = "none"
     if fb is not None:

@@ -116,3 +116,10 @@ def test_export_script_under_octave(tmp_path):
     assert share_of_span(evaluate(doc, data, saturate=False), data["w"][:, None]) <= 1e-9
     # 17 significant digits: 1/3 reads back to the same double
     assert json.loads(out.read_text())["biases"][1] == [1 / 3]
+
+
+def test_two_feedback_paths_are_refused():
+    d = load("matlab_narx_open")
+    d["layerWeights"].append({"layer": 1, "from": 2, "delays": [1], "weights": [[0.0, 0.0]] * 10})
+    with pytest.raises(InputError, match="one feedback path"):
+        from_export(d, "n.json")
