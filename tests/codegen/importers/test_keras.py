@@ -120,3 +120,26 @@ def test_models_built_by_keras(keras, tmp_path, suffix):
         doc = import_file(p, calibration=X.astype(np.float64))
         ref = np.asarray(model.predict(X, verbose=0))
         assert share_of_span(evaluate(doc, X, dtype="float32"), ref) <= 1e-6, i
+
+
+def test_weights_found_by_keras_3_container_names(tmp_path):
+    """An older Keras 3 weights file without the layers' names on their vars groups: found by Keras 3's
+    own naming (snake_case class names, _1, _2 ... in layer order)."""
+    import io
+
+    import h5py
+    src = FIXTURES / "keras" / "keras_func_mixed.keras"
+    dst = tmp_path / "old.keras"
+    with zipfile.ZipFile(src) as z, zipfile.ZipFile(dst, "w") as out:
+        for name in z.namelist():
+            data = z.read(name)
+            if name == "model.weights.h5":
+                buf = io.BytesIO(data)
+                with h5py.File(buf, "r+") as f:
+                    for key in f["layers"]:
+                        if "vars" in f["layers"][key] and "name" in f["layers"][key]["vars"].attrs:
+                            del f["layers"][key]["vars"].attrs["name"]
+                data = buf.getvalue()
+            out.writestr(name, data)
+    cal = FIXTURES / "keras" / "keras_func_mixed_keras.calibration.csv"
+    assert import_file(dst, calibration=cal)["layers"] == import_file(src, calibration=cal)["layers"]

@@ -205,3 +205,44 @@ def test_torch_sequential_export_when_torch_is_installed(tmp_path):
     with torch.no_grad():
         ref = net(torch.tensor(X, dtype=torch.float32)).numpy()
     assert share_of_span(evaluate(doc, X, dtype="float32"), ref) <= 1e-6
+
+
+def test_skl2onnx_live(tmp_path):
+    """scikit-learn estimators converted here by skl2onnx (regressor, multi-class with ZipMap, binary)."""
+    pytest.importorskip("skl2onnx")
+    import warnings
+    from skl2onnx import to_onnx
+    from sklearn.neural_network import MLPClassifier, MLPRegressor
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import MinMaxScaler, StandardScaler
+    X = np.c_[RNG.uniform(-2, 2, 300), RNG.uniform(0, 10, 300)]
+    cases = [(make_pipeline(MinMaxScaler(), MLPRegressor(hidden_layer_sizes=(6, 5), activation="tanh", max_iter=200,
+                                                           random_state=0)), np.c_[np.sin(X[:, 0]), X[:, 1] / 10], None),
+             (make_pipeline(StandardScaler(), MLPClassifier(hidden_layer_sizes=(6,), activation="logistic",
+                                                            max_iter=200, random_state=0)),
+              np.digitize(X[:, 0], [-0.5, 0.5]), True),
+             (MLPClassifier(hidden_layer_sizes=(5,), max_iter=200, random_state=0), (X[:, 1] > 5).astype(int), False)]
+    for est, y, zipmap in cases:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            est.fit(X, y)
+            mlp = est.steps[-1][1] if hasattr(est, "steps") else est
+            opts = None if zipmap is None else {type(mlp): {"zipmap": zipmap}}
+            m = to_onnx(est, X[:1].astype(np.float32), target_opset={"": 17, "ai.onnx.ml": 1}, options=opts)
+        p = tmp_path / "m.onnx"
+        onnx.save(m, p)
+        doc = import_file(p, calibration=X)
+        s = ort.InferenceSession(m.SerializeToString(), providers=["CPUExecutionProvider"])
+        out = s.run(None, {s.get_inputs()[0].name: X.astype(np.float32)})
+        z = evaluate(doc, X, dtype="float32")
+        if zipmap is None:
+            assert share_of_span(z, out[0].reshape(len(X), -1)) <= 1e-6
+            continue
+        probs = np.array([[r[k] for k in sorted(r)] for r in out[1]]) if zipmap else out[1]
+        if z.shape[1] == 1:
+            p1 = 1 / (1 + np.exp(-z))
+            got = np.concatenate([1 - p1, p1], axis=1)
+        else:
+            e = np.exp(z - z.max(1, keepdims=True))
+            got = e / e.sum(1, keepdims=True)
+        assert share_of_span(got, probs) <= 1e-6
