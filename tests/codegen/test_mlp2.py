@@ -287,3 +287,13 @@ def test_bit_exact_on_cortex_m4(tmp_path):
         plan = plan_model(load_model(p))
         s = run_checks([Mlp2Check(plan)], tmp_path / f"src{i}", 2000, 5, target=QemuM4Target())
         assert s["target"].startswith("qemu-m4") and s["mismatches"] == 0, s["first_mismatch"]
+
+
+def test_generate_warns_where_only_the_interval_bound_leaves_the_range(tmp_path):
+    p, doc = _model(1, tmp_path)
+    res = annfw("generate", p, "-o", tmp_path / "a")
+    assert res.returncode == 0 and "the interval bound of output y0" in res.stderr and "over-approximation" in res.stderr
+    doc["clamp_outputs"] = True          # the clamp is intended: no warning
+    q = write_json(tmp_path / "c.json", doc)
+    res = annfw("generate", q, "-o", tmp_path / "b")
+    assert res.returncode == 0 and "interval bound" not in res.stderr
