@@ -88,6 +88,7 @@ def import_onnx(path: str | Path, model=None) -> Network:
                 consts[n.output[0]] = np.asarray(attrs["value_int"].i, dtype=np.int64)
             elif "value_ints" in attrs:
                 consts[n.output[0]] = np.asarray(list(attrs["value_ints"].ints), dtype=np.int64)
+    folded = _fold_constants(g, consts)
     data_inputs = [i for i in g.input if i.name not in consts]
     if len(data_inputs) != 1:
         _fail(src, "graph.input", f"expected one input tensor [N, n], got {len(data_inputs)} "
@@ -309,7 +310,7 @@ def import_onnx(path: str | Path, model=None) -> Network:
         _fail(src, "graph", f"expected the network's output as [N, m], the chain ends on a transposed tensor at {cur}")
 
     # What follows the chain: nothing, or a classifier head.
-    rest = [(i, n) for i, n in enumerate(g.node) if i not in chain and n.op_type != "Constant"]
+    rest = [(i, n) for i, n in enumerate(g.node) if i not in chain and n.op_type != "Constant" and i not in folded]
     classifier = None
     if rest:
         ops = {n.op_type for _, n in rest}
@@ -335,6 +336,48 @@ def import_onnx(path: str | Path, model=None) -> Network:
     n_out = layers[-1].weights.shape[0]
     return Network("onnx", src, layers, n_in, n_out, scaling=scaling, dtype=dtype, notes=notes, classifier=classifier,
                    name=_c_name(Path(src).stem))
+
+
+def _fold_constants(g, consts: dict) -> set[int]:
+    """Nodes on constants only (an Identity, Transpose, Cast, Reshape, Squeeze or Unsqueeze of a weight, as
+    some exporters write them): their outputs join ``consts``; returns their indices."""
+    import onnx
+    from onnx import helper
+
+    done: set[int] = set()
+    for i, n in enumerate(g.node):
+        if n.op_type == "Constant" or not n.input or not all(x in consts or not x for x in n.input):
+            continue
+        a = {x.name: helper.get_attribute_value(x) for x in n.attribute}
+        v = consts[n.input[0]]
+        try:
+            if n.op_type == "Identity":
+                out = v
+            elif n.op_type == "Transpose":
+                out = np.transpose(v, a.get("perm"))
+            elif n.op_type == "Cast":
+                out = v.astype(onnx.helper.tensor_dtype_to_np_dtype(int(a["to"])))
+            elif n.op_type == "Reshape":
+                shape = [int(x) for x in consts[n.input[1]].reshape(-1)]
+                shape = [v.shape[k] if d == 0 else d for k, d in enumerate(shape)]
+                out = v.reshape(shape)
+            elif n.op_type in ("Squeeze", "Unsqueeze"):
+                axes = a.get("axes")
+                if axes is None and len(n.input) > 1 and n.input[1]:
+                    axes = [int(x) for x in consts[n.input[1]].reshape(-1)]
+                if n.op_type == "Squeeze":
+                    out = np.squeeze(v, axis=tuple(axes) if axes is not None else None)
+                else:
+                    out = v
+                    for ax in sorted(axes or []):
+                        out = np.expand_dims(out, ax)
+            else:
+                continue
+        except (ValueError, KeyError, TypeError, IndexError):
+            continue
+        consts[n.output[0]] = np.asarray(out)
+        done.add(i)
+    return done
 
 
 def _c_name(stem: str) -> str:

@@ -246,3 +246,15 @@ def test_skl2onnx_live(tmp_path):
             e = np.exp(z - z.max(1, keepdims=True))
             got = e / e.sum(1, keepdims=True)
         assert share_of_span(got, probs) <= 1e-6
+
+
+def test_weights_through_identity_and_transpose_nodes():
+    """Exporters that write Transpose or Identity nodes on the weights (folded as constants)."""
+    W = f32(RNG.normal(size=(4, 3)))       # [out, in], as nn.Linear holds it
+    b = f32(RNG.normal(size=(4,)))
+    nodes = [helper.make_node("Transpose", ["W"], ["Wt"], perm=[1, 0]),
+             helper.make_node("Identity", ["b"], ["b2"]),
+             helper.make_node("MatMul", ["x", "Wt"], ["m"]), helper.make_node("Add", ["m", "b2"], ["z"]),
+             helper.make_node("Tanh", ["z"], ["y"])]
+    X = RNG.uniform(-2, 2, size=(30, 3))
+    check(model_of(nodes, {"W": W, "b": b}, 3, 4), X)
