@@ -275,12 +275,93 @@ def make_onnx(man: Manifest, fitted: dict) -> None:
                    f"Reshape shape), {src_note}; onnxruntime {ort.__version__}")
 
 
+# --------------------------------------------------------------------------- TensorFlow: tf.keras 2 and tf2onnx
+
+def tf_part(data_file: str, out_dir: str) -> None:
+    """Run in an interpreter with TensorFlow, tf_keras (Keras 2) and tf2onnx (``--tf-python``; it needs
+    none of annfw): a tf.keras 2 Sequential and a Functional model trained by fit, saved as legacy
+    .h5, and the second converted by tf2onnx."""
+    os.environ["TF_USE_LEGACY_KERAS"] = "1"
+    import tensorflow as tf
+    import tf2onnx
+    import tf_keras as keras
+
+    d = json.loads(Path(data_file).read_text())
+    X, Y2, Y3, Xc = (np.asarray(d[k], dtype=np.float32) for k in ("X", "Y2", "Y3", "Xc"))
+    out = Path(out_dir)
+    tf.random.set_seed(4)
+    L = keras.layers
+    norm = L.Normalization()
+    norm.adapt(X)
+    seq = keras.Sequential([keras.Input((3,)), norm, L.Dense(16, activation="relu"), L.Dense(8, activation="tanh"),
+                            L.Dense(2)])
+    inp = keras.Input((3,), name="u")
+    h = L.Rescaling(scale=[0.5, 0.2, 0.02], offset=[0.0, -1.0, 0.0])(inp)
+    h = L.Dense(12, activation="sigmoid")(h)
+    h = L.Dense(8)(h)
+    h = L.ReLU(max_value=6.0)(h)
+    h = L.Dense(6)(h)
+    h = L.LeakyReLU(alpha=0.1)(h)
+    func = keras.Model(inp, L.Dense(3)(h))
+    info = {"tf": tf.__version__, "tf_keras": keras.__version__, "tf2onnx": tf2onnx.__version__}
+    for name, model, Y in (("tfkeras2_seq", seq, Y2), ("tfkeras2_func", func, Y3)):
+        model.compile(optimizer=keras.optimizers.Adam(0.01), loss="mse")
+        model.fit(X, Y, epochs=150, batch_size=64, verbose=0)
+        model.save(out / f"keras_{name}_real.h5")
+        np.savetxt(out / f"{name}.predict.csv", model.predict(Xc, verbose=0), delimiter=",")
+    spec = (tf.TensorSpec((None, 3), tf.float32, name="input"),)
+    onx, _ = tf2onnx.convert.from_keras(func, input_signature=spec, opset=13)
+    (out / "onnx_tf2onnx_func.onnx").write_bytes(onx.SerializeToString())
+    (out / "tf_versions.json").write_text(json.dumps(info))
+
+
+def make_tf(man: Manifest, tf_python: str) -> None:
+    import tempfile
+
+    import onnxruntime as ort
+    rng = np.random.default_rng(8)
+    X = inputs(rng, 800)
+    Xc = inputs(rng)
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp) / "data.json"
+        data.write_text(json.dumps({"X": X.tolist(), "Y2": targets(X, 2).tolist(), "Y3": targets(X, 3).tolist(),
+                                    "Xc": Xc.tolist()}))
+        r = subprocess.run([tf_python, __file__, "--part", "tf", "--data", str(data), "--out", tmp],
+                           capture_output=True, text=True, timeout=1800)
+        if r.returncode:
+            raise SystemExit(f"the TensorFlow part failed:\n{r.stderr[-3000:]}")
+        info = json.loads((Path(tmp) / "tf_versions.json").read_text())
+        kd, od = OUT / "keras", OUT / "onnx"
+        for name, hidden, acts in (("tfkeras2_seq", [16, 8], ["relu", "tanh"]),
+                                   ("tfkeras2_func", [12, 8, 6], ["sigmoid", "clip(0,6)", "leaky_relu(0.1)"])):
+            shutil.copy(Path(tmp) / f"keras_{name}_real.h5", kd / f"keras_{name}_real.h5")
+            exp = np.loadtxt(Path(tmp) / f"{name}.predict.csv", delimiter=",", ndmin=2)
+            save_case(man, "keras", f"keras_{name}_real_h5", f"keras_{name}_real.h5", Xc, exp, dtype="float32",
+                      hidden=hidden, activations=acts,
+                      note=f"tf.keras {info['tf_keras']} (TensorFlow {info['tf']}), trained by fit, legacy .h5")
+        shutil.copy(Path(tmp) / "onnx_tf2onnx_func.onnx", od / "onnx_tf2onnx_func.onnx")
+        s = ort.InferenceSession(str(od / "onnx_tf2onnx_func.onnx"), providers=["CPUExecutionProvider"])
+        exp = s.run(None, {s.get_inputs()[0].name: Xc.astype(np.float32)})[0].astype(np.float64)
+        save_case(man, "onnx", "onnx_tf2onnx_func", "onnx_tf2onnx_func.onnx", Xc, exp, dtype="float32",
+                  hidden=[12, 8, 6], activations=["sigmoid", "clip(0,6)", "leaky_relu(0.1)"],
+                  note=f"tf2onnx {info['tf2onnx']} (opset 13) of keras_tfkeras2_func_real; onnxruntime {ort.__version__}")
+
+
 # --------------------------------------------------------------------------- main
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--only", default="sklearn,keras,onnx,matlab")
+    ap.add_argument("--only", default="sklearn,keras,onnx,matlab,tf")
+    ap.add_argument("--tf-python", metavar="PYTHON",
+                    help="an interpreter with tensorflow, tf_keras and tf2onnx for the tf part (tf.keras 2 .h5 and "
+                         "tf2onnx fixtures; a separate venv: TensorFlow is not an annfw dependency)")
+    ap.add_argument("--part", help=argparse.SUPPRESS)
+    ap.add_argument("--data", help=argparse.SUPPRESS)
+    ap.add_argument("--out", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.part == "tf":
+        tf_part(args.data, args.out)
+        return 0
     parts = args.only.split(",")
     OUT.mkdir(parents=True, exist_ok=True)
     man = Manifest()
@@ -300,6 +381,11 @@ def main(argv=None) -> int:
             print(f"keras cases skipped: {exc}")
     if "onnx" in parts:
         make_onnx(man, fitted)
+    if "tf" in parts:
+        if args.tf_python:
+            make_tf(man, args.tf_python)
+        else:
+            print("tf part skipped: give --tf-python (an interpreter with tensorflow, tf_keras, tf2onnx)")
     if "matlab" in parts:
         if shutil.which("octave-cli") or shutil.which("octave"):
             make_matlab(man)
