@@ -219,8 +219,8 @@ def firmware_checks(fw: Firmware) -> list:
     from .checks.commutation_step import CommutationStepCheck
     from .checks.control_step import ControlStepCheck
     from .checks.pid import PidCheck
-    from .verify import MlpCheck
-    ctrl = ([PidCheck(fw.pid)] if fw.pid is not None else []) + ([MlpCheck(fw.mlp)] if fw.mlp is not None else [])
+    from .check_mlp2 import mlp_check   # the ANN's every output bit, its proven bound and clamped share
+    ctrl = ([PidCheck(fw.pid)] if fw.pid is not None else []) + ([mlp_check(fw.mlp)] if fw.mlp is not None else [])
     drive = [ControlStepCheck(fw), CommutationStepCheck(fw)]
     if fw.drive.enc_input == "levels":
         for c in drive:          # the fast step samples the levels: at least once per edge
