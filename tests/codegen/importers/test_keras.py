@@ -103,6 +103,7 @@ def keras():
 @pytest.mark.parametrize("suffix", ["keras", "h5"])
 def test_models_built_by_keras(keras, tmp_path, suffix):
     L = keras.layers
+    keras.utils.set_random_seed(0)
     X = np.c_[RNG.uniform(-1, 1, 200), RNG.uniform(0, 100, 200)].astype(np.float32)
     models = [
         keras.Sequential([keras.Input((2,)), L.Normalization(mean=[0.0, 50.0], variance=[0.3, 800.0]),
