@@ -64,12 +64,13 @@ def test_classifiers_give_logits_and_predict_proba_through_softmax_or_logistic()
 
 
 def test_names_from_the_options_and_from_feature_names():
-    pd = pytest.importorskip("pandas")
-    df = pd.DataFrame(X, columns=["angle", "speed", "torque"])
     est = fit(MLPRegressor(hidden_layer_sizes=(4,), max_iter=20, random_state=0), Y[:, :2])
-    est.fit(df, Y[:, :2])
-    doc = annfw.import_sklearn(est, calibration=df.to_dict("list"), output_names="u,v")
+    est.feature_names_in_ = np.array(["angle", "speed", "torque"], dtype=object)   # as a DataFrame fit sets it
+    cal = {"angle": X[:, 0], "speed": X[:, 1], "torque": X[:, 2]}
+    doc = annfw.import_sklearn(est, calibration=cal, output_names="u,v")
     assert list(doc["signals"]) == ["angle", "speed", "torque", "u", "v"]
+    est.feature_names_in_ = np.array(["angle", "speed (rpm)", "torque"], dtype=object)   # not C names: x0..
+    assert list(annfw.import_sklearn(est, calibration=X)["signals"])[:3] == ["x0", "x1", "x2"]
 
 
 def test_unsupported_estimators_and_missing_ranges():
