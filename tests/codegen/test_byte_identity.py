@@ -9,9 +9,9 @@ normalised; every other byte must match.  Cases:
 * the shipped board ``models/eps_rack.toml`` (PID): ``annfw generate --board``;
 * the board with each shipped controller model: ``annfw generate MODEL --board``.
 
-The models and the board alone are kept as full copies (readable diffs); the board with a
-controller as SHA-256 of the normalised files in ``golden/hashes.json`` (its non-ANN files
-are those of the board alone), except the README's firmware controller (refmodel), also copied.
+Every case is checked through the SHA-256 of its normalised files in ``golden/hashes.json``;
+the shipped identifier and the board alone are also kept as full copies, so that a change
+shows as a readable diff (the other cases share most of their files with these two).
 Regenerating the golden files is only right when a change to the C is intended.
 """
 
@@ -33,7 +33,7 @@ from tests.conftest import ROOT
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 BOARD = ROOT / "models" / "eps_rack.toml"
-COPIED_BOARD_MODELS = ("eps_controller_6-10-1_refmodel",)
+COPIED = ("eps_identifier_5-5-1", "eps_rack")   # cases also kept as full copies
 _VERSION = re.compile(r"(annfw )\d+(?:\.\d+)+(?:[-+][0-9A-Za-z]+(?:\.[0-9A-Za-z]+)*)?")
 
 
@@ -105,7 +105,7 @@ def _regen(case: str, kind: str, roles: dict, got: dict) -> None:
     doc = json.loads(hp.read_text()) if hp.exists() else {}
     doc[case] = {n: [roles[n], _sha(t)] for n, t in sorted(got.items())}
     hp.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
-    copy = kind == "model" or "+" not in case or case.split("+", 1)[1] in COPIED_BOARD_MODELS
+    copy = case in COPIED
     d = GOLDEN / case
     if d.exists():
         shutil.rmtree(d)
