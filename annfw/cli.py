@@ -31,6 +31,7 @@ SUBCOMMAND_MODULES = [
     "annfw.codegen.cli_codegen",   # generate, verify
     "annfw.codegen.cli_target",    # build, bench
     "annfw.codegen.cli_import",    # import (ONNX, Keras, scikit-learn, MATLAB -> annfw-mlp/2)
+    "annfw.codegen.cli_run",       # run (the C on the rows of a CSV file)
     "annfw.models.cli_plant",      # plant
     "annfw.models.cli_train",      # train
     "annfw.hil.cli_sim",           # sim (the firmware's reference on the plant)

@@ -120,7 +120,9 @@ def generate_set(model_paths: list[str], out_dir: str, board_path: str | None = 
 
 
 def cmd_generate(args) -> int:
+    from .model_source import resolve_models
     check_output_dir(args.output)   # before any work: not a file, not under a file, writable
+    resolve_models(args)            # SRC (a trained network) in place of MODEL: imported (codegen/model_source.py)
     models = list(args.model or [])
     ctrl, extra = split_models(models, bool(args.board)) if models else (None, [])
     if args.board and not extra:
@@ -166,6 +168,12 @@ def cmd_verify(args) -> int:
     if getattr(args, "sanitize", False):   # --sanitize: the host build with ASan and UBSan (docs/sanitizers.md)
         from .targets import sanitized
         args.target = sanitized(args.target)
+    from .model_source import resolve_models
+    if args.against and not args.data:
+        raise InputError(None, "--against", "expected --data IN.csv: the rows to run the framework and the C on")
+    if args.data and not args.against:
+        raise InputError(None, "--data", "applies with --against SRC")
+    resolve_models(args)            # SRC in place of MODEL: imported with the import options
     models = list(args.model or [])
     ctrl, extra = split_models(models, bool(args.board)) if models else (None, [])
     checks, expected = [], {}
@@ -189,14 +197,20 @@ def cmd_verify(args) -> int:
         summary = run_checks(checks, Path(args.source), args.vectors, args.seed,
                              target=get_target(args.target), expected_sha=expected,
                              expect_board=False, strict_manifest=args.strict_manifest)
-    if args.json:
+    if args.json and not args.against:
         print_summary(summary, out=sys.stderr)
         print(json.dumps(summary, sort_keys=True))
-    else:
+    elif not args.json:
         print_summary(summary)
+    else:
+        print_summary(summary, out=sys.stderr)
     exceeded = any(b.get("bound_exceeded") for b in summary["blocks"].values())
     if exceeded:
         print("annfw: error: a measured error against float64 exceeds the proven bound", file=sys.stderr)
+    if args.against:   # the framework of SRC on --data's rows (codegen/run_data.py)
+        from .cli_run import verify_against
+        if not verify_against(args, extra, summary):
+            exceeded = True
     return 0 if summary["mismatches"] == 0 and not exceeded else 1
 
 
@@ -214,6 +228,8 @@ def register(sub) -> None:
                         "the board's ANN controller, annfw-mlp/2 models are blocks beside the firmware")
     g.add_argument("--board", metavar="BOARD", help="board file (annfw-board/1 TOML, see docs/board-config.md)")
     g.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory (created if missing)")
+    from .model_source import add_import_options  # SRC in place of MODEL
+    add_import_options(g)
     g.set_defaults(func=cmd_generate)
 
     v = sub.add_parser(
@@ -239,4 +255,10 @@ def register(sub) -> None:
     v.add_argument("--sanitize", action="store_true",
                    help="build the host runners with AddressSanitizer and UBSan (clang, or $CC); a sanitizer report "
                         "exits 3; not with --target qemu-* (docs/sanitizers.md)")
+    v.add_argument("--against", metavar="SRC",
+                   help="also run the framework that trained the model (onnxruntime for .onnx, Keras for .keras/.h5, "
+                        "scikit-learn for .skops) and the C on --data's rows: per output max |C - framework| in "
+                        "physical units and as a share of the span; exit 1 above the bound (docs/importing.md)")
+    v.add_argument("--data", metavar="IN.csv", help="with --against: rows of the inputs, a header row naming them")
+    add_import_options(v)
     v.set_defaults(func=cmd_verify)

@@ -1,0 +1,354 @@
+"""Generated C on rows of a CSV file (``annfw run``) and against the framework that trained it
+(``annfw verify --against SRC --data IN.csv``).
+
+The C runs in the /2 runner of ``annfw verify`` (firmware_templates/runners/mlp2_runner.c.j2) on the
+host or the Cortex-M4 under QEMU.  Inputs are physical values, rounded to each input's format and
+saturated by the C to its range; outputs come back in physical units.  The share of rows whose
+input or output the C clamped is reported, so clipping is never silent.
+
+The bound of ``--against``, per output, in physical units (docs/importing.md):
+
+    |C - framework| <= proven + input_handling + framework_float
+
+* ``proven``: the manifest's ``error_bound_lsb`` (codegen/bound.py) times the output's LSB, a proof of
+  |C - float64 of the network on the inputs the C sees (rounded, saturated)|, outputs clipped to range;
+* ``input_handling``: max |float64(inputs as the C sees them, outputs clipped) - float64(the raw inputs)|
+  of the network imported from SRC (the rounding of the inputs to their LSB, their saturation, the
+  outputs' clamp), computed, not estimated;
+* ``framework_float``: max |float64 - framework| of the network imported from SRC on the same rows
+  (the framework's float32 arithmetic), measured.
+
+When MODEL and SRC are the same network the inequality holds by the triangle inequality; a C made
+from another network differs from the framework by that network's difference, which none of the
+terms contains, so it fails (exit 1).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from annfw.errors import BuildError, InputError
+
+from .plan import MlpPlan
+
+NETWORK_TOLERANCE = 1e-6     # of the span: |float64 of MODEL - float64 of SRC| for "the same network"
+
+
+# --------------------------------------------------------------------------- data
+
+def read_data(path: str | os.PathLike, signals: list[str], option: str = "--data") -> dict[str, np.ndarray]:
+    """The CSV's columns named by ``signals`` (physical units): missing columns and cells that are not
+    finite numbers are InputErrors naming them (the row counts data rows from 1, after the header)."""
+    from .importers.document import read_csv
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(str(p), option, "no such file" if not p.exists() else "expected a CSV file, got a directory")
+    cols = read_csv(p, option)
+    missing = [s for s in signals if s not in cols]
+    if missing:
+        raise InputError(str(p), option, f"missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
+                                         f"(the model's inputs are {', '.join(signals)}; columns: {', '.join(cols)})")
+    text_rows = None
+    for s in signals:
+        bad = np.flatnonzero(~np.isfinite(cols[s]))
+        if bad.size:
+            if text_rows is None:
+                import csv
+                text_rows = [r for r in csv.reader(p.read_text(encoding="utf-8-sig").splitlines())
+                             if r and any(c.strip() for c in r)]
+            header = [h.strip() for h in text_rows[0]]
+            cell = text_rows[1 + bad[0]][header.index(s)]
+            raise InputError(str(p), f"row {bad[0] + 1}, column {s}", f"expected a finite number, got {cell!r}")
+    return {s: cols[s] for s in signals}
+
+
+def quantise(plan: MlpPlan, names: list[str], cols: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], dict]:
+    """Physical columns -> int16 (round to the signal's LSB); and per signal the share of rows the C
+    saturates to its range."""
+    q, share = {}, {}
+    for s in names:
+        f = plan.signals[s]
+        v = np.clip(np.rint(cols[s] * 2.0**f.frac), -32768, 32767).astype(np.int64)
+        q[s] = v
+        share[s] = float(np.mean((v < f.lo) | (v > f.hi))) if v.size else 0.0
+    return q, share
+
+
+# --------------------------------------------------------------------------- the C
+
+def open_source(plan: MlpPlan, source: str | os.PathLike, command: str):
+    """DIR's manifest, holding the model's block (InputError otherwise); a warning if it was generated
+    from another model file."""
+    from .check_mlp2 import Mlp2Check
+    from .verify import expect_blocks, read_manifest
+    if plan.model.version < 2:
+        raise InputError(plan.model.path, "format", f"expected an annfw-mlp/2 model for `annfw {command}` "
+                                                    f"(the /1 C API has no array in/out), got annfw-mlp/1")
+    manifest = read_manifest(Path(source))
+    check = Mlp2Check(plan)
+    expect_blocks(manifest, [check], False, command)
+    keys = [f"model:{plan.name}"] + (["model"] if len(manifest.blocks) == 1 else [])
+    have = next((manifest.input_sha(k) for k in keys if manifest.input_sha(k)), None)
+    if have and plan.model.sha256 and have != plan.model.sha256:
+        print(f"annfw: warning: {source} was generated from a model file with SHA-256 {have[:12]}..., "
+              f"not the given one ({plan.model.sha256[:12]}...)", file=sys.stderr)
+    return manifest, check
+
+
+def run_c(plan: MlpPlan, manifest, check, target, q_in: dict[str, np.ndarray],
+          set_values: np.ndarray | None = None) -> np.ndarray:
+    """The C's outputs (n, outputs) as int16 values on the rows ``q_in`` (int16 inputs), one sequence
+    from NAME_init's state; ``set_values[k]`` (int16), when given, goes to set_last_outputs before step
+    k >= 1 (teacher forcing)."""
+    from .check_mlp2 import encode_mlp2
+    from .vectors import MlpVectors
+    ins = plan.in_signals
+    outs = plan.outputs
+    n = len(next(iter(q_in.values()))) if q_in else 0
+    mask = np.zeros((1, n), dtype=bool)
+    val = np.zeros((1, n, len(outs)), dtype=np.int64)
+    if set_values is not None and n > 1:
+        mask[0, 1:] = True
+        val[0, 1:] = set_values[:-1]
+    v = MlpVectors("data", {s.name: np.array([s.init]) for s in ins + outs}, {s.name: q_in[s.name][None, :] for s in ins},
+                   mask, val)
+    with tempfile.TemporaryDirectory(prefix="annfw-run-") as tmp:
+        work = Path(tmp)
+        exe = target.build_runner([check.runner_source(work), *manifest.sources()], [manifest.dir, work], work,
+                                  f"{plan.name}_runner")
+        raw = target.run(exe, encode_mlp2(plan, [v]))
+    got = np.frombuffer(raw, dtype="<i2").astype(np.int64)
+    if got.size != n * len(outs):
+        raise BuildError(f"runner returned {got.size} outputs, expected {n * len(outs)}")
+    return got.reshape(n, len(outs))
+
+
+def reference(plan: MlpPlan, q_in: dict[str, np.ndarray], set_values: np.ndarray | None = None,
+              want_float: bool = False):
+    """The Python reference's int16 outputs (n, outputs), and per output the share of rows its range clamped;
+    with ``want_float`` also the float64 network on the same saturated inputs (outputs clipped to range)."""
+    from .reference.mlp import MlpReference
+    ref = MlpReference(plan)
+    ref.count_clamps = True
+    ref.reset_counts()
+    n = len(next(iter(q_in.values())))
+    n_out = len(plan.outputs)
+    if not any(i.lag for i in plan.model.inputs):
+        r = ref.run({s: v[:, None] for s, v in q_in.items()}, want_float=want_float)     # static: one batch
+        ys, yf = (r[0][:, 0], r[1][:, 0]) if want_float else (r[:, 0], None)
+    else:
+        mask = None
+        sv = None
+        if set_values is not None:
+            mask = np.zeros((1, n), dtype=bool)
+            mask[0, 1:] = True
+            sv = np.zeros((1, n, n_out), dtype=np.int64)
+            sv[0, 1:] = set_values[:-1]
+        r = ref.run({s: v[None, :] for s, v in q_in.items()}, None, sv, mask, want_float=want_float)
+        ys, yf = (r[0][0], r[1][0]) if want_float else (r[0], None)
+    clamped = np.broadcast_to(np.asarray(ref.clamped, dtype=float), (n_out,)) / max(n, 1)
+    return (ys, [float(c) for c in clamped], yf) if want_float else (ys, [float(c) for c in clamped])
+
+
+def _fmt(v: float) -> str:
+    return repr(float(v))
+
+
+def write_csv(path: str | os.PathLike, names: list[str], values: np.ndarray) -> Path:
+    from annfw.files import write_files_atomic
+    p = Path(path)
+    lines = [",".join(names)] + [",".join(_fmt(x) for x in row) for row in values]
+    write_files_atomic(p.parent if str(p.parent) else Path("."), {p.name: "\n".join(lines) + "\n"}, field="-o")
+    return p
+
+
+# --------------------------------------------------------------------------- the framework
+
+def _classifier_refused(src: Path, framework: str):
+    return InputError(str(src), "--against", f"a {framework} classifier: the C computes its logits, the framework "
+                                             f"its probabilities or labels; --against compares regressors (or "
+                                             f"scikit-learn classifiers, whose logits it computes)")
+
+
+def framework_outputs(src: str | os.PathLike, doc: dict, X: np.ndarray) -> tuple[np.ndarray, str]:
+    """The framework's own outputs on X (rows, the network's inputs in the document's order):
+    onnxruntime for .onnx, Keras for .keras/.h5, scikit-learn for .skops.  (outputs, framework)."""
+    from .importers import SUFFIXES
+    p = Path(src)
+    kind = SUFFIXES.get(p.suffix.lower())
+    classifier = any("classifier head" in n or "logits" in n for n in doc.get("metadata", {}).get("notes", []))
+    if kind == "onnx":
+        try:
+            import onnxruntime as ort
+        except ImportError:
+            raise InputError(str(p), "--against", "needs the package onnxruntime to run the ONNX model "
+                                                  "(pip install onnxruntime)") from None
+        if classifier:
+            raise _classifier_refused(p, "ONNX")
+        sess = ort.InferenceSession(str(p), providers=["CPUExecutionProvider"])
+        inp = sess.get_inputs()[0]
+        dt = np.float64 if "double" in inp.type else np.float32
+        y = sess.run(None, {inp.name: X.astype(dt)})[0]
+        return np.asarray(y, dtype=np.float64).reshape(X.shape[0], -1), f"onnxruntime {ort.__version__}"
+    if kind == "keras":
+        import importlib.util
+        if importlib.util.find_spec("tensorflow") is None:
+            os.environ.setdefault("KERAS_BACKEND", "jax")
+        try:
+            import keras
+        except Exception as exc:   # ImportError, or a backend that fails to load
+            raise InputError(str(p), "--against", f"needs the package keras (with a backend: pip install keras jax) "
+                                                  f"to run {p.name}: {type(exc).__name__}: {exc}") from None
+        if classifier:
+            raise _classifier_refused(p, "Keras")
+        try:
+            model = keras.saving.load_model(str(p), compile=False)
+        except Exception as exc:
+            raise InputError(str(p), "--against", f"Keras {keras.__version__} cannot load the file: "
+                                                  f"{type(exc).__name__}: {exc}") from None
+        y = model.predict(X.astype(np.float32), verbose=0)
+        return np.asarray(y, dtype=np.float64).reshape(X.shape[0], -1), f"keras {keras.__version__} ({keras.backend.backend()})"
+    if kind == "skops":
+        try:
+            import skops.io as sio
+            import sklearn
+        except ImportError as exc:
+            raise InputError(str(p), "--against", f"needs the packages skops and scikit-learn to run {p.name}: "
+                                                  f"{exc}") from None
+        est = sio.load(p, trusted=sio.get_untrusted_types(file=p))
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if classifier or hasattr(est, "predict_proba"):
+                y = _sklearn_logits(est, X)
+            else:
+                y = est.predict(X)
+        return np.asarray(y, dtype=np.float64).reshape(X.shape[0], -1), f"scikit-learn {sklearn.__version__}"
+    raise InputError(str(p), "--against", f"no framework runtime for {p.suffix or 'this file'} here: --against runs "
+                                          f"onnxruntime (.onnx), Keras (.keras, .h5) or scikit-learn (.skops); a "
+                                          f"MATLAB network runs in MATLAB (sim)")
+
+
+def _sklearn_logits(est, X):
+    """A fitted MLPClassifier's (or Pipeline's) logits, by scikit-learn's own forward pass without
+    its output activation."""
+    steps = est.steps if hasattr(est, "steps") else [("mlp", est)]
+    for _, t in steps[:-1]:
+        X = t.transform(X)
+    mlp = steps[-1][1]
+    saved = mlp.out_activation_
+    try:
+        mlp.out_activation_ = "identity"
+        return mlp._forward_pass_fast(X)
+    finally:
+        mlp.out_activation_ = saved
+
+
+# --------------------------------------------------------------------------- --against
+
+def _same_signals(plan: MlpPlan, doc: dict, src) -> None:
+    m = plan.model
+    ins = [s for s in doc["signals"] if s not in doc["outputs"]]
+    if list(doc["outputs"]) != list(m.output_signals) or ins != list(m.input_signals) or \
+            [(i["signal"], i["lag"]) for i in doc["inputs"]] != [(i.signal, i.lag) for i in m.inputs]:
+        raise InputError(str(src), "--against", f"expected a network with MODEL's inputs {', '.join(m.input_signals)} "
+                                                f"and outputs {', '.join(m.output_signals)}, got inputs {', '.join(ins)} "
+                                                f"and outputs {', '.join(doc['outputs'])} (name them with "
+                                                f"--input-names / --output-names)")
+
+
+def against(plan: MlpPlan, manifest, check, target, src: str | os.PathLike, doc: dict, data_path) -> dict:
+    """Run the framework of SRC and the C on the rows of ``data_path``; per output the error in physical
+    units and as a share of the span, the bound (module docstring) and the clamped share."""
+    from .bound import error_bounds
+    from .importers.document import evaluate
+    _same_signals(plan, doc, src)
+    m = plan.model
+    ins = list(m.input_signals)
+    outs = list(m.output_signals)
+    fed = sorted({i.signal for i in m.inputs if i.signal in outs})
+    cols = read_data(data_path, ins)
+    q_in, in_share = quantise(plan, ins, cols)
+    n = len(cols[ins[0]])
+    # the framework: its inputs are the document's inputs in order (all at lag 0 for the runtimes here)
+    if fed or any(i["lag"] for i in doc["inputs"]):
+        raise InputError(str(src), "--against", "a network with lagged inputs: no framework runtime here runs it "
+                                                "teacher-forced (ONNX, Keras and scikit-learn networks are static)")
+    X = np.stack([cols[i["signal"]] for i in doc["inputs"]], axis=1)
+    y_fw, framework = framework_outputs(src, doc, X)
+    if y_fw.shape[1] != len(outs):
+        raise InputError(str(src), "--against", f"the framework gives {y_fw.shape[1]} outputs, MODEL has {len(outs)}")
+    set_q = None
+    if fed:   # teacher forcing: before each step, set_last_outputs gets the framework's previous output
+        set_q = np.stack([np.clip(np.rint(y_fw[:, j] * 2.0**plan.signals[o].frac), -32768, 32767)
+                          for j, o in enumerate(outs)], axis=1).astype(np.int64)
+    yq = run_c(plan, manifest, check, target, q_in, set_q)
+    ys, clamped, yf = reference(plan, q_in, set_q, want_float=True)
+    mism = int(np.any(yq != ys, axis=1).sum())
+    lsb = np.array([plan.signals[o].lsb for o in outs])
+    y_c = yq * lsb[None, :]
+    # the float64 of SRC's network: on the raw rows, and on the inputs the C sees with its output clamp
+    raw = dict(cols)
+    y64 = evaluate(doc, raw, dtype="float64", saturate=False, feedback="measured" if fed else None)
+    seen = {s: np.clip(q_in[s], plan.signals[s].lo, plan.signals[s].hi) * plan.signals[s].lsb for s in ins}
+    d2 = dict(doc, signals={k: dict(v, **({"min": m.signals[k].min, "max": m.signals[k].max})) for k, v in doc["signals"].items()},
+              clamp_outputs=False)
+    y64c = evaluate(d2, seen, dtype="float64", saturate=True)
+    for j, o in enumerate(outs):
+        y64c[:, j] = np.clip(y64c[:, j], m.signals[o].min, m.signals[o].max)
+    blk = next((b for b in manifest.blocks if b["name"] == plan.name), {})
+    bl = blk.get("error_bound_lsb") or {}
+    computed = error_bounds(plan)
+    res = {"source": str(src), "framework": framework, "data": str(data_path), "rows": n, "mismatches": mism,
+           "inputs_clamped_share": {s: in_share[s] for s in ins}, "outputs": {}}
+    ok = True
+    for j, o in enumerate(outs):
+        err = float(np.max(np.abs(y_c[:, j] - y_fw[:, j]))) if n else 0.0
+        span = float(np.max(y_fw[:, j]) - np.min(y_fw[:, j])) if n else 0.0
+        proven = float(bl.get(o, computed[j])) * lsb[j]
+        handling = float(np.max(np.abs(y64c[:, j] - y64[:, j]))) if n else 0.0
+        ffloat = float(np.max(np.abs(y64[:, j] - y_fw[:, j]))) if n else 0.0
+        bound = proven + handling + ffloat
+        # MODEL's float64 network against SRC's, on the inputs the C sees: 0 for the same network (a float32
+        # source's weights are exact in float64); a C made for another network fails here however loose the bound
+        netdiff = float(np.max(np.abs(yf[:, j] - y64c[:, j]))) if n else 0.0
+        nettol = max(NETWORK_TOLERANCE * span, 1e-12)
+        res["outputs"][o] = {
+            "max_abs_error": err, "span": span, "share_of_span": err / span if span > 0 else None,
+            "bound": bound, "bound_share_of_span": bound / span if span > 0 else None,
+            "bound_terms": {"proven": proven, "input_handling": handling, "framework_float": ffloat},
+            "clamped_share": clamped[j], "within_bound": err <= bound,
+            "network_difference": netdiff, "network_tolerance": nettol, "same_network": netdiff <= nettol,
+        }
+        ok &= err <= bound and netdiff <= nettol
+    res["passed"] = bool(ok and mism == 0)
+    return res
+
+
+def print_against(res: dict, out=sys.stdout) -> None:
+    print(f"against {res['source']} ({res['framework']}) on {res['rows']} rows of {res['data']}:", file=out)
+    for s, sh in res["inputs_clamped_share"].items():
+        if sh:
+            print(f"  input {s}: {100 * sh:.2f} % of rows outside its range, saturated by the C", file=out)
+    for o, r in res["outputs"].items():
+        share = "" if r["share_of_span"] is None else f" = {100 * r['share_of_span']:.4f} % of span {r['span']:.6g}"
+        bshare = "" if r["bound_share_of_span"] is None else f" ({100 * r['bound_share_of_span']:.4f} %)"
+        flag = "" if r["within_bound"] else "  EXCEEDS THE BOUND"
+        if not r["same_network"]:
+            d = r["network_difference"]
+            rel = f" ({100 * d / r['span']:.4f} % of span)" if r["span"] else ""
+            flag += f"  MODEL'S NETWORK DIFFERS FROM SRC'S by {d:.6g}{rel}"
+        print(f"  {o:<18} max |C - framework| {r['max_abs_error']:.6g}{share}; bound {r['bound']:.6g}{bshare}; "
+              f"clamped {100 * r['clamped_share']:.2f} % of rows{flag}", file=out)
+    if res["mismatches"]:
+        print(f"  {res['mismatches']} rows where the C differs from the Python reference", file=out)
+
+
+def fmt_share(x: float | None) -> str:
+    return "n/a" if x is None or math.isnan(x) else f"{100 * x:.4f} %"
