@@ -131,8 +131,10 @@ def cmd_build(args) -> int:
 
 def cmd_bench(args) -> int:
     from .targets import bench
+    from .model_source import resolve_models
     from .verify import expect_blocks, read_manifest
 
+    resolve_models(args)   # SRC (a trained network) in place of MODEL, with the import options
     checks = _checks(args)
     expect_blocks(read_manifest(Path(args.source)), checks, bool(args.board), "bench")
     summary = bench.bench_checks(checks, args.source, args.calls, args.seed,
@@ -193,4 +195,6 @@ def register(sub) -> None:
     p.add_argument("--calls", metavar="N", type=int, default=2000, help="calls per block (default 2000)")
     p.add_argument("--seed", type=int, default=1, help="seed of the recorded inputs (default 1)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
+    from .model_source import add_import_options
+    add_import_options(p)
     p.set_defaults(func=cmd_bench)

@@ -1,0 +1,221 @@
+"""``annfw run`` and ``annfw verify --against SRC --data IN.csv`` on the committed importer fixtures
+(codegen/run_data.py, codegen/cli_run.py), and SRC in place of MODEL for generate / verify."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from annfw.cli import main
+
+FIX = Path(__file__).resolve().parents[1] / "fixtures" / "importers"
+ONNX = FIX / "onnx" / "onnx_torch_sequential.onnx"
+ONNX_CAL = FIX / "onnx" / "onnx_torch_sequential.calibration.csv"
+ONNX_EXP = FIX / "onnx" / "onnx_torch_sequential.expected.csv"
+
+needs_ort = pytest.mark.skipif(importlib.util.find_spec("onnxruntime") is None, reason="onnxruntime not installed")
+
+
+def _rows(path):
+    with open(path) as fh:
+        r = list(csv.reader(fh))
+    return r[0], np.array([[float(c) for c in row] for row in r[1:]])
+
+
+def _last_json(capsys):
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+
+def _perturbed_onnx(src: Path, dst: Path) -> None:
+    """The first layer's largest weight moved by 2 % of that layer's largest weight."""
+    import onnx
+    from onnx import numpy_helper
+    m = onnx.load(str(src))
+    inits = {i.name: i for i in m.graph.initializer}
+    node = next(n for n in m.graph.node if n.op_type in ("Gemm", "MatMul"))
+    name = next(x for x in node.input if x in inits)
+    a = numpy_helper.to_array(inits[name]).copy()
+    idx = np.unravel_index(np.argmax(np.abs(a)), a.shape)
+    a[idx] += np.sign(a[idx]) * 0.02 * np.abs(a).max()
+    inits[name].CopyFrom(numpy_helper.from_array(a, name))
+    onnx.save(m, str(dst))
+
+
+@pytest.fixture(scope="module")
+def onnx_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("onnx") / "out"
+    assert main(["generate", str(ONNX), "--calibration", str(ONNX_CAL), "-o", str(d)]) == 0
+    return d
+
+
+def test_generate_takes_src_with_the_import_options(onnx_dir):
+    man = json.loads((onnx_dir / "annfw-manifest.json").read_text())
+    assert [b["name"] for b in man["blocks"]] == ["onnx_torch_sequential"]
+    assert man["inputs"]["model"]["path"] == "onnx_torch_sequential.onnx.json"
+
+
+def test_generate_src_names(tmp_path):
+    out = tmp_path / "n"
+    rng = [a for s in ("a=-3:3", "b=-3:3", "c=0:60", "u=-2:2", "v=-3:3") for a in ("--range", s)]
+    assert main(["generate", str(ONNX), "--name", "net", *rng,
+                 "--input-names", "a,b,c", "--output-names", "u,v", "-o", str(out)]) == 0
+    man = json.loads((out / "annfw-manifest.json").read_text())
+    assert man["blocks"][0]["name"] == "net" and man["blocks"][0]["outputs"] == ["u", "v"]
+    assert (out / "net.h").is_file()
+
+
+def test_import_options_without_src_exit_2(tmp_path, capsys):
+    model = tmp_path / "m.json"
+    assert main(["import", str(ONNX), "--calibration", str(ONNX_CAL), "-o", str(model)]) == 0
+    assert main(["generate", str(model), "--calibration", str(ONNX_CAL), "-o", str(tmp_path / "x")]) == 2
+    assert "--calibration" in capsys.readouterr().err
+
+
+def test_run_writes_outputs_in_physical_units(onnx_dir, tmp_path, capsys):
+    out = tmp_path / "out.csv"
+    assert main(["run", str(ONNX), "--calibration", str(ONNX_CAL), "--source", str(onnx_dir),
+                 "--data", str(ONNX_CAL), "-o", str(out), "--json"]) == 0
+    s = _last_json(capsys)
+    header, y = _rows(out)
+    _, exp = _rows(ONNX_EXP)
+    assert header == ["y0", "y1"] and y.shape == exp.shape == (160, 2)
+    assert s["mismatches_vs_reference"] == 0 and s["rows"] == 160
+    assert set(s["outputs"]) == {"y0", "y1"} and "clamped_share" in s["outputs"]["y0"]
+    span = exp.max(axis=0) - exp.min(axis=0)
+    assert np.all(np.abs(y - exp).max(axis=0) / span < 5e-4)     # within 0.05 % of the span
+
+
+def test_run_from_a_model_file_and_extra_columns(onnx_dir, tmp_path):
+    model = tmp_path / "m.json"
+    assert main(["import", str(ONNX), "--calibration", str(ONNX_CAL), "-o", str(model)]) == 0
+    data = tmp_path / "in.csv"
+    data.write_text("junk,x2,x0,x1\nabc,1.0,0.5,-0.25\nz,100,-3,7\n")   # reordered, extra text column
+    out = tmp_path / "o.csv"
+    assert main(["run", str(model), "--source", str(onnx_dir), "--data", str(data), "-o", str(out)]) == 0
+    header, y = _rows(out)
+    assert header == ["y0", "y1"] and y.shape == (2, 2)
+
+
+def test_run_bad_data_exit_2(onnx_dir, tmp_path, capsys):
+    out = tmp_path / "o.csv"
+    miss = tmp_path / "miss.csv"
+    miss.write_text("x0,x1\n1,2\n")
+    assert main(["run", str(ONNX), "--calibration", str(ONNX_CAL), "--source", str(onnx_dir),
+                 "--data", str(miss), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "miss.csv" in err and "x2" in err and not out.exists()
+    bad = tmp_path / "bad.csv"
+    bad.write_text("x0,x1,x2\n1,2,3\n1,oops,3\n")
+    assert main(["run", str(ONNX), "--calibration", str(ONNX_CAL), "--source", str(onnx_dir),
+                 "--data", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "row 2, column x1" in err and "'oops'" in err and not out.exists()
+
+
+def test_run_c_does_not_build_exit_3(onnx_dir, tmp_path, capsys):
+    d = tmp_path / "broken"
+    shutil.copytree(onnx_dir, d)
+    (d / "onnx_torch_sequential.c").write_text("this is not C\n")
+    assert main(["run", str(ONNX), "--calibration", str(ONNX_CAL), "--source", str(d),
+                 "--data", str(ONNX_CAL), "-o", str(tmp_path / "o.csv")]) == 3
+    assert not (tmp_path / "o.csv").exists()
+
+
+@needs_ort
+def test_verify_against_onnx_passes_and_perturbed_fails(onnx_dir, tmp_path, capsys):
+    args = ["verify", str(ONNX), "--calibration", str(ONNX_CAL), "--source", str(onnx_dir), "--vectors", "1000",
+            "--data", str(ONNX_CAL), "--json"]
+    assert main(args + ["--against", str(ONNX)]) == 0
+    a = _last_json(capsys)["against"]
+    assert a["passed"] and a["framework"].startswith("onnxruntime")
+    for o, r in a["outputs"].items():
+        assert set(r) >= {"max_abs_error", "share_of_span", "bound", "clamped_share"}
+        assert r["max_abs_error"] < 0.5 * r["bound"] and r["share_of_span"] < 5e-4
+        assert r["network_difference"] < 1e-12 and r["same_network"]
+    bad = tmp_path / "perturbed.onnx"
+    _perturbed_onnx(ONNX, bad)
+    assert main(args + ["--against", str(bad)]) == 1
+    a = _last_json(capsys)["against"]
+    assert not a["passed"]
+
+
+def test_verify_against_skops(tmp_path, capsys):
+    pytest.importorskip("skops")
+    src = FIX / "sklearn" / "skl_reg_tanh1.skops"
+    cal = FIX / "sklearn" / "skl_reg_tanh1.calibration.csv"
+    d = tmp_path / "o"
+    assert main(["generate", str(src), "--calibration", str(cal), "-o", str(d)]) == 0
+    capsys.readouterr()
+    assert main(["verify", str(src), "--calibration", str(cal), "--source", str(d), "--vectors", "1000",
+                 "--against", str(src), "--data", str(cal), "--json"]) == 0
+    a = _last_json(capsys)["against"]
+    assert a["framework"].startswith("scikit-learn")
+    assert all(r["max_abs_error"] < r["bound"] and r["share_of_span"] < 5e-4 for r in a["outputs"].values())
+
+
+def _keras_importable() -> bool:
+    import subprocess
+    if importlib.util.find_spec("keras") is None:
+        return False
+    env = {"KERAS_BACKEND": "jax", **__import__("os").environ}
+    return subprocess.run([sys.executable, "-c", "import keras"], env=env, capture_output=True).returncode == 0
+
+
+def test_verify_against_keras(tmp_path, capsys):
+    if not _keras_importable():
+        pytest.skip("keras (with a backend) not installed")
+    src = FIX / "keras" / "keras_seq_relu_tanh.keras"
+    cal = FIX / "keras" / "keras_seq_relu_tanh_keras.calibration.csv"
+    d = tmp_path / "o"
+    assert main(["generate", str(src), "--calibration", str(cal), "-o", str(d)]) == 0
+    capsys.readouterr()
+    assert main(["verify", str(src), "--calibration", str(cal), "--source", str(d), "--vectors", "1000",
+                 "--against", str(src), "--data", str(cal), "--json"]) == 0
+    a = _last_json(capsys)["against"]
+    assert a["framework"].startswith("keras") and a["passed"]
+
+
+def test_verify_against_keras_missing_exit_2(tmp_path, capsys, monkeypatch):
+    src = FIX / "keras" / "keras_seq_relu_tanh.keras"
+    cal = FIX / "keras" / "keras_seq_relu_tanh_keras.calibration.csv"
+    d = tmp_path / "o"
+    assert main(["generate", str(src), "--calibration", str(cal), "-o", str(d)]) == 0
+    capsys.readouterr()
+    monkeypatch.setitem(sys.modules, "keras", None)      # `import keras` raises ImportError
+    assert main(["verify", str(src), "--calibration", str(cal), "--source", str(d), "--vectors", "500",
+                 "--against", str(src), "--data", str(cal)]) == 2
+    err = capsys.readouterr().err
+    assert "keras" in err and "--against" in err
+
+
+def test_run_dynamic_matlab_narx(tmp_path, capsys):
+    src = FIX / "matlab" / "matlab_narx_closed.json"
+    cal = FIX / "matlab" / "matlab_narx_closed.calibration.csv"
+    d = tmp_path / "o"
+    assert main(["generate", str(src), "--calibration", str(cal), "-o", str(d)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "y.csv"
+    assert main(["run", str(src), "--calibration", str(cal), "--source", str(d), "--data", str(cal),
+                 "-o", str(out), "--json"]) == 0
+    s = _last_json(capsys)
+    assert s["dynamic"] and s["mismatches_vs_reference"] == 0
+    header, y = _rows(out)
+    assert y.shape[0] == s["rows"] and header == list(s["outputs"])
+
+
+def test_verify_against_matlab_exit_2(tmp_path, capsys):
+    src = FIX / "matlab" / "matlab_fitnet.json"
+    cal = FIX / "matlab" / "matlab_fitnet.calibration.csv"
+    d = tmp_path / "o"
+    assert main(["generate", str(src), "-o", str(d)]) == 0
+    capsys.readouterr()
+    assert main(["verify", str(src), "--source", str(d), "--vectors", "500", "--against", str(src),
+                 "--data", str(cal)]) == 2
+    assert "MATLAB" in capsys.readouterr().err
