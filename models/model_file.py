@@ -184,17 +184,24 @@ def _fail(path, field_path, expected):
     raise InputError(path, field_path, expected)
 
 
-def _number(path, fp, v) -> float:
+def _type_name(v) -> str:
+    return type(v).__name__
+
+
+# The parsing helpers of annfw-mlp/1 and annfw-mlp/2 (models/model_v2.py).  ``describe`` names the
+# type of a wrong value in a message; ``top`` is the field named when the whole document is no object.
+
+def _number(path, fp, v, describe=_type_name) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        _fail(path, fp, f"expected a number, got {type(v).__name__}")
+        _fail(path, fp, f"expected a number, got {describe(v)}")
     if not math.isfinite(v):
         _fail(path, fp, f"expected a finite number, got {v!r}")
     return float(v)
 
 
-def _check_keys(path, fp, obj, required, optional=()):
+def _check_keys(path, fp, obj, required, optional=(), describe=_type_name, top="$"):
     if not isinstance(obj, dict):
-        _fail(path, fp or "$", f"expected an object, got {type(obj).__name__}")
+        _fail(path, fp or top, f"expected an object, got {describe(obj)}")
     for k in required:
         if k not in obj:
             _fail(path, f"{fp}.{k}" if fp else k, "missing required field")
@@ -208,6 +215,37 @@ def _c_name(path, fp, v) -> str:
     if not isinstance(v, str) or not C_IDENT.match(v) or v in C_KEYWORDS:
         _fail(path, fp, f"expected a C identifier (letters, digits, _; not a keyword), got {v!r}")
     return v
+
+
+def _check_range(path, fp, lo, hi):
+    if not lo < hi:
+        _fail(path, fp, f"expected min < max, got min={lo} max={hi}")
+    if max(abs(lo), abs(hi)) > 1e9 or hi - lo < 1e-9 * max(1.0, abs(lo), abs(hi)):
+        _fail(path, fp, "expected a range between 1e-9 relative width and 1e9 magnitude")
+
+
+def _weights_and_bias(path, fp, li, w, b, n_in, describe=_type_name):
+    """Layer ``li``'s weight rows (one per neuron, ``n_in`` numbers each) and its bias (null or one
+    number per neuron)."""
+    if not isinstance(w, list) or not w:
+        _fail(path, f"{fp}.weights", "expected a non-empty list of rows (one per neuron)")
+    if len(w) > 256:
+        _fail(path, f"{fp}.weights", f"expected at most 256 neurons, got {len(w)}")
+    rows = []
+    for ri, row in enumerate(w):
+        rfp = f"{fp}.weights[{ri}]"
+        if not isinstance(row, list):
+            _fail(path, rfp, "expected a list of numbers (one per layer input)")
+        if len(row) != n_in:
+            what = "model inputs" if li == 0 else f"neurons of layers[{li - 1}]"
+            _fail(path, rfp, f"expected {n_in} numbers (one per {what}), got {len(row)}")
+        rows.append(tuple(_number(path, f"{rfp}[{ci}]", v, describe) for ci, v in enumerate(row)))
+    bias = None
+    if b is not None:
+        if not isinstance(b, list) or len(b) != len(rows):
+            _fail(path, f"{fp}.bias", f"expected null or a list of {len(rows)} numbers (one per neuron)")
+        bias = tuple(_number(path, f"{fp}.bias[{bi}]", v, describe) for bi, v in enumerate(b))
+    return tuple(rows), bias
 
 
 def parse_model(doc: Any, path: str | None = None, sha256: str = "") -> Model:
@@ -239,10 +277,7 @@ def parse_model(doc: Any, path: str | None = None, sha256: str = "") -> Model:
         _check_keys(path, fp, sdoc, ("min", "max"), ("unit",))
         lo = _number(path, f"{fp}.min", sdoc["min"])
         hi = _number(path, f"{fp}.max", sdoc["max"])
-        if not lo < hi:
-            _fail(path, fp, f"expected min < max, got min={lo} max={hi}")
-        if max(abs(lo), abs(hi)) > 1e9 or hi - lo < 1e-9 * max(1.0, abs(lo), abs(hi)):
-            _fail(path, fp, "expected a range between 1e-9 relative width and 1e9 magnitude")
+        _check_range(path, fp, lo, hi)
         unit = sdoc.get("unit", "")
         if not isinstance(unit, str):
             _fail(path, f"{fp}.unit", "expected a string")
@@ -288,27 +323,8 @@ def parse_model(doc: Any, path: str | None = None, sha256: str = "") -> Model:
         act = ldoc["activation"]
         if act not in ACTIVATIONS:
             _fail(path, f"{fp}.activation", f"expected one of {', '.join(ACTIVATIONS)}, got {act!r}")
-        w = ldoc["weights"]
-        if not isinstance(w, list) or not w:
-            _fail(path, f"{fp}.weights", "expected a non-empty list of rows (one per neuron)")
-        if len(w) > 256:
-            _fail(path, f"{fp}.weights", f"expected at most 256 neurons, got {len(w)}")
-        rows = []
-        for ri, row in enumerate(w):
-            rfp = f"{fp}.weights[{ri}]"
-            if not isinstance(row, list):
-                _fail(path, rfp, "expected a list of numbers (one per layer input)")
-            if len(row) != n_in:
-                what = "model inputs" if li == 0 else f"neurons of layers[{li - 1}]"
-                _fail(path, rfp, f"expected {n_in} numbers (one per {what}), got {len(row)}")
-            rows.append(tuple(_number(path, f"{rfp}[{ci}]", v) for ci, v in enumerate(row)))
-        b = ldoc["bias"]
-        bias = None
-        if b is not None:
-            if not isinstance(b, list) or len(b) != len(rows):
-                _fail(path, f"{fp}.bias", f"expected null or a list of {len(rows)} numbers (one per neuron)")
-            bias = tuple(_number(path, f"{fp}.bias[{bi}]", v) for bi, v in enumerate(b))
-        layers.append(Layer(act, tuple(rows), bias))
+        rows, bias = _weights_and_bias(path, fp, li, ldoc["weights"], ldoc["bias"], n_in)
+        layers.append(Layer(act, rows, bias))
         n_in = len(rows)
     if layers[-1].n_out != 1:
         _fail(path, f"layers[{len(layers) - 1}].weights", f"expected 1 row (the output {output!r}), got {layers[-1].n_out}")

@@ -20,11 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from annfw.errors import InputError
-
+from . import model_file as _mf
 from .model_file import (
-    C_IDENT,
-    C_KEYWORDS,
     DEFAULT_SCALING,
     FORMAT2,
     Input,
@@ -32,6 +29,9 @@ from .model_file import (
     Model,
     Scaling,
     Signal,
+    _c_name,
+    _check_range,
+    _fail,
 )
 
 TOP_REQUIRED = ("format", "name", "signals", "inputs", "outputs", "layers")
@@ -62,39 +62,17 @@ class Calibration:
         return np.vstack([self.float_outputs, self.held_float_outputs])
 
 
-def _fail(path, fp, expected):
-    raise InputError(path, fp, expected)
-
-
 def _jt(v) -> str:
     return {dict: "an object", list: "a list", str: "a string", bool: "true/false", type(None): "null",
             int: "an integer", float: "a number"}.get(type(v), type(v).__name__)
 
 
 def _number(path, fp, v) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        _fail(path, fp, f"expected a number, got {_jt(v)}")
-    if not math.isfinite(v):
-        _fail(path, fp, f"expected a finite number, got {v!r}")
-    return float(v)
+    return _mf._number(path, fp, v, _jt)
 
 
 def _check_keys(path, fp, obj, required, optional=()):
-    if not isinstance(obj, dict):
-        _fail(path, fp or None, f"expected an object, got {_jt(obj)}")
-    for k in required:
-        if k not in obj:
-            _fail(path, f"{fp}.{k}" if fp else k, "missing required field")
-    for k in obj:
-        if k not in required and k not in optional:
-            allowed = ", ".join(list(required) + list(optional))
-            _fail(path, f"{fp}.{k}" if fp else k, f"unknown field (allowed: {allowed})")
-
-
-def _c_name(path, fp, v) -> str:
-    if not isinstance(v, str) or not C_IDENT.match(v) or v in C_KEYWORDS:
-        _fail(path, fp, f"expected a C identifier (letters, digits, _; not a keyword), got {v!r}")
-    return v
+    _mf._check_keys(path, fp, obj, required, optional, describe=_jt, top=None)
 
 
 def _scaling(path, fp, d) -> Scaling:
@@ -309,27 +287,8 @@ def parse_model_v2(doc: Any, path: str | None = None, sha256: str = "") -> Model
         fp = f"layers[{li}]"
         _check_keys(path, fp, ldoc, ("activation", "weights"), ("bias",))
         act, alpha, clip = _activation(path, f"{fp}.activation", ldoc["activation"])
-        w = ldoc["weights"]
-        if not isinstance(w, list) or not w:
-            _fail(path, f"{fp}.weights", "expected a non-empty list of rows (one per neuron)")
-        if len(w) > 256:
-            _fail(path, f"{fp}.weights", f"expected at most 256 neurons, got {len(w)}")
-        rows = []
-        for ri, row in enumerate(w):
-            rfp = f"{fp}.weights[{ri}]"
-            if not isinstance(row, list):
-                _fail(path, rfp, "expected a list of numbers (one per layer input)")
-            if len(row) != n_in:
-                what = "model inputs" if li == 0 else f"neurons of layers[{li - 1}]"
-                _fail(path, rfp, f"expected {n_in} numbers (one per {what}), got {len(row)}")
-            rows.append(tuple(_number(path, f"{rfp}[{ci}]", v) for ci, v in enumerate(row)))
-        b = ldoc.get("bias")
-        bias = None
-        if b is not None:
-            if not isinstance(b, list) or len(b) != len(rows):
-                _fail(path, f"{fp}.bias", f"expected null or a list of {len(rows)} numbers (one per neuron)")
-            bias = tuple(_number(path, f"{fp}.bias[{bi}]", v) for bi, v in enumerate(b))
-        layers.append(Layer(act, tuple(rows), bias, alpha, clip))
+        rows, bias = _mf._weights_and_bias(path, fp, li, ldoc["weights"], ldoc.get("bias"), n_in, _jt)
+        layers.append(Layer(act, rows, bias, alpha, clip))
         n_in = len(rows)
     if layers[-1].n_out != len(outputs):
         _fail(path, f"layers[{len(layers) - 1}].weights",
@@ -341,13 +300,6 @@ def parse_model_v2(doc: Any, path: str | None = None, sha256: str = "") -> Model
     model = Model(name, ts, signals, tuple(inputs), outputs[0], tuple(layers), description, dict(metadata), path,
                   sha256, version=2, outputs=tuple(outputs), clamp_outputs=clamp)
     return _resolve_ranges(model, doc.get("calibration"), path)
-
-
-def _check_range(path, fp, lo, hi):
-    if not lo < hi:
-        _fail(path, fp, f"expected min < max, got min={lo} max={hi}")
-    if max(abs(lo), abs(hi)) > 1e9 or hi - lo < 1e-9 * max(1.0, abs(lo), abs(hi)):
-        _fail(path, fp, "expected a range between 1e-9 relative width and 1e9 magnitude")
 
 
 def _calibration(model: Model, cdoc, path) -> Calibration:
