@@ -26,6 +26,9 @@ static void check_frame(const uint8_t *data, uint16_t len)
     uint8_t raw[ANNFW_LINK_MAX_BLOCK];
     size_t n;
     uint32_t crc;
+    if (len >= 3u && data[len - 1u] == 0u && data[len - 2u] == 0u) {
+        len--; /* the second delimiter every UART frame carries (an empty block) */
+    }
     if (len < 2u || data[len - 1u] != 0u || memchr(data, 0, (size_t)len - 1u) != NULL) {
         abort();
     }

@@ -6,6 +6,6 @@ the link layer lives in ``firmware_templates/link/``.
 
 from __future__ import annotations
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 
 __all__ = ["PROTOCOL_VERSION"]

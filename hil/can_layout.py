@@ -28,6 +28,7 @@ message type are their only protection (see docs/hil-protocol.md).
 from __future__ import annotations
 
 import struct
+from collections import deque
 from dataclasses import dataclass, field
 
 from .crc import crc32
@@ -129,13 +130,22 @@ class Reassembler:
     # host transport leaves this off and its session deduplicates instead.
     dedupe: bool = True
     stats: ReassemblyStats = field(default_factory=ReassemblyStats)
+    # the payload length of every message lost to a missing segment or a failed check since
+    # the caller last cleared it (the session re-asks for a damaged reply at once)
+    damaged: deque = field(default_factory=lambda: deque(maxlen=64))
     _partial: dict[int, _Partial] = field(default_factory=dict)
     _last_seq: dict[int, int] = field(default_factory=dict)
+    _first: dict[int, tuple[int, int]] = field(default_factory=dict)  # id -> (seq8, length) of its last first segment
+
+    def _lost(self, part: "_Partial") -> None:
+        self.stats.lost_segments += 1
+        self.damaged.append(part.length)
 
     def reset(self) -> None:
         """Forget partial messages and seq history (after a target reset)."""
         self._partial.clear()
         self._last_seq.clear()
+        self._first.clear()
 
     def _extend(self, arb: int, s8: int) -> int:
         last = self._last_seq.get(arb)
@@ -181,23 +191,32 @@ class Reassembler:
                 if old.seq8 == s8 and old.next_k == 1 and bytes(old.data) == data[3:]:
                     self.stats.duplicates += 1
                     return None
-                self.stats.lost_segments += 1
+                self._lost(old)
             self._partial[arb_id] = _Partial(s8, data[2], bytearray(data[3:]), 1)
+            self._first[arb_id] = (s8, data[2])
             return None
         if pci & 0xC0 == PCI_CONS:
             k = pci & 0x3F
             part = self._partial.get(arb_id)
+            if part is None and self._first.get(arb_id, (None, 0))[0] != s8:
+                # a segment of a message whose first segment never came: lost, counted once
+                # (its other segments then match and count as strays)
+                length = self._first.get(arb_id, (None, MAX_PAYLOAD))[1]
+                self._first[arb_id] = (s8, length)
+                self.stats.lost_segments += 1
+                self.damaged.append(length)
+                return None
             if part is None or part.seq8 != s8:
                 self.stats.duplicates += 1 if part is None else 0
                 if part is not None:
-                    self.stats.lost_segments += 1
+                    self._lost(part)
                     del self._partial[arb_id]
                 return None
-            if k == part.next_k - 1:
+            if k < part.next_k:  # a repeat of a segment already taken (duplicated or late)
                 self.stats.duplicates += 1
                 return None
             if k != part.next_k:
-                self.stats.lost_segments += 1
+                self._lost(part)
                 del self._partial[arb_id]
                 return None
             part.data += data[2:]
@@ -209,6 +228,7 @@ class Reassembler:
             payload, chk = bytes(part.data[: part.length]), bytes(part.data[part.length : need])
             if len(part.data) != need or _check(msg_type, s8, payload) != chk:
                 self.stats.check_errors += 1
+                self.damaged.append(part.length)
                 return None
             return self._accept(arb_id, msg_type, self._extend(arb_id, s8), payload)
         self.stats.malformed += 1

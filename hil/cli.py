@@ -125,7 +125,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
     from annfw.errors import InputError
 
     from .link import (ExpectedIdentity, IdentityMismatch, LinkError, LinkSession,
-                       identity_problems, sha256_file)
+                       identity_problems, process_status, sha256_file)
     from .protocol import check_baud
     from .recording import Recording
     from .session import RampPlant, run_pil, run_stream
@@ -190,7 +190,8 @@ def cmd_hil(args: argparse.Namespace) -> int:
             if args.fault_rate:
                 ft = FaultyCan(ft, args.fault_rate, args.seed)
             transport = CanMessageTransport(ft, args.node)
-        s = LinkSession(transport, timeout=args.timeout, retries=args.retries)
+        s = LinkSession(transport, timeout=args.timeout, retries=args.retries, step_budget=args.step_budget,
+                        target_status=process_status(sim))
         board = Path(args.board or DEFAULT_BOARD)
         expected = ExpectedIdentity(sha256_file(args.model) if args.model else b"",
                                     sha256_file(board) if board.exists() else b"")
@@ -247,6 +248,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
     finally:
         if sim is not None:
             sim.stop()
+    print(f"annfw hil: link: {s.stats_text()}", file=sys.stderr)
     if args.json:
         print(json.dumps(summary, default=str))
     else:
@@ -267,7 +269,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
     from .cli_sim import scenario_limits
     from .drive_target import (board_identity, build_sim_drive, drive_metrics, run_drive_pil,
                                run_drive_stream, scenario_reference)
-    from .link import ExpectedIdentity, LinkError, LinkSession, sha256_file
+    from .link import ExpectedIdentity, LinkError, LinkSession, process_status, sha256_file
     from .recording import Recording
     from .simtarget import SimTarget, VirtualCanTarget
     from .transport import (CanMessageTransport, CanTransport, FaultyCan, FaultySerial,
@@ -345,7 +347,8 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
                         ft = FaultyCan(ft, args.fault_rate, args.seed)
                     bt = ft
                     transport = CanMessageTransport(ft, args.node)
-                s = LinkSession(transport, timeout=args.timeout, retries=args.retries)
+                s = LinkSession(transport, timeout=args.timeout, retries=args.retries,
+                                step_budget=args.step_budget, target_status=process_status(sim))
                 outcome: BaseException | None = None   # how the session ended, for the sidecar
                 try:
                     model_sha = sha256_file(args.model) if args.model else bytes(32)
@@ -391,6 +394,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
         summary["faults_injected"] = bt.rx_faults.counts.total + bt.tx_faults.counts.total
     if args.plot:
         _plot(res, board.loop_hz, args.plot, f"{args.mode} {board.name} {args.scenario} ({args.target})")
+    print(f"annfw hil: link: {s.stats_text()}", file=sys.stderr)
     if args.json:
         print(json.dumps(summary, default=str))
     else:
@@ -436,11 +440,28 @@ def _meta(args: argparse.Namespace) -> dict[str, Any]:
             "fault_rate": args.fault_rate, "seed": args.seed}
 
 
+STEP_BUDGET_S = 2.0        # as annfw.hil.link.STEP_BUDGET_S
+MAX_STEP_BUDGET_S = 3600.0
+HIL_EXIT_CODES = """\
+exit codes:
+  0    the session ran to its end (pil: every output bit matches the reference)
+  1    mismatches: the target and the Python reference differ; or the target's identity
+       does not match the board/model files (without --force)
+  2    bad input: a file, field or argument, named in the message; nothing is written
+  3    the simulated target does not build
+  4    the link failed: the target exited (its exit status is given), or a request got no
+       clean answer within --step-budget (the link's measured error rate is given, and
+       what to change), or the target stayed silent; the link statistics are in the message
+  130  interrupted (Ctrl-C); a recording is closed and marked "interrupted"
+"""
+
+
 def register(sub: Any) -> None:
     from annfw.models.closed_loop import MAX_DURATION_S, MAX_SETTLE_S
 
     p = sub.add_parser("hil", help="HIL sessions over UART or CAN (docs/hil-protocol.md)",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog=HIL_EXIT_CODES)
     g = p.add_argument_group("link (one of)")
     g.add_argument("--serial", metavar="URL", help="pyserial URL: /dev/ttyUSB0, COM3, socket://HOST:PORT, a pty")
     g.add_argument("--baud", type=_integer(1, 100_000_000, "a baud rate"), default=921600,
@@ -486,9 +507,17 @@ def register(sub: Any) -> None:
                    help=f"inject faults with probability P per byte (UART) or frame (CAN), 0..{MAX_FAULT_RATE:g}")
     p.add_argument("--seed", type=_integer(0, 2**32 - 1, "a seed"), default=0, help="seed of the fault injection")
     p.add_argument("--timeout", type=_real(0, MAX_TIMEOUT_S, "a number of seconds", lo_open=True), default=0.2,
-                   metavar="S", help=f"seconds to wait for each answer, in (0, {MAX_TIMEOUT_S:g}] (default 0.2)")
-    p.add_argument("--retries", type=_integer(0, MAX_RETRIES, "a number of retries"), default=3,
-                   help=f"re-sends of an unanswered request, 0..{MAX_RETRIES} (default 3)")
+                   metavar="S", help=f"seconds to wait for an answer before the round trip is measured, and the "
+                                     f"most after: each try then waits 4 times the median round trip (at least "
+                                     f"5 ms); in (0, {MAX_TIMEOUT_S:g}] (default 0.2)")
+    p.add_argument("--retries", type=_integer(0, MAX_RETRIES, "a number of retries"), default=None,
+                   help=f"at most this many re-sends of one request, 0..{MAX_RETRIES} (default: no count, "
+                        f"--step-budget bounds them); a damaged frame is re-sent at once, without a timeout")
+    p.add_argument("--step-budget", type=_real(0, MAX_STEP_BUDGET_S, "a number of seconds", lo_open=True),
+                   default=STEP_BUDGET_S, metavar="S",
+                   help=f"seconds one request (a PIL step) may take with all its re-sends before the session "
+                        f"stops with exit 4, naming the cause (target exited, the measured error rate, "
+                        f"silence); in (0, {MAX_STEP_BUDGET_S:g}] (default {STEP_BUDGET_S:g})")
     p.add_argument("--record", metavar="DIR",
                    help="write session.csv and session.json (status running, then complete, interrupted or "
                         "failed, with reason, rows and the link counters) into DIR (created if missing)")

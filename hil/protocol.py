@@ -10,6 +10,7 @@ from __future__ import annotations
 import enum
 import struct
 import warnings
+from collections import deque
 from dataclasses import dataclass, field
 
 from . import cobs
@@ -67,6 +68,10 @@ class Result(enum.IntEnum):
     BAD_PARAM = 4
     REJECTED = 5
     BUSY = 6
+    # protocol 2: the target got a damaged frame (NACKed at once, seq of its last request);
+    # and: an empty request asked for a cached reply the target does not hold
+    BAD_FRAME = 7
+    NOT_CACHED = 8
 
 
 class Fault(enum.IntFlag):
@@ -190,10 +195,17 @@ class Deframer:
         self._buf = bytearray()
         self._overflow = False
         self.stats = DeframerStats()
+        # encoded length of every block dropped since the caller last cleared it: the
+        # session tells a damaged reply (long) from a damaged NACK (short) by it
+        self.damaged: deque[int] = deque(maxlen=64)
 
     def reset(self) -> None:
         self._buf.clear()
         self._overflow = False
+
+    def pending(self) -> int:
+        """Bytes of a block still waiting for its delimiter."""
+        return len(self._buf) or (MAX_ENCODED_FRAME if self._overflow else 0)
 
     def feed(self, data: bytes | bytearray) -> list[Message]:
         out: list[Message] = []
@@ -224,6 +236,7 @@ class Deframer:
         if self._overflow:
             self._overflow = False
             self.stats.overflows += 1
+            self.damaged.append(MAX_ENCODED_FRAME)
             return None
         block = bytes(self._buf)
         self._buf.clear()
@@ -233,14 +246,17 @@ class Deframer:
             raw = cobs.decode(block)
         except cobs.CobsError:
             self.stats.cobs_errors += 1
+            self.damaged.append(len(block))
             return None
         try:
             msg = decode_raw(raw)
         except CrcError:
             self.stats.crc_errors += 1
+            self.damaged.append(len(block))
             return None
         except ProtocolError:
             self.stats.length_errors += 1
+            self.damaged.append(len(block))
             return None
         self.stats.frames += 1
         return msg

@@ -88,7 +88,8 @@ def run_pil(s: LinkSession, steps: int, plant: Plant,
             recording: Recording | None = None, watchdog_ms: int | None = None,
             max_resyncs: int = 5) -> SessionResult:
     """Lockstep PIL: one PIL_STEP per step; compare with the reference if given."""
-    wd = watchdog_ms or max(500, int(2000 * (s.retries + 1) * s.timeout))
+    # above the step budget: a step being re-sent must not trip the target's watchdog
+    wd = watchdog_ms or max(500, int(2000 * s.step_budget))
     res = SessionResult("pil")
     ref = reference_factory() if reference_factory else None
     _enter(s, Mode.PIL, wd)

@@ -21,7 +21,7 @@ from typing import Any
 
 from . import can_layout
 from .faults import ByteFaultInjector, CanFaultInjector, GroundTruth
-from .protocol import DEFAULT_BAUD, Deframer, Message, encode_frame
+from .protocol import CRC_LEN, DEFAULT_BAUD, HEADER_LEN, Deframer, Message, encode_frame
 
 # --------------------------------------------------------------------------- bytes
 
@@ -300,6 +300,8 @@ class TransportStats:
     duplicates: int = 0        # CAN duplicates/late frames dropped
     lost_segments: int = 0     # CAN messages abandoned for a missing segment
     undetected: int = 0        # accepted messages that ground truth says are wrong
+    units_sent: int = 0        # wire bytes (UART) or CAN frames sent ...
+    units_received: int = 0    # ... and received (the unit of the measured error rate)
 
 
 class MessageTransport(ABC):
@@ -310,9 +312,25 @@ class MessageTransport(ABC):
 
     stats: TransportStats
     seq_bits: int = 16
+    unit: str = "byte"         # what a fault hits: a wire byte (UART) or a CAN frame
 
     @abstractmethod
     def send(self, msg: Message) -> None: ...
+
+    long_units: int = 24       # a damaged message this long was a data reply, not a NACK
+
+    def take_damage(self) -> list[int]:
+        """The lengths (in ``unit``) of the messages from the target lost to damage (bad CRC,
+        framing, a missing CAN segment) since the last call."""
+        return []
+
+    def units_of(self, msg: Message) -> int:
+        """Length of ``msg`` on the wire, in ``unit``."""
+        return HEADER_LEN + len(msg.payload) + CRC_LEN + 2
+
+    def resync(self) -> None:
+        """After a timeout: drop a half-received message, and (UART) send a delimiter that
+        closes whatever partial block the target holds, so the re-sent request arrives whole."""
 
     @abstractmethod
     def recv(self, timeout: float) -> Message | None:
@@ -337,9 +355,35 @@ class SerialMessageTransport(MessageTransport):
         if sync:
             io.write(b"\x00")  # closes whatever partial block the target holds
 
+    long_units = 24  # a damaged block this long (encoded) was a data reply; a NACK takes 11 bytes
+
     def send(self, msg: Message) -> None:
-        self.io.write(encode_frame(msg))
+        # a second delimiter (an empty block, ignored): a delimiter lost on the line then costs
+        # only this frame, NACKed at once, instead of a silence until the next one
+        frame = encode_frame(msg) + b"\x00"
+        self.io.write(frame)
         self.stats.frames_sent += 1
+        self.stats.units_sent += len(frame)
+
+    def take_damage(self) -> list[int]:
+        d = self.deframer.damaged
+        if not d:
+            return []
+        out = [n + 1 for n in d]  # with the delimiter
+        d.clear()
+        return out
+
+    def units_of(self, msg: Message) -> int:
+        return len(encode_frame(msg)) + 1
+
+    def resync(self) -> None:
+        if self.deframer.pending():
+            self.deframer.stats.length_errors += 1  # a truncated block, given up
+            self.deframer.reset()
+            s = self.deframer.stats
+            self.stats.framing_errors = s.cobs_errors + s.length_errors + s.overflows
+        self.io.write(b"\x00")
+        self.stats.units_sent += 1
 
     def recv(self, timeout: float) -> Message | None:
         deadline = time.monotonic() + max(0.0, timeout)
@@ -347,6 +391,7 @@ class SerialMessageTransport(MessageTransport):
             left = deadline - time.monotonic()
             data = self.io.read(max(0.0, left))
             if data:
+                self.stats.units_received += len(data)
                 got = self.deframer.feed(data)
                 truth = getattr(self.io, "ground_truth", None)
                 for m in got:
@@ -355,6 +400,8 @@ class SerialMessageTransport(MessageTransport):
                 s = self.deframer.stats
                 self.stats.crc_errors = s.crc_errors
                 self.stats.framing_errors = s.cobs_errors + s.length_errors + s.overflows
+                if not self._queue and self.deframer.damaged:
+                    return None  # a damaged frame: the caller may ask again at once (take_damage)
             elif left <= 0:
                 return None
         self.stats.frames_received += 1
@@ -368,6 +415,7 @@ class CanMessageTransport(MessageTransport):
     """annfw CAN layout over a :class:`FrameTransport` (host side, node ``node``)."""
 
     seq_bits = 8
+    unit = "CAN frame"
 
     def __init__(self, io: FrameTransport, node: int = 0) -> None:
         self.io = io
@@ -378,7 +426,28 @@ class CanMessageTransport(MessageTransport):
     def send(self, msg: Message) -> None:
         for arb, data in can_layout.segment(msg, self.node):
             self.io.send(CanFrame(arb, data))
+            self.stats.units_sent += 1
         self.stats.frames_sent += 1
+
+    long_units = 2  # only segmented messages (data, never a NACK) can be damaged
+
+    def take_damage(self) -> list[int]:
+        d = self.reassembler.damaged
+        if not d:
+            return []
+        out = [can_layout.n_segments(n) for n in d]
+        d.clear()
+        return out
+
+    def units_of(self, msg: Message) -> int:
+        return can_layout.n_segments(len(msg.payload))
+
+    def resync(self) -> None:
+        r = self.reassembler
+        if r._partial:  # half-received messages: their missing segments are not coming
+            r.stats.lost_segments += len(r._partial)
+            r._partial.clear()
+            self.stats.lost_segments = r.stats.lost_segments
 
     def recv(self, timeout: float) -> Message | None:
         deadline = time.monotonic() + max(0.0, timeout)
@@ -388,6 +457,7 @@ class CanMessageTransport(MessageTransport):
             if f is not None:
                 if not f.arbitration_id & can_layout.DIR_BIT or f.is_extended_id:
                     continue  # host-to-target traffic (our own echo) or foreign
+                self.stats.units_received += 1
                 m = self.reassembler.feed(f.arbitration_id, f.data, f.is_extended_id)
                 s = self.reassembler.stats
                 self.stats.crc_errors = s.check_errors
@@ -400,6 +470,8 @@ class CanMessageTransport(MessageTransport):
                     self.check_truth(m, getattr(self.io, "ground_truth", None))
                     self.stats.frames_received += 1
                     return m
+                if self.reassembler.damaged:
+                    return None  # a damaged message: the caller may ask again at once (take_damage)
             elif left <= 0:
                 return None
 

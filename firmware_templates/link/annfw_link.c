@@ -281,9 +281,12 @@ static int send_msg(annfw_link_t *l, uint8_t port, uint8_t type, uint16_t seq, c
     int rc = -1;
 #if ANNFW_LINK_ENABLE_UART
     if (port == ANNFW_PORT_UART && l->hal != NULL && l->hal->uart_write != NULL) {
-        size_t n = annfw_link_encode_frame(type, seq, p, len, l->tx_buf, sizeof l->tx_buf);
+        size_t n = annfw_link_encode_frame(type, seq, p, len, l->tx_buf, sizeof l->tx_buf - 1u);
         if (n > 0u) {
-            l->hal->uart_write(l->hal->ctx, l->tx_buf, (uint16_t)n);
+            /* a second delimiter (an empty block, ignored): a delimiter lost on the line then
+             * costs only its own frame, at once, not a silence until the next frame */
+            l->tx_buf[n] = 0u;
+            l->hal->uart_write(l->hal->ctx, l->tx_buf, (uint16_t)(n + 1u));
             rc = 0;
         }
     }
@@ -494,6 +497,24 @@ static uint8_t do_pil(annfw_link_t *l, const uint8_t *p, uint8_t len, uint8_t *r
     return (uint8_t)(4u + 4u * n_out);
 }
 
+/* A damaged frame from the host (protocol 2): NACK(BAD_FRAME) at once, with the seq of the last
+ * request taken and `req_type` (0 when the type cannot be known, as on the UART), so that the
+ * host re-sends now instead of waiting out a timeout.  The response cache is left alone. */
+static void nack_bad_frame(annfw_link_t *l, uint8_t port, uint8_t req_type)
+{
+    uint8_t r[2];
+    r[0] = ANNFW_ERR_BAD_FRAME;
+    r[1] = req_type;
+    (void)send_msg(l, port, ANNFW_MSG_NACK, l->last_rx_seq, r, 2u);
+}
+
+/* Requests whose payload is never empty: sent empty they ask for the cached reply (protocol 2). */
+static int asks_for_reply(uint8_t type, uint8_t len)
+{
+    return len == 0u && (type == ANNFW_MSG_MODE_SET || type == ANNFW_MSG_PIL_STEP ||
+                         type == ANNFW_MSG_PARAM_GET || type == ANNFW_MSG_PARAM_SET);
+}
+
 /* Handle one valid message from the host that arrived on `port`. */
 static void dispatch(annfw_link_t *l, uint8_t port, uint8_t type, uint16_t seq, const uint8_t *p,
                      uint8_t len)
@@ -511,9 +532,24 @@ static void dispatch(annfw_link_t *l, uint8_t port, uint8_t type, uint16_t seq, 
         return; /* a target-to-host message echoed back: ignore */
     }
     if (type != ANNFW_MSG_HELLO && l->resp_valid && type == l->req_type && seq == l->req_seq) {
-        /* retry of the last request: answer again without executing it twice */
+        /* retry of the last request (whole, or empty: a request for the reply again): answer
+         * again from the cache without executing it twice */
         l->cnt.rx_duplicates++;
         (void)send_msg(l, port, l->resp_type, seq, l->resp, l->resp_len);
+        return;
+    }
+    if (type != ANNFW_MSG_HELLO && l->have_rx_seq && (uint16_t)(seq - l->last_rx_seq) >= 0x8000u) {
+        /* older than the last request taken: a late or duplicated frame (CAN may deliver one
+         * after newer ones); executing it would run a step or a mode change twice */
+        l->cnt.rx_stale++;
+        return;
+    }
+    if (asks_for_reply(type, len)) {
+        /* the reply asked for is not the cached one: the request itself never arrived */
+        uint8_t nr[2];
+        nr[0] = ANNFW_ERR_NOT_CACHED;
+        nr[1] = type;
+        (void)send_msg(l, port, ANNFW_MSG_NACK, seq, nr, 2u);
         return;
     }
     if (type == ANNFW_MSG_HELLO) {
@@ -632,6 +668,7 @@ static void finish_block(annfw_link_t *l)
         l->rx_len = 0;
         l->cnt.rx_overflows++;
         l->faults = (uint16_t)(l->faults | ANNFW_FAULT_RX_OVERFLOW);
+        nack_bad_frame(l, ANNFW_PORT_UART, 0u);
         return;
     }
     if (l->rx_len == 0u) {
@@ -641,12 +678,14 @@ static void finish_block(annfw_link_t *l)
     l->rx_len = 0;
     if (n == (size_t)-1 || n < ANNFW_LINK_HEADER_LEN + ANNFW_LINK_CRC_LEN || n > ANNFW_LINK_MAX_RAW) {
         l->cnt.rx_cobs_errors++;
+        nack_bad_frame(l, ANNFW_PORT_UART, 0u);
         return;
     }
     crc = annfw_crc32(0, l->rx_buf, n - ANNFW_LINK_CRC_LEN);
     if (crc != get_u32(&l->rx_buf[n - ANNFW_LINK_CRC_LEN])) {
         l->cnt.rx_crc_errors++;
         l->faults = (uint16_t)(l->faults | ANNFW_FAULT_RX_CRC);
+        nack_bad_frame(l, ANNFW_PORT_UART, 0u);
         return;
     }
     dispatch(l, ANNFW_PORT_UART, l->rx_buf[0], get_u16(&l->rx_buf[1]), &l->rx_buf[3],
@@ -692,11 +731,12 @@ void annfw_link_rx_can(annfw_link_t *l, uint32_t id, uint8_t is_extended, const 
     if (((id >> 7) & 7u) != l->node) {
         return;
     }
+    type = (uint8_t)(id & 0x7Fu);
     if (dlc < 2u || dlc > 8u) {
         l->cnt.rx_cobs_errors++;
+        nack_bad_frame(l, ANNFW_PORT_CAN, type);
         return;
     }
-    type = (uint8_t)(id & 0x7Fu);
     s8 = data[0];
     pci = data[1];
     if (pci == CAN_PCI_SINGLE) {
@@ -709,6 +749,7 @@ void annfw_link_rx_can(annfw_link_t *l, uint32_t id, uint8_t is_extended, const 
         if (dlc != 8u || data[2] <= CAN_SINGLE_MAX || data[2] > ANNFW_LINK_MAX_PAYLOAD) {
             l->cnt.rx_cobs_errors++;
             l->can_active = 0;
+            nack_bad_frame(l, ANNFW_PORT_CAN, type);
             return;
         }
         l->can_active = 1;
@@ -725,15 +766,25 @@ void annfw_link_rx_can(annfw_link_t *l, uint32_t id, uint8_t is_extended, const 
     if ((pci & 0xC0u) == CAN_PCI_CONS) {
         uint8_t k = (uint8_t)(pci & 0x3Fu);
         uint16_t total;
+        if (!l->can_active && (type != l->can_type || s8 != l->can_seq)) {
+            /* a segment of a message whose first segment never came: NACK it once (its other
+             * segments then match can_type/can_seq and are dropped quietly) */
+            l->can_type = type;
+            l->can_seq = s8;
+            l->cnt.rx_lost++;
+            nack_bad_frame(l, ANNFW_PORT_CAN, type);
+            return;
+        }
         if (!l->can_active || type != l->can_type || s8 != l->can_seq) {
             return; /* stray, late or duplicated segment */
         }
-        if ((uint8_t)(k + 1u) == l->can_next) {
-            return; /* duplicate of the previous segment */
+        if (k < l->can_next) {
+            return; /* a repeat of a segment already taken (duplicated or late frame) */
         }
         if (k != l->can_next) {
             l->can_active = 0; /* a segment was lost: drop the message */
             l->cnt.rx_lost++;
+            nack_bad_frame(l, ANNFW_PORT_CAN, type);
             return;
         }
         total = (uint16_t)(l->can_need + 4u);
@@ -754,6 +805,7 @@ void annfw_link_rx_can(annfw_link_t *l, uint32_t id, uint8_t is_extended, const 
             crc = annfw_crc32(annfw_crc32(0, hdr, 2), l->can_buf, l->can_need);
             if (crc != get_u32(&l->can_buf[l->can_need])) {
                 l->cnt.rx_crc_errors++;
+                nack_bad_frame(l, ANNFW_PORT_CAN, type);
                 return;
             }
         }
@@ -762,6 +814,7 @@ void annfw_link_rx_can(annfw_link_t *l, uint32_t id, uint8_t is_extended, const 
         return;
     }
     l->cnt.rx_cobs_errors++;
+    nack_bad_frame(l, ANNFW_PORT_CAN, type);
 #else
     (void)l;
     (void)id;

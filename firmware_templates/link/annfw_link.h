@@ -29,7 +29,7 @@
 extern "C" {
 #endif
 
-#define ANNFW_LINK_PROTOCOL_VERSION 1u
+#define ANNFW_LINK_PROTOCOL_VERSION 2u
 
 #ifndef ANNFW_LINK_MAX_PAYLOAD
 #define ANNFW_LINK_MAX_PAYLOAD 120u
@@ -90,7 +90,13 @@ enum {
     ANNFW_ERR_WRONG_MODE = 3,
     ANNFW_ERR_BAD_PARAM = 4,
     ANNFW_ERR_REJECTED = 5,
-    ANNFW_ERR_BUSY = 6
+    ANNFW_ERR_BUSY = 6,
+    /* protocol 2: a frame arrived damaged (UART: COBS, length, CRC or overflow; CAN: segment
+     * lost or check failed); NACKed at once so the host re-sends without waiting out a timeout */
+    ANNFW_ERR_BAD_FRAME = 7,
+    /* protocol 2: an empty MODE_SET/PIL_STEP/PARAM_GET/PARAM_SET asks for the cached reply of
+     * that seq again; the target does not hold it (the request never arrived): send it whole */
+    ANNFW_ERR_NOT_CACHED = 8
 };
 
 /* Link fault bits (bits 16..31 of STATUS.faults belong to the application). */
@@ -162,6 +168,7 @@ typedef struct {
     uint32_t rx_overflows;   /* blocks longer than the largest frame */
     uint32_t rx_lost;        /* gaps in the host's sequence numbers */
     uint32_t rx_duplicates;  /* retried requests answered from the cache */
+    uint32_t rx_stale;       /* late requests (seq behind the last one) dropped unexecuted */
     uint32_t tx_frames;      /* messages sent */
     uint32_t tx_errors;      /* HAL send failures */
 } annfw_link_counters_t;
@@ -190,7 +197,7 @@ typedef struct {
     uint16_t rx_len;
     uint8_t rx_overflow;
     uint8_t rx_buf[ANNFW_LINK_MAX_BLOCK];
-    uint8_t tx_buf[ANNFW_LINK_MAX_BLOCK + 1u];
+    uint8_t tx_buf[ANNFW_LINK_MAX_BLOCK + 2u]; /* block, delimiter, a second delimiter */
 #endif
 #if ANNFW_LINK_ENABLE_CAN
     uint8_t can_active;

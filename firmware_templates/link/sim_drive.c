@@ -17,7 +17,7 @@
  * PIL_RESULT: 4 int32 words = the runner's 16-byte output record of that event.
  * MODE_SET(PIL) starts from annfw_drive_init.  PARAM_GET: 0 supervisor state, 1 fault bits,
  * 2 reference, 3 encoder flags (ENCODER_F_HOMED: an index pulse homed the angle), 4 index
- * pulses accepted, 5 index pulses rejected.
+ * pulses accepted, 5 index pulses rejected, 6 PIL steps executed since boot.
  *
  * Stream: MODE_SET(STREAM) starts from annfw_drive_init and arms; the process then runs the
  * drive's own 400 Hz loop in real time against a rack model in this process (the drive
@@ -222,6 +222,7 @@ typedef struct {
     uint8_t mode;
     sim_rack_t rack;
     int32_t reference;
+    uint32_t pil_steps;       /* PIL_STEP requests executed since boot (PARAM_GET 6) */
 } sim_app_t;
 
 static uint32_t w32(int32_t v)
@@ -344,6 +345,7 @@ static uint8_t app_pil_step(void *ctx, uint32_t step, const int32_t *in, uint8_t
     uint8_t o[16];
     uint8_t i;
     (void)step;
+    a->pil_steps++;
     if (n_in == 8u) {
         for (i = 0; i < 8u; i++) {
             w[i] = w32(in[i]);
@@ -447,6 +449,9 @@ static uint8_t app_param_get(void *ctx, uint8_t id, int32_t *value)
     case 3: *value = (int32_t)a->drive.enc.flags; return ANNFW_OK;
     case 4: *value = (int32_t)a->drive.enc.index_good; return ANNFW_OK;
     case 5: *value = (int32_t)a->drive.enc.index_bad; return ANNFW_OK;
+    /* PIL_STEP requests executed since boot: a retried step answered from the link's cache
+     * does not count (tests/hil/test_link_recovery.py) */
+    case 6: *value = (int32_t)(a->pil_steps & 0x7FFFFFFFu); return ANNFW_OK;
     default: return ANNFW_ERR_BAD_PARAM;
     }
 }

@@ -27,12 +27,23 @@ class DispatchModel:
         self.params = [0] * 8
         self.mode = 0
         self.watchdog = 100
+        self.last_seq = 0  # the last request taken (the seq of a BAD_FRAME NACK)
+
+    def damaged(self) -> Message:
+        """The NACK a damaged frame gets at once (protocol 2)."""
+        return Message(MsgType.NACK, self.last_seq, bytes([Result.BAD_FRAME, 0]))
 
     def answer(self, m: Message) -> Message | None:
         t, p, seq = m.type, m.payload, m.seq
 
         def nack(code: int) -> Message:
             return Message(MsgType.NACK, seq, bytes([code, t]))
+
+        if t & 0x80:
+            return None  # target-to-host types are ignored
+        if not p and t in (MsgType.MODE_SET, MsgType.PIL_STEP, MsgType.PARAM_GET, MsgType.PARAM_SET):
+            return nack(Result.NOT_CACHED)  # asks for a cached reply it does not hold; not taken
+        self.last_seq = seq
 
         if t == MsgType.MODE_SET:
             if len(p) != 1 or p[0] > 2:
@@ -63,8 +74,6 @@ class DispatchModel:
             return Message(MsgType.PARAM_VALUE, seq, ParamValue(pid, 0, v).pack())
         if t == MsgType.HEARTBEAT:
             return Message(MsgType.HEARTBEAT_ACK, seq, p[:4])
-        if t & 0x80:
-            return None  # target-to-host types are ignored
         return nack(Result.UNKNOWN_TYPE)
 
 
@@ -108,8 +117,11 @@ def test_c_dispatch_matches_python_model(c_target, seed: int, corrupt_rate: floa
     for i, m in enumerate(reqs):
         frame = encode_frame(m)
         if i >= 2 and rng.random() < corrupt_rate:
-            # a corrupted frame, then a clean delimiter so the next one resyncs
-            stream += _corrupt(frame, rng) + b"\x00"
+            # a corrupted frame, then a clean delimiter so the next one resyncs; every block
+            # it makes (a flip can make a 0x00, splitting it) gets NACK(BAD_FRAME) at once
+            bad = _corrupt(frame, rng) + b"\x00"
+            stream += bad
+            expected += [model.damaged() for block in bad.split(b"\x00") if block]
             continue
         stream += frame
         a = model.answer(m)

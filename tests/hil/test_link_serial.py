@@ -105,7 +105,8 @@ def test_retry_is_answered_from_cache_not_executed_twice(target) -> None:
         s.set_watchdog(2000)
         s.set_mode(Mode.PIL)
         t = s.transport
-        req = Message(MsgType.PIL_STEP, 4242, PilStep(0, (5, 0, 0)).pack())
+        # the session's next seq: the target drops a request older than the last one it took
+        req = Message(MsgType.PIL_STEP, s._next_seq(), PilStep(0, (5, 0, 0)).pack())
         t.send(req)
         t.send(req)  # a retry: same seq
         a, b = t.recv(1.0), t.recv(1.0)
@@ -237,11 +238,16 @@ def test_bad_payload_lengths_are_nacked(c_target) -> None:
         s = _session(st.endpoint)
         try:
             s.handshake()
-            for t, p in [(MsgType.MODE_SET, b""), (MsgType.PARAM_GET, b"\x01\x02"),
-                         (MsgType.PARAM_SET, b"\x01"), (MsgType.MODE_SET, b"\x09")]:
+            for t, p in [(MsgType.PARAM_GET, b"\x01\x02"), (MsgType.PARAM_SET, b"\x01"),
+                         (MsgType.MODE_SET, b"\x09")]:
                 with pytest.raises(LinkNack) as e:
                     s.request(t, p)
                 assert e.value.code == Result.BAD_LENGTH
+            # protocol 2: an empty MODE_SET asks for the cached reply of its seq, which the
+            # target does not hold: NOT_CACHED, nothing executed
+            with pytest.raises(LinkNack) as e:
+                s.request(MsgType.MODE_SET, b"")
+            assert e.value.code == Result.NOT_CACHED
             s.set_watchdog(1000)
             s.set_mode(Mode.PIL)
             with pytest.raises(LinkNack):
