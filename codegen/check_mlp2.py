@@ -14,53 +14,18 @@ from pathlib import Path
 
 import numpy as np
 
-from annfw import __version__
 from annfw.errors import BuildError
 
 from .plan import MlpPlan
-from .reference.mlp import MlpReference
-from .vectors import MlpVectors, _edge_values, _smooth
+from .vectors import MlpVectors, vector_sets
+from .verify import MlpCheck
 
 
 def mlp2_vectors(plan: MlpPlan, n_steps: int, seed: int) -> list[MlpVectors]:
     """Random (whole int16 range, random y(k-1) overwrites), edge and free-run sequences for a /2 model.
     ``set_value`` is (n_seq, steps, n_outputs); ``init`` has every input and output signal."""
-    rng = np.random.default_rng(seed)
     ins, outs = plan.in_signals, plan.outputs
-    init_sigs = ins + outs
-    n_out = len(outs)
-    steps_of = {"random": 64, "edge": 32, "free_run": 256}
-    share = {"random": 0.4, "edge": 0.2, "free_run": 0.4}
-    sets = []
-    remaining = n_steps
-    for kind in ("random", "edge", "free_run"):
-        want = remaining if kind == "free_run" else int(round(n_steps * share[kind]))
-        remaining -= want
-        if want <= 0:
-            continue
-        steps = min(steps_of[kind], want)
-        n_seq = max(1, want // steps)
-        extra = want - n_seq * steps
-        for n, st in ((n_seq, steps), (1 if extra else 0, extra)):
-            if n == 0:
-                continue
-            if kind == "random":
-                init = {s.name: rng.integers(-32768, 32768, n) for s in init_sigs}
-                inputs = {s.name: rng.integers(-32768, 32768, (n, st)) for s in ins}
-                mask = rng.random((n, st)) < 0.5
-                val = rng.integers(-32768, 32768, (n, st, n_out))
-            elif kind == "edge":
-                init = {s.name: rng.choice(_edge_values(s), n) for s in init_sigs}
-                inputs = {s.name: rng.choice(_edge_values(s), (n, st)) for s in ins}
-                mask = rng.random((n, st)) < 0.3
-                val = np.stack([rng.choice(_edge_values(o), (n, st)) for o in outs], axis=2)
-            else:
-                init = {s.name: np.where(rng.random(n) < 0.5, s.init, rng.integers(s.lo, s.hi + 1, n)) for s in init_sigs}
-                inputs = {s.name: _smooth(rng, s, n, st) for s in ins}
-                mask = np.zeros((n, st), dtype=bool)
-                val = np.zeros((n, st, n_out), dtype=np.int64)
-            sets.append(MlpVectors(kind, init, inputs, mask, val))
-    return sets
+    return vector_sets(np.random.default_rng(seed), n_steps, ins + outs, ins, outs)
 
 
 def encode_mlp2(plan: MlpPlan, sets: list[MlpVectors]) -> bytes:
@@ -106,23 +71,15 @@ class Mlp2Result:
         }
 
 
-class Mlp2Check:
-    """Bit-exact check of an annfw-mlp/2 model against annfw.codegen.reference.mlp, every output."""
+class Mlp2Check(MlpCheck):
+    """Bit-exact check of an annfw-mlp/2 model against annfw.codegen.reference.mlp, every output
+    (the plan, reference and runner source as :class:`annfw.codegen.verify.MlpCheck`)."""
 
-    def __init__(self, plan: MlpPlan):
-        self.plan = plan
-        self.name = plan.name
-        self.ref = MlpReference(plan)
+    runner_template = "runners/mlp2_runner.c.j2"
 
-    def runner_source(self, work: Path) -> Path:
-        from .render import environment
+    def runner_context(self) -> dict:
         from .render_mlp2 import mlp2_context
-        ctx = mlp2_context(self.plan)
-        ctx["version"] = __version__
-        text = environment().get_template("runners/mlp2_runner.c.j2").render(ctx)
-        p = Path(work) / f"{self.name}_runner.c"
-        p.write_text(text)
-        return p
+        return mlp2_context(self.plan)
 
     def check(self, target, manifest, work: Path, n: int, seed: int, progress=None) -> Mlp2Result:
         from .bound import error_bounds
@@ -184,8 +141,6 @@ class Mlp2Check:
 
 
 def _bounded_v1_check():
-    from .verify import MlpCheck
-
     class MlpCheckBounded(MlpCheck):
         """The annfw-mlp/1 check of codegen/verify.py, plus the proven bound and the clamped share."""
 

@@ -55,8 +55,17 @@ def _smooth(rng, f: SignalFormat, n: int, steps: int) -> np.ndarray:
 
 def mlp_vectors(plan: MlpPlan, n_steps: int, seed: int) -> list[MlpVectors]:
     """Random (whole int16 range, random y(k-1) overwrites), edge and free-run sequences."""
-    rng = np.random.default_rng(seed)
-    sigs = list(plan.signals.values())
+    sets = vector_sets(np.random.default_rng(seed), n_steps, list(plan.signals.values()), plan.step_signals,
+                       [plan.output])
+    for v in sets:
+        v.set_value = v.set_value[:, :, 0]
+    return sets
+
+
+def vector_sets(rng, n_steps: int, init_sigs, in_sigs, outs) -> list[MlpVectors]:
+    """The random, edge and free-run sequences of ``n_steps`` steps in all (annfw-mlp/1 and /2):
+    ``init`` has ``init_sigs``, ``inputs`` has ``in_sigs``, ``set_value`` is (n_seq, steps, len(outs))."""
+    n_out = len(outs)
     steps_of = {"random": 64, "edge": 32, "free_run": 256}
     share = {"random": 0.4, "edge": 0.2, "free_run": 0.4}
     sets = []
@@ -73,20 +82,20 @@ def mlp_vectors(plan: MlpPlan, n_steps: int, seed: int) -> list[MlpVectors]:
             if n == 0:
                 continue
             if kind == "random":
-                init = {s.name: rng.integers(-32768, 32768, n) for s in sigs}
-                inputs = {s.name: rng.integers(-32768, 32768, (n, st)) for s in plan.step_signals}
+                init = {s.name: rng.integers(-32768, 32768, n) for s in init_sigs}
+                inputs = {s.name: rng.integers(-32768, 32768, (n, st)) for s in in_sigs}
                 mask = rng.random((n, st)) < 0.5
-                val = rng.integers(-32768, 32768, (n, st))
+                val = rng.integers(-32768, 32768, (n, st, n_out))
             elif kind == "edge":
-                init = {s.name: rng.choice(_edge_values(s), n) for s in sigs}
-                inputs = {s.name: rng.choice(_edge_values(s), (n, st)) for s in plan.step_signals}
+                init = {s.name: rng.choice(_edge_values(s), n) for s in init_sigs}
+                inputs = {s.name: rng.choice(_edge_values(s), (n, st)) for s in in_sigs}
                 mask = rng.random((n, st)) < 0.3
-                val = rng.choice(_edge_values(plan.output), (n, st))
+                val = np.stack([rng.choice(_edge_values(o), (n, st)) for o in outs], axis=2)
             else:
-                init = {s.name: np.where(rng.random(n) < 0.5, s.init, rng.integers(s.lo, s.hi + 1, n)) for s in sigs}
-                inputs = {s.name: _smooth(rng, s, n, st) for s in plan.step_signals}
+                init = {s.name: np.where(rng.random(n) < 0.5, s.init, rng.integers(s.lo, s.hi + 1, n)) for s in init_sigs}
+                inputs = {s.name: _smooth(rng, s, n, st) for s in in_sigs}
                 mask = np.zeros((n, st), dtype=bool)
-                val = np.zeros((n, st), dtype=np.int64)
+                val = np.zeros((n, st, n_out), dtype=np.int64)
             sets.append(MlpVectors(kind, init, inputs, mask, val))
     return sets
 

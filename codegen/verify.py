@@ -261,18 +261,23 @@ def expect_blocks(manifest: Manifest, checks: list, board: bool, command: str = 
 class MlpCheck:
     """Bit-exact check of the ANN block against annfw.codegen.reference.mlp."""
 
+    runner_template = "runners/mlp_runner.c.j2"
+
     def __init__(self, plan: MlpPlan):
         self.plan = plan
         self.name = plan.name
         self.ref = MlpReference(plan)
 
-    def runner_source(self, work: Path) -> Path:
+    def runner_context(self) -> dict:
         from .render import mlp_context
+        return mlp_context(self.plan)
+
+    def runner_source(self, work: Path) -> Path:
         from annfw import __version__
-        ctx = mlp_context(self.plan)
+        ctx = self.runner_context()
         ctx["version"] = __version__
-        text = environment().get_template("runners/mlp_runner.c.j2").render(ctx)
-        p = work / f"{self.name}_runner.c"
+        text = environment().get_template(self.runner_template).render(ctx)
+        p = Path(work) / f"{self.name}_runner.c"
         p.write_text(text)
         return p
 
