@@ -20,6 +20,9 @@ where there is one, and what was expected, never an ``OSError`` traceback.
   error (a full disk: ENOSPC; a file-size limit: EFBIG; a read-only file
   system: EROFS; ...) every temporary file is removed, as are the directories
   it created.
+- :func:`replace_file` writes one file the same way and leaves the OSError to
+  the caller (a recording's sidecar, an imported model document);
+  :func:`write_all` is the loop of ``os.write`` until every byte is out.
 """
 
 from __future__ import annotations
@@ -168,7 +171,8 @@ def _remove_dirs(dirs: list[Path]) -> None:
             pass
 
 
-def _write_all(fd: int, data: bytes) -> None:
+def write_all(fd: int, data: bytes) -> None:
+    """``os.write`` until every byte of ``data`` is written (an OSError is raised as it is)."""
     view = memoryview(data)
     while view:
         n = os.write(fd, view)
@@ -179,6 +183,28 @@ def _write_all(fd: int, data: bytes) -> None:
 
 def _temp_name(target: Path) -> Path:
     return target.with_name(f".{target.name}.{os.urandom(4).hex()}")
+
+
+def replace_file(path: str | os.PathLike, data: bytes, *, mode: int = 0o666) -> Path:
+    """Write ``data`` to ``path`` atomically: a new temporary file beside it (``.NAME.XXXXXXXX.tmp``,
+    created with ``mode & ~umask``), then ``os.replace``.  On an OSError, which is raised as it is,
+    the temporary file is removed and ``path`` is unchanged."""
+    p = Path(path)
+    tmp = Path(f"{_temp_name(p)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), mode)
+    try:
+        try:
+            write_all(fd, data)
+        finally:
+            os.close(fd)
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return p
 
 
 def write_files_atomic(out_dir: str | os.PathLike, files: Mapping[str, str | bytes], *,
@@ -218,7 +244,7 @@ def write_files_atomic(out_dir: str | os.PathLike, files: Mapping[str, str | byt
                     continue
             temps.append(tpath)           # on the cleanup list before the first byte
             try:
-                _write_all(fd, data)
+                write_all(fd, data)
                 if fsync:
                     os.fsync(fd)
             finally:

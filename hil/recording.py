@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from annfw.errors import InputError
+from annfw.files import replace_file, write_all
 
 #: The ``"running"`` sidecar's size on disk (padded), reserved for the final one.
 SIDECAR_RESERVE = 8192
@@ -46,15 +47,6 @@ MAX_GAPS_LISTED = 200
 
 STATUSES = ("running", "complete", "interrupted", "failed")
 _O_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
-
-
-def _write_all(fd: int, data: bytes) -> None:
-    view = memoryview(data)
-    while view:
-        n = os.write(fd, view)
-        if n <= 0:  # pragma: no cover - os.write raises rather than returning 0 on a regular file
-            raise OSError(errno.EIO, os.strerror(errno.EIO))
-        view = view[n:]
 
 
 def _dump(obj: Any) -> str:
@@ -66,20 +58,7 @@ def _write_json_atomic(path: Path, obj: Any, pad_to: int = 0) -> None:
     text = _dump(obj).encode()
     if len(text) < pad_to:   # trailing whitespace is valid JSON: blocks kept for the final sidecar
         text = text[:-1] + b" " * (pad_to - len(text)) + b"\n"
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | _O_CLOEXEC, 0o666)
-        try:
-            _write_all(fd, text)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    replace_file(path, text)
 
 
 def _write_json_in_place(path: Path, obj: Any) -> None:
@@ -93,7 +72,7 @@ def _write_json_in_place(path: Path, obj: Any) -> None:
             raise OSError(errno.ENOSPC, f"the final sidecar ({len(text)} bytes) does not fit in the "
                                         f"{size} bytes reserved")
         os.lseek(fd, 0, os.SEEK_SET)
-        _write_all(fd, text)
+        write_all(fd, text)
         os.ftruncate(fd, len(text))
     finally:
         os.close(fd)
@@ -246,7 +225,7 @@ class Recording:
         after = (size + len(data), rows + int(is_row))
         self._pending = after
         try:
-            _write_all(self._fd, data)
+            write_all(self._fd, data)
         except OSError as exc:
             self._write_failed(exc)
         self._committed = after

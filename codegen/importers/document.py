@@ -27,7 +27,6 @@ import json
 import math
 import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -35,6 +34,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from annfw.errors import InputError
+from annfw.files import replace_file
 
 FORMAT = "annfw-mlp/2"
 ACTIVATION_NAMES = ("tanh", "sigmoid", "relu", "linear")
@@ -635,19 +635,7 @@ def write_document(doc: dict, path: str | os.PathLike) -> Path:
     """Write the document atomically: a temporary file beside it, then os.replace."""
     p = Path(path)
     text = document_text(doc)
-    d = p.parent if str(p.parent) else Path(".")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=d)
+        return replace_file(p, text.encode("utf-8"), mode=0o600)
     except OSError as exc:
         raise InputError(str(p), "-o", f"cannot write there: {exc.strerror or exc}") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return p
