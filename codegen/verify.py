@@ -164,6 +164,14 @@ def read_manifest(src_dir: Path) -> Manifest:
                       else f"expected a SHA-256 as 64 lowercase hex digits, got {_jtype(v)}")
         return v
 
+    def entry(v, fp: str, keys: tuple[str, ...]) -> None:
+        """An object with every one of ``keys`` (an entry of "files" or "blocks")."""
+        if not isinstance(v, dict):
+            raise bad(fp, f"expected an object {{{', '.join(keys)}}}, got {_jtype(v)}")
+        for k in keys:
+            if k not in v:
+                raise bad(f"{fp}.{k}", "missing required field")
+
     if not isinstance(doc, dict):
         raise bad(None, f"expected a JSON object (the manifest `annfw generate` writes), got {_jtype(doc)}")
     if "annfw_version" in doc:
@@ -187,11 +195,7 @@ def read_manifest(src_dir: Path) -> Manifest:
     seen: set[str] = set()
     for i, f in enumerate(files):
         fp = f"files[{i}]"
-        if not isinstance(f, dict):
-            raise bad(fp, f"expected an object {{path, role, sha256}}, got {_jtype(f)}")
-        for k in ("path", "role", "sha256"):
-            if k not in f:
-                raise bad(f"{fp}.{k}", "missing required field")
+        entry(f, fp, ("path", "role", "sha256"))
         path = string(f["path"], f"{fp}.path", "a relative file path")
         p = Path(path)
         if p.is_absolute() or ".." in p.parts or "\\" in path or p.as_posix() != path:
@@ -211,11 +215,7 @@ def read_manifest(src_dir: Path) -> Manifest:
         raise bad("blocks", f"expected a list of {{name, kind, files}}, got {_jtype(blocks)}")
     for i, b in enumerate(blocks):
         fp = f"blocks[{i}]"
-        if not isinstance(b, dict):
-            raise bad(fp, f"expected an object {{name, kind, files}}, got {_jtype(b)}")
-        for k in ("name", "kind", "files"):
-            if k not in b:
-                raise bad(f"{fp}.{k}", "missing required field")
+        entry(b, fp, ("name", "kind", "files"))
         string(b["name"], f"{fp}.name")
         string(b["kind"], f"{fp}.kind")
         if not isinstance(b["files"], list):
