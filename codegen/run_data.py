@@ -170,15 +170,28 @@ def write_csv(path: str | os.PathLike, names: list[str], values: np.ndarray) -> 
 
 # --------------------------------------------------------------------------- the framework
 
-def _classifier_refused(src: Path, framework: str):
-    return InputError(str(src), "--against", f"a {framework} classifier: the C computes its logits, the framework "
-                                             f"its probabilities or labels; --against compares regressors (or "
-                                             f"scikit-learn classifiers, whose logits it computes)")
+def _probabilities(src: Path, sess, X) -> tuple[np.ndarray, list]:
+    """An ONNX classifier's probabilities (rows, classes) and the class labels: the output named like
+    probabilities (skl2onnx: a tensor, or ZipMap's list of {label: p}), else its only float output."""
+    outs = sess.get_outputs()
+    floats = [i for i, o in enumerate(outs) if "float" in o.type or "double" in o.type]
+    pick = next((i for i in floats if "prob" in outs[i].name.lower()), floats[0] if len(floats) == 1 else None)
+    if pick is None:
+        raise InputError(str(src), "--against", f"a classifier with no probability output (outputs: "
+                                                f"{', '.join(o.name + ' ' + o.type for o in outs)})")
+    y = sess.run([outs[pick].name], {sess.get_inputs()[0].name: X})[0]
+    if isinstance(y, list):    # ZipMap: one {label: probability} per row, labels in the model's order
+        labels = list(y[0]) if y else []
+        return np.array([[float(r[k]) for k in labels] for r in y], dtype=np.float64).reshape(len(y), -1), labels
+    y = np.asarray(y, dtype=np.float64).reshape(X.shape[0], -1)
+    return y, list(range(y.shape[1]))
 
 
-def framework_outputs(src: str | os.PathLike, doc: dict, X: np.ndarray) -> tuple[np.ndarray, str]:
+def framework_outputs(src: str | os.PathLike, doc: dict, X: np.ndarray) -> tuple[np.ndarray, str, list | None]:
     """The framework's own outputs on X (rows, the network's inputs in the document's order):
-    onnxruntime for .onnx, Keras for .keras/.h5, scikit-learn for .skops.  (outputs, framework)."""
+    onnxruntime for .onnx, Keras for .keras/.h5, scikit-learn for .skops.  (outputs, framework, labels):
+    ``labels`` is None when the outputs are the network's (a regressor, scikit-learn's logits), else the
+    class labels of the probabilities of an ONNX or Keras classifier whose head the import stripped."""
     from .importers import SUFFIXES
     p = Path(src)
     kind = SUFFIXES.get(p.suffix.lower())
@@ -189,13 +202,14 @@ def framework_outputs(src: str | os.PathLike, doc: dict, X: np.ndarray) -> tuple
         except ImportError:
             raise InputError(str(p), "--against", "needs the package onnxruntime to run the ONNX model "
                                                   "(pip install onnxruntime)") from None
-        if classifier:
-            raise _classifier_refused(p, "ONNX")
         sess = ort.InferenceSession(str(p), providers=["CPUExecutionProvider"])
         inp = sess.get_inputs()[0]
         dt = np.float64 if "double" in inp.type else np.float32
+        if classifier:
+            y, labels = _probabilities(p, sess, X.astype(dt))
+            return y, f"onnxruntime {ort.__version__}", labels
         y = sess.run(None, {inp.name: X.astype(dt)})[0]
-        return np.asarray(y, dtype=np.float64).reshape(X.shape[0], -1), f"onnxruntime {ort.__version__}"
+        return np.asarray(y, dtype=np.float64).reshape(X.shape[0], -1), f"onnxruntime {ort.__version__}", None
     if kind == "keras":
         import importlib.util
         if importlib.util.find_spec("tensorflow") is None:
@@ -205,15 +219,14 @@ def framework_outputs(src: str | os.PathLike, doc: dict, X: np.ndarray) -> tuple
         except Exception as exc:   # ImportError, or a backend that fails to load
             raise InputError(str(p), "--against", f"needs the package keras (with a backend: pip install keras jax) "
                                                   f"to run {p.name}: {type(exc).__name__}: {exc}") from None
-        if classifier:
-            raise _classifier_refused(p, "Keras")
         try:
             model = keras.saving.load_model(str(p), compile=False)
         except Exception as exc:
             raise InputError(str(p), "--against", f"Keras {keras.__version__} cannot load the file: "
                                                   f"{type(exc).__name__}: {exc}") from None
-        y = model.predict(X.astype(np.float32), verbose=0)
-        return np.asarray(y, dtype=np.float64).reshape(X.shape[0], -1), f"keras {keras.__version__} ({keras.backend.backend()})"
+        y = np.asarray(model.predict(X.astype(np.float32), verbose=0), dtype=np.float64).reshape(X.shape[0], -1)
+        return y, f"keras {keras.__version__} ({keras.backend.backend()})", \
+            list(range(y.shape[1])) if classifier else None
     if kind == "skops":
         try:
             import skops.io as sio
@@ -229,7 +242,7 @@ def framework_outputs(src: str | os.PathLike, doc: dict, X: np.ndarray) -> tuple
                 y = _sklearn_logits(est, X)
             else:
                 y = est.predict(X)
-        return np.asarray(y, dtype=np.float64).reshape(X.shape[0], -1), f"scikit-learn {sklearn.__version__}"
+        return np.asarray(y, dtype=np.float64).reshape(X.shape[0], -1), f"scikit-learn {sklearn.__version__}", None
     raise InputError(str(p), "--against", f"no framework runtime for {p.suffix or 'this file'} here: --against runs "
                                           f"onnxruntime (.onnx), Keras (.keras, .h5) or scikit-learn (.skops); a "
                                           f"MATLAB network runs in MATLAB (sim)")
@@ -281,8 +294,12 @@ def against(plan: MlpPlan, manifest, check, target, src: str | os.PathLike, doc:
         raise InputError(str(src), "--against", "a network with lagged inputs: no framework runtime here runs it "
                                                 "teacher-forced (ONNX, Keras and scikit-learn networks are static)")
     X = np.stack([cols[i["signal"]] for i in doc["inputs"]], axis=1)
-    y_fw, framework = framework_outputs(src, doc, X)
-    if y_fw.shape[1] != len(outs):
+    y_fw, framework, labels = framework_outputs(src, doc, X)
+    head = doc.get("metadata", {}).get("classifier_output") if labels is not None else None
+    if labels is not None and head not in ("softmax", "logistic"):
+        raise InputError(str(src), "--against", f"a classifier whose stripped head is {head!r}: expected softmax or "
+                                                f"logistic (metadata.classifier_output) to apply to the C's logits")
+    if head is None and y_fw.shape[1] != len(outs):
         raise InputError(str(src), "--against", f"the framework gives {y_fw.shape[1]} outputs, MODEL has {len(outs)}")
     set_q = None
     if fed:   # teacher forcing: before each step, set_last_outputs gets the framework's previous output
@@ -308,6 +325,9 @@ def against(plan: MlpPlan, manifest, check, target, src: str | os.PathLike, doc:
     res = {"source": str(src), "framework": framework, "data": str(data_path), "rows": n, "mismatches": mism,
            "inputs_clamped_share": {s: in_share[s] for s in ins}, "outputs": {}}
     ok = True
+    if head:
+        return _against_classifier(res, head, labels, outs, y_c, y64, y64c, yf, y_fw, lsb, bl, computed, clamped,
+                                   mism, src)
     for j, o in enumerate(outs):
         err = float(np.max(np.abs(y_c[:, j] - y_fw[:, j]))) if n else 0.0
         span = float(np.max(y_fw[:, j]) - np.min(y_fw[:, j])) if n else 0.0
@@ -331,6 +351,80 @@ def against(plan: MlpPlan, manifest, check, target, src: str | os.PathLike, doc:
     return res
 
 
+def apply_head(head: str, z: np.ndarray, classes: int) -> np.ndarray:
+    """The stripped classifier head in float64 on logits z (rows, logits): softmax, or the logistic
+    (one logit and two classes: [1 - p, p], p(class 1) = logistic(z))."""
+    z = np.asarray(z, dtype=np.float64)
+    if head == "softmax":
+        e = np.exp(z - z.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
+    p = 1.0 / (1.0 + np.exp(-z))
+    return np.concatenate([1.0 - p, p], axis=1) if z.shape[1] == 1 and classes == 2 else p
+
+
+def head_bound(head: str, b: np.ndarray, classes: int) -> np.ndarray:
+    """Per class, a bound on |head(z) - head(z')| given |z_j - z'_j| <= b_j for every logit.
+
+    By the mean value theorem on the segment z -> z', |dp_i| <= sum_j |dp_i/dz_j| b_j at some point.
+    Logistic: dp/dz = p (1 - p) <= 1/4, so b/4 (p0 = 1 - p1 has the same).  Softmax: dp_i/dz_j =
+    p_i (delta_ij - p_j), so sum_j |dp_i/dz_j| b_j = p_i (1 - p_i) b_i + p_i sum_{j != i} p_j b_j
+    <= p_i (1 - p_i) (b_i + max_{j != i} b_j) <= (b_i + max_{j != i} b_j) / 4, which is at most
+    0.5 max_j b_j and 0.5 sum_j b_j.
+    """
+    b = np.asarray(b, dtype=np.float64)
+    if head == "logistic":
+        return np.full(classes, b[0] / 4) if b.size == 1 and classes == 2 else b / 4
+    if b.size == 1:
+        return np.zeros(1)     # softmax of one logit is 1
+    return np.array([(b[i] + np.delete(b, i).max()) / 4 for i in range(b.size)])
+
+
+def _against_classifier(res, head, labels, outs, y_c, y64, y64c, yf, y_fw, lsb, bl, computed, clamped, mism, src):
+    """``against`` for an ONNX or Keras classifier whose head the import stripped: the head applied in
+    float64 to the C's logits (physical units) against the framework's probabilities, per class.
+    bound = head_bound(proven + input_handling per logit) + framework_float, the last measured as
+    |head(float64 logits of SRC's network on the raw rows) - framework|.  The span is 1 (probabilities)."""
+    n = y_c.shape[0]
+    k = y_fw.shape[1]
+    p_c = apply_head(head, y_c, k)
+    p64 = apply_head(head, y64, k)
+    if p_c.shape[1] != k:
+        raise InputError(str(src), "--against", f"the framework gives {k} probabilities, {head} of MODEL's "
+                                                f"{len(outs)} logits gives {p_c.shape[1]}")
+    logit_b, logit = np.zeros(len(outs)), {}
+    ok = True
+    for j, o in enumerate(outs):
+        proven = float(bl.get(o, computed[j])) * lsb[j]
+        handling = float(np.max(np.abs(y64c[:, j] - y64[:, j]))) if n else 0.0
+        logit_b[j] = proven + handling
+        span = float(np.max(y64[:, j]) - np.min(y64[:, j])) if n else 0.0
+        netdiff = float(np.max(np.abs(yf[:, j] - y64c[:, j]))) if n else 0.0
+        nettol = max(NETWORK_TOLERANCE * span, 1e-12)
+        logit[o] = {"bound": logit_b[j], "proven": proven, "input_handling": handling, "span": span,
+                    "network_difference": netdiff, "network_tolerance": nettol, "same_network": netdiff <= nettol,
+                    "clamped_share": clamped[j]}
+        ok &= netdiff <= nettol
+    hb = head_bound(head, logit_b, k)
+    same = all(v["same_network"] for v in logit.values())
+    worst = max(logit.values(), key=lambda v: v["network_difference"] / (v["span"] or 1.0))
+    for i, lab in enumerate(labels):
+        err = float(np.max(np.abs(p_c[:, i] - y_fw[:, i]))) if n else 0.0
+        ffloat = float(np.max(np.abs(p64[:, i] - y_fw[:, i]))) if n else 0.0
+        bound = float(hb[i]) + ffloat
+        res["outputs"][f"p{lab}"] = {
+            "max_abs_error": err, "span": 1.0, "share_of_span": err, "bound": bound, "bound_share_of_span": bound,
+            "bound_terms": {"head_of_logit_bounds": float(hb[i]), "framework_float": ffloat},
+            "clamped_share": max(v["clamped_share"] for v in logit.values()), "within_bound": err <= bound,
+            "network_difference": worst["network_difference"], "network_tolerance": worst["network_tolerance"],
+            "same_network": same,
+        }
+        ok &= err <= bound
+    res["head"] = {"type": head, "labels": [lab.item() if hasattr(lab, "item") else lab for lab in labels],
+                   "logits": logit}
+    res["passed"] = bool(ok and mism == 0)
+    return res
+
+
 def print_against(res: dict, out=sys.stdout) -> None:
     print(f"against {res['source']} ({res['framework']}) on {res['rows']} rows of {res['data']}:", file=out)
     for s, sh in res["inputs_clamped_share"].items():
@@ -342,7 +436,7 @@ def print_against(res: dict, out=sys.stdout) -> None:
         flag = "" if r["within_bound"] else "  EXCEEDS THE BOUND"
         if not r["same_network"]:
             d = r["network_difference"]
-            rel = f" ({100 * d / r['span']:.4f} % of span)" if r["span"] else ""
+            rel = " (in the logits)" if "head" in res else f" ({100 * d / r['span']:.4f} % of span)" if r["span"] else ""
             flag += f"  MODEL'S NETWORK DIFFERS FROM SRC'S by {d:.6g}{rel}"
         print(f"  {o:<18} max |C - framework| {r['max_abs_error']:.6g}{share}; bound {r['bound']:.6g}{bshare}; "
               f"clamped {100 * r['clamped_share']:.2f} % of rows{flag}", file=out)

@@ -219,3 +219,44 @@ def test_verify_against_matlab_exit_2(tmp_path, capsys):
     assert main(["verify", str(src), "--source", str(d), "--vectors", "500", "--against", str(src),
                  "--data", str(cal)]) == 2
     assert "MATLAB" in capsys.readouterr().err
+
+
+@needs_ort
+@pytest.mark.parametrize("case, head, classes", [("onnx_skl_clf_softmax", "softmax", 3),
+                                                  ("onnx_skl_clf_binary", "logistic", 2)])
+def test_verify_against_onnx_classifier_probabilities(case, head, classes, tmp_path, capsys):
+    """The stripped head (softmax, logistic) applied to the C's logits against the framework's
+    probabilities (a ZipMap list of dicts, a tensor); a perturbed SRC fails on the network difference."""
+    src = FIX / "onnx" / f"{case}.onnx"
+    cal = FIX / "onnx" / f"{case}.calibration.csv"
+    d = tmp_path / "o"
+    assert main(["generate", str(src), "--calibration", str(cal), "-o", str(d)]) == 0
+    capsys.readouterr()
+    args = ["verify", str(src), "--calibration", str(cal), "--source", str(d), "--vectors", "500",
+            "--data", str(cal), "--json"]
+    assert main(args + ["--against", str(src)]) == 0
+    a = _last_json(capsys)["against"]
+    assert a["passed"] and a["head"]["type"] == head and len(a["outputs"]) == classes
+    assert list(a["outputs"]) == [f"p{i}" for i in range(classes)]
+    for r in a["outputs"].values():
+        assert r["span"] == 1.0 and r["max_abs_error"] < 0.5 * r["bound"] < 0.01 and r["same_network"]
+    bad = tmp_path / "perturbed.onnx"
+    _perturbed_onnx(src, bad)
+    assert main(args + ["--against", str(bad)]) == 1
+    a = _last_json(capsys)["against"]
+    assert not a["passed"] and not all(r["same_network"] for r in a["outputs"].values())
+
+
+def test_head_bound_and_apply_head():
+    from annfw.codegen.run_data import apply_head, head_bound
+    rng = np.random.default_rng(0)
+    b = np.array([0.02, 0.05, 0.01])
+    hb = head_bound("softmax", b, 3)
+    assert np.allclose(hb, [(0.02 + 0.05) / 4, (0.05 + 0.02) / 4, (0.01 + 0.05) / 4])
+    z = rng.normal(0, 3, (20000, 3))
+    dz = rng.uniform(-1, 1, z.shape) * b
+    dp = np.abs(apply_head("softmax", z + dz, 3) - apply_head("softmax", z, 3)).max(axis=0)
+    assert np.all(dp <= hb) and np.allclose(apply_head("softmax", z, 3).sum(axis=1), 1)
+    p = apply_head("logistic", np.array([[0.0], [2.0]]), 2)
+    assert p.shape == (2, 2) and p[0, 1] == 0.5 and np.allclose(p.sum(axis=1), 1)
+    assert np.allclose(head_bound("logistic", np.array([0.04]), 2), [0.01, 0.01])
