@@ -158,7 +158,7 @@ def test_target_that_exits_mid_session_exits_4_with_its_status(c_target, capsys)
                "--json"])
     out, err = _json(capsys)
     assert rc == 4, err
-    assert "the target process exited with status 3" in out["error"], out["error"]
+    assert "the target exited with status 3" in out["error"], out["error"]
     assert "messages sent" in out["error"]
 
 
