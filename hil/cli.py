@@ -509,7 +509,7 @@ def register(sub: Any) -> None:
     p.add_argument("--timeout", type=_real(0, MAX_TIMEOUT_S, "a number of seconds", lo_open=True), default=0.2,
                    metavar="S", help=f"seconds to wait for an answer before the round trip is measured, and the "
                                      f"most after: each try then waits 4 times the median round trip (at least "
-                                     f"5 ms); in (0, {MAX_TIMEOUT_S:g}] (default 0.2)")
+                                     f"10 ms); in (0, {MAX_TIMEOUT_S:g}] (default 0.2)")
     p.add_argument("--retries", type=_integer(0, MAX_RETRIES, "a number of retries"), default=None,
                    help=f"at most this many re-sends of one request, 0..{MAX_RETRIES} (default: no count, "
                         f"--step-budget bounds them); a damaged frame is re-sent at once, without a timeout")

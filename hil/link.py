@@ -264,7 +264,7 @@ class LinkSession:
     counters: LinkCounters = field(default_factory=LinkCounters)
     identity: Identity | None = None
     step_budget: float = STEP_BUDGET_S
-    min_timeout: float = 0.005
+    min_timeout: float = 0.010
     rtt_factor: float = 4.0
     target_status: Callable[[], int | str | None] | None = None
     _seq: int = 0

@@ -352,6 +352,8 @@ class SerialMessageTransport(MessageTransport):
         self.deframer = Deframer()
         self.stats = TransportStats()
         self._queue: list[Message] = []
+        self._last_msg: Message | None = None
+        self._last_frame = b""
         if sync:
             io.write(b"\x00")  # closes whatever partial block the target holds
 
@@ -360,7 +362,11 @@ class SerialMessageTransport(MessageTransport):
     def send(self, msg: Message) -> None:
         # a second delimiter (an empty block, ignored): a delimiter lost on the line then costs
         # only this frame, NACKed at once, instead of a silence until the next one
-        frame = encode_frame(msg) + b"\x00"
+        if msg is self._last_msg:
+            frame = self._last_frame   # a re-send: encoded once
+        else:
+            frame = encode_frame(msg) + b"\x00"
+            self._last_msg, self._last_frame = msg, frame
         self.io.write(frame)
         self.stats.frames_sent += 1
         self.stats.units_sent += len(frame)
