@@ -71,7 +71,7 @@ def register(sub) -> None:
                     "clamped. MODEL may be a trained network (SRC), imported with the options below. "
                     "Exit 0: done; 2: bad input (file, field and expectation named; nothing written); "
                     "3: the C does not build or the runner fails.")
-    p.add_argument("model", metavar="MODEL", help="the annfw-mlp/2 model file, or SRC (.onnx, .keras, .h5, .skops, "
+    p.add_argument("model", metavar="MODEL", help="the annfw-mlp/1 or /2 model file, or SRC (.onnx, .keras, .h5, .skops, "
                                                   "MATLAB .json)")
     p.add_argument("--source", metavar="DIR", required=True, help="directory with annfw-manifest.json and the C files")
     p.add_argument("--data", metavar="IN.csv", required=True, help="rows of the inputs, a header row naming them")
@@ -97,6 +97,9 @@ def verify_against(args, model_paths: list[str], summary: dict) -> bool:
         raise InputError(None, "--against", f"expected one annfw-mlp/2 model (or SRC) and no --board, got "
                                             f"{len(model_paths)} model{'s' if len(model_paths) != 1 else ''}")
     plan = plan_model(load_model(model_paths[0]))
+    if plan.model.version < 2:
+        raise InputError(plan.model.path, "format", "expected an annfw-mlp/2 model for --against (SRC imports as "
+                                                    "annfw-mlp/2), got annfw-mlp/1")
     manifest, check = open_source(plan, args.source, "verify")
     doc = import_document(args.against, args, calibration_default=args.data)
     target = get_target(args.target if not str(args.target).startswith("host") else "host")

@@ -86,12 +86,10 @@ def open_source(plan: MlpPlan, source: str | os.PathLike, command: str):
     """DIR's manifest, holding the model's block (InputError otherwise); a warning if it was generated
     from another model file."""
     from .check_mlp2 import Mlp2Check
-    from .verify import expect_blocks, read_manifest
-    if plan.model.version < 2:
-        raise InputError(plan.model.path, "format", f"expected an annfw-mlp/2 model for `annfw {command}` "
-                                                    f"(the /1 C API has no array in/out), got annfw-mlp/1")
+    from .verify import MlpCheck, expect_blocks, read_manifest
     manifest = read_manifest(Path(source))
-    check = Mlp2Check(plan)
+    # annfw-mlp/1: the /1 C API (NAME_step(&s, in0, ...) -> y, NAME_set_last_output) in verify's /1 runner
+    check = Mlp2Check(plan) if plan.model.version >= 2 else MlpCheck(plan)
     expect_blocks(manifest, [check], False, command)
     keys = [f"model:{plan.name}"] + (["model"] if len(manifest.blocks) == 1 else [])
     have = next((manifest.input_sha(k) for k in keys if manifest.input_sha(k)), None)
@@ -107,8 +105,9 @@ def run_c(plan: MlpPlan, manifest, check, target, q_in: dict[str, np.ndarray],
     from NAME_init's state; ``set_values[k]`` (int16), when given, goes to set_last_outputs before step
     k >= 1 (teacher forcing)."""
     from .check_mlp2 import encode_mlp2
-    from .vectors import MlpVectors
-    ins = plan.in_signals
+    from .vectors import MlpVectors, encode_mlp
+    v1 = plan.model.version < 2
+    ins = plan.step_signals if v1 else plan.in_signals
     outs = plan.outputs
     n = len(next(iter(q_in.values()))) if q_in else 0
     mask = np.zeros((1, n), dtype=bool)
@@ -116,13 +115,13 @@ def run_c(plan: MlpPlan, manifest, check, target, q_in: dict[str, np.ndarray],
     if set_values is not None and n > 1:
         mask[0, 1:] = True
         val[0, 1:] = set_values[:-1]
-    v = MlpVectors("data", {s.name: np.array([s.init]) for s in ins + outs}, {s.name: q_in[s.name][None, :] for s in ins},
-                   mask, val)
+    init = {s.name: np.array([s.init]) for s in (plan.signals.values() if v1 else ins + outs)}
+    v = MlpVectors("data", init, {s.name: q_in[s.name][None, :] for s in ins}, mask, val[:, :, 0] if v1 else val)
     with tempfile.TemporaryDirectory(prefix="annfw-run-") as tmp:
         work = Path(tmp)
         exe = target.build_runner([check.runner_source(work), *manifest.sources()], [manifest.dir, work], work,
                                   f"{plan.name}_runner")
-        raw = target.run(exe, encode_mlp2(plan, [v]))
+        raw = target.run(exe, encode_mlp(plan, [v]) if v1 else encode_mlp2(plan, [v]))
     got = np.frombuffer(raw, dtype="<i2").astype(np.int64)
     if got.size != n * len(outs):
         raise BuildError(f"runner returned {got.size} outputs, expected {n * len(outs)}")
@@ -139,6 +138,7 @@ def reference(plan: MlpPlan, q_in: dict[str, np.ndarray], set_values: np.ndarray
     ref.reset_counts()
     n = len(next(iter(q_in.values())))
     n_out = len(plan.outputs)
+    v1 = plan.model.version < 2
     if not any(i.lag for i in plan.model.inputs):
         r = ref.run({s: v[:, None] for s, v in q_in.items()}, want_float=want_float)     # static: one batch
         ys, yf = (r[0][:, 0], r[1][:, 0]) if want_float else (r[:, 0], None)
@@ -150,8 +150,13 @@ def reference(plan: MlpPlan, q_in: dict[str, np.ndarray], set_values: np.ndarray
             mask[0, 1:] = True
             sv = np.zeros((1, n, n_out), dtype=np.int64)
             sv[0, 1:] = set_values[:-1]
+            if v1:
+                sv = sv[:, :, 0]
         r = ref.run({s: v[None, :] for s, v in q_in.items()}, None, sv, mask, want_float=want_float)
         ys, yf = (r[0][0], r[1][0]) if want_float else (r[0], None)
+    if v1:       # /1: one output, (n,) -> (n, 1)
+        ys = ys.reshape(n, 1)
+        yf = None if yf is None else yf.reshape(n, 1)
     clamped = np.broadcast_to(np.asarray(ref.clamped, dtype=float), (n_out,)) / max(n, 1)
     return (ys, [float(c) for c in clamped], yf) if want_float else (ys, [float(c) for c in clamped])
 

@@ -260,3 +260,56 @@ def test_head_bound_and_apply_head():
     p = apply_head("logistic", np.array([[0.0], [2.0]]), 2)
     assert p.shape == (2, 2) and p[0, 1] == 0.5 and np.allclose(p.sum(axis=1), 1)
     assert np.allclose(head_bound("logistic", np.array([0.04]), 2), [0.01, 0.01])
+
+
+MODELS = Path(__file__).resolve().parents[2] / "models"
+
+
+def _validation_rows(path: Path, n: int) -> tuple[list[str], np.ndarray]:
+    """models/data/eps_validation.csv: '#' comment lines, then time_s, r_deg, y_deg."""
+    rows = [r for r in csv.reader(path.read_text().splitlines()) if r and not r[0].startswith("#")]
+    return rows[0], np.array([[float(c) for c in r] for r in rows[1:1 + n]])
+
+
+@pytest.mark.parametrize("model, cols", [("eps_identifier_5-5-1.json", {"r": "r_deg"}),
+                                         ("eps_controller_6-10-1.json", {"r": "r_deg", "y": "y_deg"})])
+def test_run_annfw_mlp1_free_run_bit_exact(model, cols, tmp_path, capsys):
+    """An annfw-mlp/1 model in the /1 C API (NAME_step(&s, ...) -> y): the rows are consecutive samples
+    from NAME_init in free run; the outputs equal the Python reference's bit for bit."""
+    from annfw.codegen.plan import plan_model
+    from annfw.codegen.reference.mlp import MlpReference
+    from annfw.models.model_file import load_model
+    header, rows = _validation_rows(MODELS / "data" / "eps_validation.csv", 300)
+    assert header == ["time_s", "r_deg", "y_deg"]
+    data = tmp_path / "in.csv"
+    names = list(cols)
+    data.write_text(",".join(["t"] + names) + "\n" + "".join(
+        ",".join(repr(float(v)) for v in [r[0]] + [r[header.index(cols[s])] for s in names]) + "\n" for r in rows))
+    path = MODELS / model
+    d = tmp_path / "o"
+    assert main(["generate", str(path), "-o", str(d)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "y.csv"
+    assert main(["run", str(path), "--source", str(d), "--data", str(data), "-o", str(out), "--json"]) == 0
+    s = _last_json(capsys)
+    plan = plan_model(load_model(path))
+    o = plan.model.output
+    assert s["dynamic"] and s["rows"] == 300 and s["mismatches_vs_reference"] == 0 and list(s["outputs"]) == [o]
+    got_header, y = _rows(out)
+    assert got_header == [o] and y.shape == (300, 1)
+    # the Python reference, free run from NAME_init, on the inputs rounded to their formats
+    q = {f.name: np.clip(np.rint(rows[:, header.index(cols[f.name])] * 2.0**f.frac), -32768, 32767).astype(np.int64)
+         for f in plan.step_signals}
+    ref = MlpReference(plan).run({k: v[None, :] for k, v in q.items()})[0]
+    assert np.array_equal(y[:, 0], ref * plan.output.lsb)
+    assert len(np.unique(ref)) > 5       # not a constant (the identifier latches at its range, documented)
+
+
+def test_verify_against_refuses_annfw_mlp1(tmp_path, capsys):
+    path = MODELS / "eps_identifier_5-5-1.json"
+    d = tmp_path / "o"
+    assert main(["generate", str(path), "-o", str(d)]) == 0
+    capsys.readouterr()
+    assert main(["verify", str(path), "--source", str(d), "--vectors", "200", "--against", str(ONNX),
+                 "--data", str(ONNX_CAL)]) == 2
+    assert "annfw-mlp/1" in capsys.readouterr().err
