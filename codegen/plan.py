@@ -152,11 +152,28 @@ def _acc_bounds(W: list[int], B: int, x_lo: list[int], x_hi: list[int]) -> tuple
     return lo, hi, absum
 
 
-def _tanh_range(lo: int, hi: int) -> tuple[int, int]:
+_TABLES: dict[str, np.ndarray] = {}
+
+
+def _table_range(name: str, f, lo: int, hi: int) -> tuple[int, int]:
+    """(min, max) of the integer activation ``f`` over [lo, hi].  Outside
+    [-(TANH_A_MAX + 1), TANH_A_MAX + 1] it saturates, so the interval is clipped to that domain;
+    ``f`` is evaluated once over the whole domain and each neuron takes the min and max of its
+    slice (the same integers as evaluating ``f`` over the interval, ~1000 times faster).  End points
+    alone are not enough: the fitted cubic segments are not monotone to the LSB."""
     lim = fixed.TANH_A_MAX + 1
-    z = np.arange(max(lo, -lim), min(hi, lim) + 1, dtype=np.int64)
-    y = fixed.tanh_q16_q15(z)
-    return int(y.min()), int(y.max())
+    y = _TABLES.get(name)
+    if y is None:
+        y = _TABLES[name] = np.asarray(f(np.arange(-lim, lim + 1, dtype=np.int64)))
+    a, b = min(max(lo, -lim), lim), max(min(hi, lim), -lim)
+    if b < a:
+        a, b = b, a
+    seg = y[a + lim:b + lim + 1]
+    return int(seg.min()), int(seg.max())
+
+
+def _tanh_range(lo: int, hi: int) -> tuple[int, int]:
+    return _table_range("tanh", fixed.tanh_q16_q15, lo, hi)
 
 
 def _q_holding(m: float) -> int:
@@ -176,10 +193,7 @@ def _post_range(activation: str, lo: int, hi: int, alpha_q: int | None) -> tuple
     if activation == "tanh":
         return _tanh_range(lo, hi)
     if activation == "sigmoid":
-        lim = fixed.TANH_A_MAX + 1
-        z = np.arange(max(lo, -lim), min(hi, lim) + 1, dtype=np.int64)
-        y = fixed.sigmoid_q15_q15(z)
-        return int(y.min()), int(y.max())
+        return _table_range("sigmoid", fixed.sigmoid_q15_q15, lo, hi)
     if activation == "leaky_relu":
         return int(fixed.leaky_q15(lo, alpha_q)), int(fixed.leaky_q15(hi, alpha_q))   # monotone (alpha >= 0)
     return lo, hi
