@@ -8,7 +8,7 @@ from pathlib import Path
 from annfw.errors import InputError
 from annfw.files import check_output_dir, read_bytes_capped
 
-TARGETS = ("qemu-m4",)
+TARGETS = ("qemu-m4", "qemu-m0", "qemu-m3", "qemu-m7", "qemu-m33")   # one per core (targets/cores.py)
 
 
 def _plans(model_paths: list[str]) -> dict:
@@ -52,8 +52,9 @@ class _Built(Exception):
 class _BuildOnlyTarget:
     name = "qemu-m4"
 
-    def __init__(self, out: Path, float_abi: str, opt: str):
-        self.out, self.float_abi, self.opt = out, float_abi, opt
+    def __init__(self, out: Path, float_abi: str, opt: str, core: str = "qemu-m4"):
+        self.out, self.float_abi, self.opt, self.core = out, float_abi, opt, core
+        self.name = core
         self.elfs: list[Path] = []
 
     def build_runner(self, sources, include_dirs, work, exe_name):
@@ -72,7 +73,7 @@ class _BuildOnlyTarget:
             else:
                 kept.append(src)
         incs = [Path(i) if Path(i) != Path(work) else d for i in include_dirs]
-        elf = qemu_m4.build_elf(kept, incs, d, self.float_abi, self.opt, name=exe_name)
+        elf = qemu_m4.build_elf(kept, incs, d, self.float_abi, self.opt, name=exe_name, core=self.core)
         if elf not in self.elfs:  # two checks may share one runner
             self.elfs.append(elf)
         return elf
@@ -81,10 +82,21 @@ class _BuildOnlyTarget:
         raise _Built(exe)
 
 
+def _core(args):
+    """The core of ``--target``, with its float ABI checked (the M0 and M3 have no FPU): exit 2."""
+    from .targets.cores import core_of
+
+    core = core_of(args.target)
+    if args.float_abi not in core.float_abis:
+        raise InputError(None, "--float-abi", f"{core.target} ({core.cpu}) has no FPU: only --float-abi soft")
+    return core
+
+
 def cmd_build(args) -> int:
     from .targets import qemu_m4
     from .verify import expect_blocks, read_manifest
 
+    core = _core(args)
     out = check_output_dir(args.output)   # before any work: not a file, not under a file, writable
     manifest = read_manifest(Path(args.source))
     run_data = None
@@ -102,16 +114,15 @@ def cmd_build(args) -> int:
         expect_blocks(manifest, checks, bool(args.board), "build")
     out.mkdir(parents=True, exist_ok=True)
     if args.loop:
-        extra += [qemu_m4.PORTS_DIR / "loop_400hz.c", qemu_m4.PORT_DIR / "port_cortex_m.c",
-                  qemu_m4.PORT_DIR / "uart_cmsdk.c"]
+        extra += [qemu_m4.PORTS_DIR / "loop_400hz.c", *core.firmware_sources()]
     elfs = []
     if extra:
         elfs.append(qemu_m4.build_elf([*manifest.sources(), *extra], [manifest.dir, *map(Path, args.include or [])],
-                                      out, args.float_abi, args.opt, name=args.name or extra[0].stem))
+                                      out, args.float_abi, args.opt, name=args.name or extra[0].stem, core=core))
     else:
         import tempfile
 
-        target = _BuildOnlyTarget(out, args.float_abi, args.opt)
+        target = _BuildOnlyTarget(out, args.float_abi, args.opt, core.target)
         with tempfile.TemporaryDirectory(prefix="annfw-build-") as tmp:
             for i, check in enumerate(checks):
                 try:
@@ -125,7 +136,7 @@ def cmd_build(args) -> int:
               file=sys.stderr if args.run is not None else sys.stdout)
     if args.run is not None:
         data = sys.stdin.buffer.read() if args.run == "-" else run_data
-        sys.stdout.buffer.write(qemu_m4.run_elf(elfs[0], data, timeout=args.timeout))
+        sys.stdout.buffer.write(qemu_m4.run_elf(elfs[0], data, timeout=args.timeout, core=core))
     return 0
 
 
@@ -135,24 +146,27 @@ def cmd_bench(args) -> int:
     from .verify import expect_blocks, read_manifest
 
     resolve_models(args)   # SRC (a trained network) in place of MODEL, with the import options
+    core = _core(args)
     checks = _checks(args)
     expect_blocks(read_manifest(Path(args.source)), checks, bool(args.board), "bench")
     summary = bench.bench_checks(checks, args.source, args.calls, args.seed,
-                                 float_abi=args.float_abi, opt=args.opt)
+                                 float_abi=args.float_abi, opt=args.opt, core=core.target)
     if args.json:
         bench.print_bench(summary, sys.stderr)
         print(bench.dumps_last_line(summary))
     else:
         bench.print_bench(summary, sys.stdout)
     if summary["mismatches"]:
-        print(f"annfw: {summary['mismatches']} outputs differ from the Python reference on the M4 (unicorn)",
+        print(f"annfw: {summary['mismatches']} outputs differ from the Python reference on {'the M4' if core.target == 'qemu-m4' else core.cpu} (unicorn)",
               file=sys.stderr)
         return 1
     return 0
 
 
 def _common(p) -> None:
-    p.add_argument("--target", choices=TARGETS, default="qemu-m4", help="target (default qemu-m4)")
+    p.add_argument("--target", choices=TARGETS, default="qemu-m4",
+                   help="target core (default qemu-m4; qemu-m0 microbit, qemu-m3 mps2-an385, qemu-m7 mps2-an500, "
+                        "qemu-m33 mps2-an505: docs/cortex-m.md)")
     p.add_argument("--board", metavar="BOARD",
                    help="board file: every block of the firmware (as annfw verify --board); MODEL then "
                         "replaces the board's ANN controller")

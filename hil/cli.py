@@ -277,11 +277,11 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
 
     if args.mode not in ("pil", "stream"):
         raise InputError(None, "--mode", "the simulated drive runs pil or stream sessions")
-    on_m4 = args.target == "qemu-m4"
+    on_m4 = args.target.startswith("qemu-")   # qemu-m0/m3/m4/m7/m33: the drive on that core in QEMU
     sanitize = getattr(args, "sanitize", False)   # --sanitize: ASan and UBSan (docs/sanitizers.md)
     if sanitize and on_m4:
         raise InputError(None, "--sanitize", "builds the host simulated drive with ASan and UBSan; "
-                                             "not with --target qemu-m4")
+                                             f"not with --target {args.target}")
     if not on_m4:
         from annfw.codegen.build import host_cc
 
@@ -290,9 +290,9 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
         from annfw.codegen.targets import qemu_m4
 
         if args.transport != "serial":
-            raise InputError(None, "--target", "the qemu-m4 target links over its UART (--transport serial)")
+            raise InputError(None, "--target", f"the {args.target} target links over its UART (--transport serial)")
         if qemu_m4.missing_tools():
-            raise InputError(None, "--target", "qemu-m4 needs " + ", ".join(qemu_m4.missing_tools())
+            raise InputError(None, "--target", f"{args.target} needs " + ", ".join(qemu_m4.missing_tools())
                              + " (scripts/bootstrap.sh installs them)")
     board_path = args.board or DEFAULT_BOARD
     board = load_board_and_model(board_path, args.model, warn=False)
@@ -317,7 +317,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
                 from .drive_target import build_sim_drive_m4
                 from .simtarget import QemuTarget
 
-                exe = build_sim_drive_m4(board_path, d, args.model)
+                exe = build_sim_drive_m4(board_path, d, args.model, core=args.target)
             else:
                 exe = build_sim_drive(board_path, d, args.model, sanitize=sanitize)
             if on_m4:
@@ -472,9 +472,11 @@ def register(sub: Any) -> None:
     g.add_argument("--node", type=_integer(0, 7, "a CAN node id"), default=0, help="CAN node id 0..7")
     g.add_argument("--sim", action="store_true", help="simulated target (host build of the firmware)")
     g.add_argument("--target-cmd", help="command of the simulated target's host build")
-    g.add_argument("--target", choices=["host", "qemu-m4"], default="host",
-                   help="simulated drive: built for the host (a pty), or for the Cortex-M4 and run in "
-                        "QEMU mps2-an386 (UART0 on loopback TCP, socket://)")
+    g.add_argument("--target", choices=["host", "qemu-m4", "qemu-m0", "qemu-m3", "qemu-m7", "qemu-m33"],
+                   default="host",
+                   help="simulated drive: built for the host (a pty), or for a Cortex-M core and run in "
+                        "QEMU (qemu-m4: mps2-an386; qemu-m0 microbit, qemu-m3 mps2-an385, qemu-m7 mps2-an500, "
+                        "qemu-m33 mps2-an505; UART0 on loopback TCP, socket://; docs/cortex-m.md)")
     g.add_argument("--sanitize", action="store_true",
                    help="simulated drive: build it for the host with AddressSanitizer and UBSan (clang, or $CC; "
                         "docs/sanitizers.md); a report aborts the target")

@@ -98,22 +98,26 @@ def build_sim_drive(board_path: str | Path, out_dir: str | Path, model_path: str
 
 
 def build_sim_drive_m4(board_path: str | Path, out_dir: str | Path, model_path: str | None = None,
-                       patch: Callable[[Path], None] | None = None, float_abi: str = "soft") -> Path:
-    """The same simulated drive for the Cortex-M4 (``qemu-m4``): the generated drive,
+                       patch: Callable[[Path], None] | None = None, float_abi: str = "soft",
+                       core: str = "qemu-m4") -> Path:
+    """The same simulated drive for the Cortex-M4 (``qemu-m4``) or another core with an
+    emulated UART (``core``: qemu-m0, qemu-m3, qemu-m7, qemu-m33): the generated drive,
     the link layer and ``sim_drive.c`` (``-DANNFW_PORT_MAIN``) with ``sim_drive_m4.c``
-    on the Cortex-M port (UART0 link, SysTick), built with arm-none-eabi-gcc and the
+    on the core's port (UART0 link, SysTick), built with arm-none-eabi-gcc and the
     strict flags; returns the ELF.  Run it with :class:`annfw.hil.simtarget.QemuTarget`."""
     from annfw.codegen.targets import qemu_m4
+    from annfw.codegen.targets.cores import core_of
 
+    c = core_of(core)
     out = Path(out_dir)
     src = generate_sim_drive_sources(board_path, out, model_path, patch)
     ports = qemu_m4.PORTS_DIR
     sources = sorted(src.glob("*.c")) + [LINK_DIR / "annfw_link.c", LINK_DIR / "sim_drive.c",
                                          LINK_DIR / "sim_drive_m4.c", ports / "port_link.c",
-                                         ports / "cortex_m" / "port_cortex_m.c",
-                                         ports / "cortex_m" / "uart_cmsdk.c"]
-    return qemu_m4.build_elf(sources, [src, LINK_DIR], out / "m4", float_abi, name="sim_drive_m4",
-                             defines=["ANNFW_PORT_MAIN", *DEFINES])
+                                         *c.firmware_sources()]
+    sub = "m4" if c.target == "qemu-m4" else c.target[len("qemu-"):]
+    return qemu_m4.build_elf(sources, [src, LINK_DIR], out / sub, float_abi, name="sim_drive_m4",
+                             defines=["ANNFW_PORT_MAIN", *DEFINES], core=c)
 
 
 def generate_sim_drive_sources(board_path: str | Path, out_dir: str | Path, model_path: str | None = None,

@@ -234,16 +234,17 @@ class QemuTarget:
     (``annfw.hil.transport.SerialTransport`` sets TCP_NODELAY on its side).  QEMU starts the
     guest when the harness connects, so the boot announcement is not lost."""
 
-    def __init__(self, elf: str | os.PathLike, port: int | None = None) -> None:
+    def __init__(self, elf: str | os.PathLike, port: int | None = None, core: str | None = None) -> None:
         self.elf = elf
         self.port = port
+        self.core = core   # None: the core the ELF was built for (its .target file), else the M4
         self.endpoint = ""
         self._q = None
 
     def start(self) -> str:
         from annfw.codegen.targets.qemu_m4 import spawn_elf
 
-        self._q = spawn_elf(self.elf, self.port)
+        self._q = spawn_elf(self.elf, self.port, core=self.core)
         self.port = self._q.port
         self.endpoint = self._q.url
         return self.endpoint

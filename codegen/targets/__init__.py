@@ -10,16 +10,22 @@ from __future__ import annotations
 
 from pathlib import Path
 
-TARGET_NAMES = ("host", "qemu-m4", "qemu-m4-hard")
+from .cores import CORE_TARGETS, CORES, core_of
+
+TARGET_NAMES = ("host", "qemu-m4", "qemu-m4-hard", "qemu-m0", "qemu-m3", "qemu-m7", "qemu-m33")
+QEMU_TARGETS = ("qemu-m0", "qemu-m3", "qemu-m4", "qemu-m7", "qemu-m33")   # one per core (cores.CORES)
 
 
 class QemuM4Target:
-    """Cortex-M4 (mps2-an386) under qemu-system-arm; runners talk over semihosting stdio."""
+    """A Cortex-M core under qemu-system-arm (default the M4 on mps2-an386; ``core`` names
+    another of :data:`annfw.codegen.targets.cores.CORES`); runners talk over semihosting."""
 
     name = "qemu-m4"
 
-    def __init__(self, float_abi: str = "soft", opt: str = "-O2", timeout: float = 600.0):
-        self.name = "qemu-m4" if float_abi == "soft" else f"qemu-m4-{float_abi}"
+    def __init__(self, float_abi: str = "soft", opt: str = "-O2", timeout: float = 600.0,
+                 core: str = "qemu-m4"):
+        self.core = core_of(core)
+        self.name = self.core.target if float_abi == "soft" else f"{self.core.target}-{float_abi}"
         self.float_abi = float_abi
         self.opt = opt
         self.timeout = timeout
@@ -27,13 +33,14 @@ class QemuM4Target:
     def build_runner(self, sources: list[Path], include_dirs: list[Path], work: Path, exe_name: str) -> Path:
         from .qemu_m4 import build_elf
 
-        return build_elf(sources, include_dirs, Path(work) / f"{exe_name}-m4", self.float_abi, self.opt,
-                         name=exe_name)
+        suffix = "m4" if self.core.target == "qemu-m4" else self.core.target[len("qemu-"):]
+        return build_elf(sources, include_dirs, Path(work) / f"{exe_name}-{suffix}", self.float_abi, self.opt,
+                         name=exe_name, core=self.core)
 
     def run(self, exe: Path, stdin: bytes) -> bytes:
         from .qemu_m4 import run_elf
 
-        return run_elf(exe, stdin, timeout=self.timeout)
+        return run_elf(exe, stdin, timeout=self.timeout, core=self.core)
 
 
 class SanitizedHostTarget:
@@ -72,7 +79,7 @@ def sanitized(name: str | None) -> str:
 def get_target(name: str = "host", **options):
     """The verify target called ``name``: "host", "host-sanitized" (:class:`SanitizedHostTarget`),
     "qemu-m4" (soft-float ABI) or "qemu-m4-hard" (-mfloat-abi=hard; the blocks never use the FPU,
-    so both must agree).  The host targets check ``$CC`` here, before any work (exit 2)."""
+    so both must agree), or another core: "qemu-m0", "qemu-m3", "qemu-m7", "qemu-m33" (soft float).  The host targets check ``$CC`` here, before any work (exit 2)."""
     if name in (None, "host"):
         from .. import build
         from ..verify import HostTarget
@@ -85,6 +92,8 @@ def get_target(name: str = "host", **options):
         return QemuM4Target(**options)
     if name == "qemu-m4-hard":
         return QemuM4Target(**{"float_abi": "hard", **options})
+    if name in CORES:   # qemu-m0, qemu-m3, qemu-m7, qemu-m33 (docs/cortex-m.md, "Five cores")
+        return QemuM4Target(**{"core": name, **options})
     from annfw.errors import InputError
 
     raise InputError(None, "--target", f"expected one of {', '.join(TARGET_NAMES)}, got {name!r}")

@@ -54,7 +54,11 @@ class UnicornM4Target:
 
     name = "qemu-m4"
 
-    def __init__(self, float_abi: str = "soft", opt: str = "-O2"):
+    def __init__(self, float_abi: str = "soft", opt: str = "-O2", core: str = "qemu-m4"):
+        from .cores import core_of
+
+        self.core = core_of(core)
+        self.name = self.core.target
         self.float_abi = float_abi
         self.opt = opt
         self.block: str | None = None
@@ -66,19 +70,22 @@ class UnicornM4Target:
         from ..verify import read_manifest
 
         block = self.block or (exe_name[: -len("_runner")] if exe_name.endswith("_runner") else exe_name)
-        elf = qemu_m4.build_elf(sources, include_dirs, Path(work) / f"{block}-m4", self.float_abi, self.opt,
-                                name=exe_name)
+        suffix = "m4" if self.core.target == "qemu-m4" else self.core.target[len("qemu-"):]
+        elf = qemu_m4.build_elf(sources, include_dirs, Path(work) / f"{block}-{suffix}", self.float_abi, self.opt,
+                                name=exe_name, core=self.core)
         manifest = read_manifest(Path(include_dirs[0]))
         blocks = manifest.doc.get("blocks", [])
         entry = next((b for b in blocks if b.get("name") == block), None)
-        srcs = [f["path"] for f in manifest.files if f["path"].endswith(".c")]  # any role ("drive")
+        # every object the manifest lists, C and assembly (annfw_kernels_m4.S, annfw_dot_m4.S)
+        srcs = [f["path"] for f in manifest.files
+                if f["path"].endswith((".c", ".S")) and f["role"] in ("source", "drive")]
         if entry is not None:
             own = [f for f in entry.get("files", []) if f.endswith(".c")]
         else:  # no manifest entry: the source named after the block
             own = [f for f in srcs if Path(f).stem == block] or [
                 f for f in srcs if Path(f).stem.startswith(block) or block.startswith(Path(f).stem)]
         claimed = {f for b in blocks for f in b.get("files", []) if f.endswith(".c")}
-        objs = qemu_m4.object_sizes(elf.with_suffix(".map"))
+        objs = qemu_m4.object_sizes(elf.with_suffix(".map"), core=self.core)
         funcs = qemu_m4.object_functions(elf.with_suffix(".map"))
 
         def find(table, src):
@@ -98,7 +105,7 @@ class UnicornM4Target:
     def run(self, exe, stdin):
         block = self._exe_block.get(str(exe), self.block)
         info = self.builds.get(block, {"functions": []})
-        res = icount.run_program(exe, stdin, info["functions"])
+        res = icount.run_program(exe, stdin, info["functions"], core=self.core)
         if res.exit_code != 0:
             raise BuildError(f"{Path(exe).name} exited with status {res.exit_code} in unicorn: "
                              f"{res.stderr.decode(errors='replace').strip()}")
@@ -119,14 +126,14 @@ def _state_type(fn: str, src_dir: Path, headers: list[str]) -> str | None:
     return None
 
 
-def _sizeof(type_name: str, src_dir: Path, headers: list[str], float_abi: str) -> int:
-    """sizeof(type_name) on the M4: compile a probe object that includes the headers, read its symbol size."""
+def _sizeof(type_name: str, src_dir: Path, headers: list[str], float_abi: str, core=None) -> int:
+    """sizeof(type_name) on the core (default the M4): compile a probe object that includes the headers, read its symbol size."""
     with tempfile.TemporaryDirectory(prefix="annfw-sizeof-") as tmp:
         probe = Path(tmp) / "probe.c"
         incs = "".join(f'#include "{h}"\n' for h in headers)
         probe.write_text(f"#include <stdint.h>\n{incs}const unsigned char annfw_sizeof_probe[sizeof({type_name})];\n")
         obj = probe.with_suffix(".o")
-        cmd = [qemu_m4.CC, *qemu_m4.compile_flags(float_abi, "-O0", strict=False), f"-I{src_dir}", "-c",
+        cmd = [qemu_m4.CC, *qemu_m4.compile_flags(float_abi, "-O0", strict=False, core=core), f"-I{src_dir}", "-c",
                str(probe), "-o", str(obj)]
         if subprocess.run(cmd, capture_output=True).returncode != 0:
             return 0
@@ -151,13 +158,14 @@ def _cost_function(name: str, calls: dict, preferred: str | None) -> str | None:
 
 
 def bench_checks(checks: list, src_dir: str | Path, n: int = 2000, seed: int = 1, *,
-                 float_abi: str = "soft", opt: str = "-O2") -> dict:
-    """Bench every check's block on the M4 (see the module docstring); returns the JSON summary."""
+                 float_abi: str = "soft", opt: str = "-O2", core: str = "qemu-m4") -> dict:
+    """Bench every check's block on the M4 or ``core`` (a target name; see the module docstring);
+    returns the JSON summary."""
     from ..verify import run_checks
 
     if not checks:
         raise InputError(None, "MODEL", "expected at least one block to bench")
-    target = UnicornM4Target(float_abi, opt)
+    target = UnicornM4Target(float_abi, opt, core)
     verify_blocks: dict[str, dict] = {}
     mismatches = 0
     for i, check in enumerate(checks):  # one at a time: two checks may share one runner
@@ -191,7 +199,7 @@ def bench_checks(checks: list, src_dir: str | Path, n: int = 2000, seed: int = 1
         st = calls.get(main_fn) if main_fn else None
         state_type = getattr(check, "bench_state_type", None) or (
             _state_type(main_fn, info["src_dir"], info["headers"]) if main_fn else None)
-        state_bytes = _sizeof(state_type, info["src_dir"], info["headers"], float_abi) if state_type else 0
+        state_bytes = _sizeof(state_type, info["src_dir"], info["headers"], float_abi, target.core) if state_type else 0
         vb = verify_blocks.get(name, {})
         full = getattr(check, "bench_full_calls", None)
         note = getattr(check, "bench_note", None)
@@ -223,7 +231,8 @@ def bench_checks(checks: list, src_dir: str | Path, n: int = 2000, seed: int = 1
                 seen_own.add(f)
                 own_total += info["sizes"].get(f, {}).get("flash", 0)
     return {
-        "target": qemu_m4.TARGET,
+        "target": target.core.target,
+        "cpu": target.core.cpu,
         "float_abi": float_abi,
         "opt": opt,
         "blocks": blocks,
@@ -235,7 +244,7 @@ def bench_checks(checks: list, src_dir: str | Path, n: int = 2000, seed: int = 1
 
 
 def print_bench(summary: dict, out) -> None:
-    print(f"target: {summary['target']} (float ABI {summary['float_abi']}, {summary['opt']}; "
+    print(f"target: {summary['target']} ({summary.get('cpu', 'cortex-m4')}, float ABI {summary['float_abi']}, {summary['opt']}; "
           f"instructions counted in unicorn)", file=out)
     for name, b in summary["blocks"].items():
         if b["instructions_mean"] is not None:
@@ -260,9 +269,9 @@ def dumps_last_line(summary: dict) -> str:
 
 
 def bench_sources(src_dir: str | Path, plans: dict, *, calls: int = 2000, seed: int = 1,
-                  float_abi: str = "soft", opt: str = "-O2") -> dict:
+                  float_abi: str = "soft", opt: str = "-O2", core: str = "qemu-m4") -> dict:
     """Bench the MLP blocks of ``src_dir`` given their plans ({name: MlpPlan})."""
     from ..check_mlp2 import mlp_check   # annfw-mlp/1 and /2 models alike
 
     return bench_checks([mlp_check(p) for p in plans.values()], src_dir, calls, seed,
-                        float_abi=float_abi, opt=opt)
+                        float_abi=float_abi, opt=opt, core=core)

@@ -162,25 +162,31 @@ def unicorn_available() -> bool:
 
 
 class M4Machine:
-    """A Cortex-M4 (unicorn) with an ELF loaded, for calling its functions."""
+    """A Cortex-M4 (unicorn) with an ELF loaded, for calling its functions.
 
-    def __init__(self, elf: str | os.PathLike, max_instructions: int = 10_000_000):
+    ``core`` (a target name or :class:`~annfw.codegen.targets.cores.Core`; default the core
+    the ELF was built for, else the M4) selects unicorn's CPU model and the memory map."""
+
+    def __init__(self, elf: str | os.PathLike, max_instructions: int = 10_000_000, core=None):
         uc_mod = _unicorn()
         from unicorn import arm_const as A
 
+        from .qemu_m4 import core_of_elf
+
+        self.core = core_of_elf(elf, core)
         self._A = A
         self.elf_path = Path(elf)
         self.image = read_elf(elf)
         self.max_instructions = max_instructions
         uc = uc_mod.Uc(uc_mod.UC_ARCH_ARM, uc_mod.UC_MODE_THUMB | uc_mod.UC_MODE_MCLASS)
         try:
-            uc.ctl_set_cpu_model(A.UC_CPU_ARM_CORTEX_M4)
+            uc.ctl_set_cpu_model(getattr(A, self.core.unicorn_model))
         except Exception:  # pragma: no cover - older unicorn
             pass
         self.uc = uc
-        # the mps2-an386 memories (code at 0, data/heap/stack at 0x20000000), then any
+        # the board's memories (mps2-an386: code at 0, data/heap/stack at 0x20000000), then any
         # segment outside them; .data both at its run address and its load image
-        regions = [(0x00000000, 0x00400000), (0x20000000, 0x20400000)]
+        regions = [tuple(r) for r in self.core.regions]
         for lo, hi in regions:
             uc.mem_map(lo, hi - lo)
         pages: set[int] = set()
@@ -413,6 +419,7 @@ def run_program(
     count_functions: Iterable[str] = (),
     *,
     max_instructions: int = 2_000_000_000,
+    core=None,
 ) -> ProgramRun:
     """Run an ELF built with the Cortex-M port from reset in unicorn, with semihosting stdio.
 
@@ -426,7 +433,7 @@ def run_program(
     """
     import unicorn as uc_mod
 
-    m = M4Machine(elf, max_instructions=max_instructions)
+    m = M4Machine(elf, max_instructions=max_instructions, core=core)
     A = m._A
     uc = m.uc
     funcs = {}
@@ -527,7 +534,7 @@ def run_program(
             uc_.emu_stop()
 
     uc.hook_add(uc_mod.UC_HOOK_INTR, on_intr)
-    sp0, reset = struct.unpack("<II", uc.mem_read(0, 8))
+    sp0, reset = struct.unpack("<II", uc.mem_read(m.core.vector_base, 8))
     uc.reg_write(A.UC_ARM_REG_SP, sp0)
     try:
         uc.emu_start(reset | 1, 0xFFFFFFFF)

@@ -30,6 +30,8 @@ from typing import Iterable, Sequence
 from annfw.errors import BuildError
 from annfw.firmware_templates import TEMPLATE_DIR
 
+from .cores import CORES, Core, core_of
+
 TARGET = "qemu-m4"
 CC = "arm-none-eabi-gcc"
 QEMU = "qemu-system-arm"
@@ -70,19 +72,39 @@ def missing_tools() -> list[str]:
     return [t for t in (CC, QEMU) if shutil.which(t) is None]
 
 
-def float_flags(float_abi: str) -> list[str]:
-    if float_abi not in FLOAT_ABIS:
-        raise BuildError(f"float_abi must be one of {', '.join(FLOAT_ABIS)}, not {float_abi!r}")
+def _core(core: "Core | str | None") -> Core:
+    return core if isinstance(core, Core) else core_of(core)
+
+
+def float_flags(float_abi: str, core: "Core | str | None" = None) -> list[str]:
+    c = _core(core)
+    if float_abi not in c.float_abis:
+        raise BuildError(f"float_abi must be one of {', '.join(c.float_abis)} on {c.target} ({c.cpu}), "
+                         f"not {float_abi!r}")
     flags = [f"-mfloat-abi={float_abi}"]
     if float_abi != "soft":
-        flags.append("-mfpu=fpv4-sp-d16")
+        flags.append(f"-mfpu={c.fpu}")
     return flags
 
 
-def compile_flags(float_abi: str = "soft", opt: str = "-O2", strict: bool = True) -> list[str]:
-    """The compiler flags of every object of an ELF (without -I/-D)."""
+def compile_flags(float_abi: str = "soft", opt: str = "-O2", strict: bool = True,
+                  core: "Core | str | None" = None) -> list[str]:
+    """The compiler flags of every object of an ELF (without -I/-D) for ``core`` (default the M4)."""
+    c = _core(core)
     flags = list(STRICT_FLAGS) if strict else ["-std=c99"]
-    return flags + list(CPU_FLAGS) + float_flags(float_abi) + [opt, "-g"] + list(SECTION_FLAGS)
+    return flags + list(c.cpu_flags()) + float_flags(float_abi, c) + [opt, "-g"] + list(SECTION_FLAGS)
+
+
+def core_of_elf(elf: str | os.PathLike, core: "Core | str | None" = None) -> Core:
+    """The core an ELF was built for: ``core`` if given, else the ``NAME.target`` file
+    :func:`build_elf` writes beside it, else the M4."""
+    if core is not None:
+        return _core(core)
+    tag = Path(elf).with_suffix(".target")
+    try:
+        return core_of(tag.read_text().strip())
+    except (OSError, Exception):
+        return CORES["qemu-m4"]
 
 
 def _run(cmd: Sequence[str], what: str, timeout: float = 120.0, cwd: Path | None = None):
@@ -126,8 +148,10 @@ def build_elf(
     relaxed_sources: Iterable[str | os.PathLike] = (),
     with_port: bool = True,
     keep: Iterable[str] = (),
+    core: "Core | str | None" = None,
 ) -> Path:
-    """Compile and link ``sources`` (C files) into ``out_dir/<name>.elf`` for the M4.
+    """Compile and link ``sources`` (C files) into ``out_dir/<name>.elf`` for ``core``
+    (a :class:`~annfw.codegen.targets.cores.Core` or a target name; default the M4).
 
     Every source, the port included, is compiled with :data:`STRICT_FLAGS`;
     ``relaxed_sources`` (third-party code such as emlearn's) are compiled with
@@ -151,15 +175,16 @@ def build_elf(
     obj_dir.mkdir(parents=True, exist_ok=True)
     if name is None:
         name = sources[0].stem if sources else relaxed[0].stem
-    port = list(PORT_SOURCES) if with_port else []
+    c = _core(core)
+    port = list(c.port_sources()) if with_port else []
     all_sources = sources + port + relaxed
     includes = [f"-I{Path(d)}" for d in include_dirs] + [f"-I{PORT_DIR}", f"-I{PORTS_DIR}"]
-    defs = [f"-D{d}" for d in defines]
-    extra = list(extra_cflags)
+    defs = [f"-D{d}" for d in (*c.defines, *defines)]
+    extra = [*c.cflags, *extra_cflags]
     jobs = []
     for src, oname in zip(all_sources, _object_names(all_sources)):
         obj = obj_dir / oname
-        flags = compile_flags(float_abi, opt, strict=src not in relaxed)
+        flags = compile_flags(float_abi, opt, strict=src not in relaxed, core=c)
         jobs.append(([CC, *flags, *includes, *defs, *extra, "-c", src, "-o", obj], f"compile {src.name}"))
     objects = [Path(cmd[-1]) for cmd, _ in jobs]
     with ThreadPoolExecutor(max_workers=min(len(jobs), os.cpu_count() or 1)) as pool:
@@ -168,24 +193,26 @@ def build_elf(
     elf = out / f"{name}.elf"
     map_file = out / f"{name}.map"
     link = [
-        CC, *CPU_FLAGS, *float_flags(float_abi), opt,
-        "-nostartfiles", "-T", LINKER_SCRIPT,
+        CC, *c.cpu_flags(), *float_flags(float_abi, c), opt,
+        "-nostartfiles", "-T", c.linker_script,
         "-Wl,--gc-sections", f"-Wl,-Map={map_file}",
         *[f"-Wl,--undefined={k}" for k in keep],
         *objects, "-lm", "-o", elf,
     ]
     _run(link, f"link {elf.name}")
+    elf.with_suffix(".target").write_text(c.target + "\n")   # run_elf / spawn_elf pick the machine from it
     return elf
 
 
 def qemu_command(elf: Path, args: Sequence[str] = (), icount: bool = False,
-                 serial: str = "none") -> list[str]:
+                 serial: str = "none", core: "Core | str | None" = None) -> list[str]:
     """The qemu-system-arm command line for ``elf`` with semihosting arguments ``args``.
 
     ``serial`` is QEMU's ``-serial`` for UART0, e.g. ``"tcp:127.0.0.1:5555,nodelay=on"``.
+    The machine is the core's (``core``, else the one ``elf`` was built for).
     """
     cmd = [
-        QEMU, "-M", MACHINE, "-nographic", "-monitor", "none", "-serial", serial,
+        QEMU, "-M", core_of_elf(elf, core).machine, "-nographic", "-monitor", "none", "-serial", serial,
         "-semihosting-config", "enable=on,target=native",
         "-kernel", str(elf),
     ]
@@ -211,6 +238,7 @@ def run_elf_full(
     args: Sequence[str] = (),
     check: bool = True,
     serial: str = "none",
+    core: "Core | str | None" = None,
 ) -> RunResult:
     """Run ``elf`` in QEMU with ``stdin_bytes`` as its stdin; see :func:`run_elf`."""
     elf = Path(elf)
@@ -226,7 +254,7 @@ def run_elf_full(
         fin.write_bytes(stdin_bytes)
         fout.write_bytes(b"")
         sh_args = [elf.name, f"annfw-stdin={fin}", f"annfw-stdout={fout}", *args]
-        cmd = qemu_command(elf, sh_args, serial=serial)
+        cmd = qemu_command(elf, sh_args, serial=serial, core=core)
         try:
             proc = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, timeout=timeout)
         except subprocess.TimeoutExpired as exc:
@@ -241,14 +269,16 @@ def run_elf_full(
     return result
 
 
-def run_elf(elf: str | os.PathLike, stdin_bytes: bytes = b"", timeout: float = 120.0) -> bytes:
-    """Run ``elf`` in ``qemu-system-arm -M mps2-an386``; return what it wrote to stdout.
+def run_elf(elf: str | os.PathLike, stdin_bytes: bytes = b"", timeout: float = 120.0,
+            core: "Core | str | None" = None) -> bytes:
+    """Run ``elf`` in ``qemu-system-arm -M mps2-an386`` (or the machine of ``core`` / of the
+    core it was built for); return what it wrote to stdout.
 
     ``stdin_bytes`` is the program's stdin.  Raises BuildError when QEMU is
     missing, the program exits non-zero or faults, or it runs longer than
     ``timeout`` seconds.
     """
-    return run_elf_full(elf, stdin_bytes, timeout).stdout
+    return run_elf_full(elf, stdin_bytes, timeout, core=core).stdout
 
 
 # --- sizes from the ELF ---------------------------------------------------------
@@ -295,7 +325,7 @@ _ALLOC_PREFIXES = (".text", ".rodata", ".data", ".bss", "COMMON", ".isr_vector",
                    ".init", ".fini", ".eh_frame")
 
 
-def object_sizes(map_file: str | os.PathLike) -> dict[str, dict[str, int]]:
+def object_sizes(map_file: str | os.PathLike, core: "Core | str | None" = None) -> dict[str, dict[str, int]]:
     """Linked size of each object's share of the ELF, from the linker map.
 
     Returns {object path (archive members as ``lib.a(member.o)``): {"flash", "ram"}}:
@@ -303,6 +333,7 @@ def object_sizes(map_file: str | os.PathLike) -> dict[str, dict[str, int]]:
     sections that the linker kept are counted (``--gc-sections`` drops the
     rest), so this is what the object costs in this ELF.
     """
+    (flash_lo, flash_hi), (ram_lo, ram_hi) = core_of_elf(Path(map_file).with_suffix(".elf"), core).regions
     text = Path(map_file).read_text(errors="replace").splitlines()
     try:
         start = next(i for i, l in enumerate(text) if l.startswith("Linker script and memory map"))
@@ -339,9 +370,9 @@ def object_sizes(map_file: str | os.PathLike) -> dict[str, dict[str, int]]:
             entry["ram"] += n
         elif sec.startswith((".bss", "COMMON")):
             entry["ram"] += n
-        elif FLASH_ORIGIN <= a < FLASH_END:
+        elif flash_lo <= a < flash_hi:
             entry["flash"] += n
-        elif RAM_ORIGIN <= a < RAM_END:
+        elif ram_lo <= a < ram_hi:
             entry["ram"] += n
     return sizes
 
@@ -419,7 +450,8 @@ class QemuProcess:
     Use as a context manager, or call ``close()``.
     """
 
-    def __init__(self, elf: str | os.PathLike, port: int | None = None, args: Sequence[str] = ()):
+    def __init__(self, elf: str | os.PathLike, port: int | None = None, args: Sequence[str] = (),
+                 core: "Core | str | None" = None):
         if not qemu_available():
             raise BuildError(f"{QEMU} not found (install qemu-system-arm)")
         self.elf = Path(elf)
@@ -428,7 +460,8 @@ class QemuProcess:
         self._tmp = tempfile.TemporaryDirectory(prefix="annfw-qemu-")
         self.stdout_path = Path(self._tmp.name) / "stdout.bin"
         serial = f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on"
-        cmd = qemu_command(self.elf, [self.elf.name, f"annfw-stdout={self.stdout_path}", *args], serial=serial)
+        cmd = qemu_command(self.elf, [self.elf.name, f"annfw-stdout={self.stdout_path}", *args], serial=serial,
+                           core=core)
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                      stderr=subprocess.PIPE)
 
@@ -481,9 +514,10 @@ class QemuProcess:
         self.close()
 
 
-def spawn_elf(elf: str | os.PathLike, port: int | None = None, args: Sequence[str] = ()) -> QemuProcess:
+def spawn_elf(elf: str | os.PathLike, port: int | None = None, args: Sequence[str] = (),
+              core: "Core | str | None" = None) -> QemuProcess:
     """Start ``elf`` in QEMU with UART0 on a TCP server; returns once QEMU listens."""
-    q = QemuProcess(elf, port, args)
+    q = QemuProcess(elf, port, args, core)
     try:
         q.wait_listening()
     except BaseException:

@@ -8,7 +8,7 @@
  */
 #include "uart_cmsdk.h"
 
-#define NVIC_ISER0 (*(volatile uint32_t *)0xE000E100u)
+#define NVIC_ISER ((volatile uint32_t *)0xE000E100u)
 #define RX_MASK (CMSDK_UART_RX_BUFFER - 1u)
 
 #if (CMSDK_UART_RX_BUFFER & (CMSDK_UART_RX_BUFFER - 1u)) != 0u
@@ -37,7 +37,7 @@ void cmsdk_uart_init(uint32_t pclk_hz, uint32_t baud, int rx_irq)
     rx_irq_mode = rx_irq != 0;
     if (rx_irq_mode) {
         u->CTRL = CMSDK_UART_CTRL_TXEN | CMSDK_UART_CTRL_RXEN | CMSDK_UART_CTRL_RXIRQ;
-        NVIC_ISER0 = 1u << CMSDK_UART0_RX_IRQ;
+        NVIC_ISER[CMSDK_UART0_RX_IRQ >> 5] = 1u << (CMSDK_UART0_RX_IRQ & 31u);
     } else {
         u->CTRL = CMSDK_UART_CTRL_TXEN | CMSDK_UART_CTRL_RXEN;
     }

@@ -18,8 +18,16 @@ typedef struct {
     volatile uint32_t BAUDDIV;   /* 0x10: >= 16 */
 } cmsdk_uart_t;
 
-#define CMSDK_UART0 ((cmsdk_uart_t *)0x40004000u)
-#define CMSDK_UART0_RX_IRQ 0u
+/* mps2-an385/an386/an500: UART0 at 0x40004000, RX = IRQ 0.  Another board (mps2-an505: the
+ * Secure alias 0x50200000, RX = IRQ 32) defines ANNFW_CMSDK_UART0_BASE / _RX_IRQ. */
+#ifndef ANNFW_CMSDK_UART0_BASE
+#define ANNFW_CMSDK_UART0_BASE 0x40004000u
+#endif
+#ifndef ANNFW_CMSDK_UART0_RX_IRQ
+#define ANNFW_CMSDK_UART0_RX_IRQ 0u
+#endif
+#define CMSDK_UART0 ((cmsdk_uart_t *)ANNFW_CMSDK_UART0_BASE)
+#define CMSDK_UART0_RX_IRQ ANNFW_CMSDK_UART0_RX_IRQ
 
 #define CMSDK_UART_STATE_TXFULL 0x1u
 #define CMSDK_UART_STATE_RXFULL 0x2u

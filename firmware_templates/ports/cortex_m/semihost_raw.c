@@ -1,0 +1,274 @@
+/*
+ * semihost_raw.c - semihosting calls and raw stdio for the Cortex-M0 (qemu-m0, microbit).
+ *
+ * The micro:bit has 16 KiB of SRAM: newlib's stdio (a reent structure of about
+ * 1 KiB, FILE buffers of the block size, malloc) does not belong there.  With
+ * annfw_raw_stdio.h forced into every object, a runner's fread/fwrite/fflush on
+ * stdin/stdout/stderr land here: SYS_READ and SYS_WRITE on the host files named
+ * on the semihosting command line (annfw-stdin=PATH annfw-stdout=PATH
+ * annfw-stderr=PATH, as semihost.c binds them; the console ":tt" otherwise),
+ * through one 1 KiB read buffer and one 1 KiB write buffer.  A transfer of a
+ * buffer or more goes straight between the caller's memory and the host.
+ */
+#include "annfw_raw_stdio.h"
+#include "semihost.h"
+
+#include <string.h>
+
+#define ADP_STOPPED_APPLICATION_EXIT 0x20026u
+#define RAW_BUF 1024u
+#define CMDLINE_MAX 256
+
+annfw_raw_file annfw_raw_std[3] = {{0}, {1}, {2}};
+
+int32_t semihost_call(uint32_t op, void *arg)
+{
+    register uint32_t r0 __asm__("r0") = op;
+    register void *r1 __asm__("r1") = arg;
+    __asm__ volatile("bkpt 0xAB" : "+r"(r0) : "r"(r1) : "memory");
+    return (int32_t)r0;
+}
+
+int32_t semihost_open(const char *path, uint32_t mode)
+{
+    uint32_t block[3];
+    block[0] = (uint32_t)(uintptr_t)path;
+    block[1] = mode;
+    block[2] = (uint32_t)strlen(path);
+    return semihost_call(SEMIHOST_SYS_OPEN, block);
+}
+
+size_t semihost_write(int32_t handle, const void *buf, size_t len)
+{
+    uint32_t block[3];
+    int32_t left;
+    block[0] = (uint32_t)handle;
+    block[1] = (uint32_t)(uintptr_t)buf;
+    block[2] = (uint32_t)len;
+    left = semihost_call(SEMIHOST_SYS_WRITE, block); /* bytes NOT written */
+    if (left < 0 || (size_t)left > len) {
+        return 0;
+    }
+    return len - (size_t)left;
+}
+
+size_t semihost_read(int32_t handle, void *buf, size_t len)
+{
+    uint32_t block[3];
+    int32_t left;
+    block[0] = (uint32_t)handle;
+    block[1] = (uint32_t)(uintptr_t)buf;
+    block[2] = (uint32_t)len;
+    left = semihost_call(SEMIHOST_SYS_READ, block); /* bytes NOT read */
+    if (left < 0 || (size_t)left > len) {
+        return 0;
+    }
+    return len - (size_t)left;
+}
+
+void semihost_puts(const char *s)
+{
+    (void)semihost_call(SEMIHOST_SYS_WRITE0, (void *)(uintptr_t)s);
+}
+
+void semihost_exit(int status)
+{
+    uint32_t block[2];
+    block[0] = ADP_STOPPED_APPLICATION_EXIT;
+    block[1] = (uint32_t)status;
+    (void)semihost_call(SEMIHOST_SYS_EXIT_EXTENDED, block);
+    (void)semihost_call(SEMIHOST_SYS_EXIT, (void *)(uintptr_t)ADP_STOPPED_APPLICATION_EXIT);
+    for (;;) {
+        __asm__ volatile("bkpt 0");
+    }
+}
+
+/* ---- fd 0/1/2 binding (as semihost.c) ------------------------------------ */
+
+static int32_t std_handle[3] = {-1, -1, -1};
+static int stdio_ready;
+
+static int cmdline_path(const char *cmdline, const char *key, char *out, size_t out_len)
+{
+    size_t key_len = strlen(key);
+    const char *p = cmdline;
+    while (*p != '\0') {
+        const char *end;
+        while (*p == ' ') {
+            p++;
+        }
+        end = p;
+        while (*end != '\0' && *end != ' ') {
+            end++;
+        }
+        if ((size_t)(end - p) > key_len && strncmp(p, key, key_len) == 0) {
+            size_t n = (size_t)(end - p) - key_len;
+            if (n >= out_len) {
+                return 0;
+            }
+            memcpy(out, p + key_len, n);
+            out[n] = '\0';
+            return 1;
+        }
+        p = end;
+    }
+    return 0;
+}
+
+void semihost_stdio_init(void)
+{
+    static const char *const keys[3] = {"annfw-stdin=", "annfw-stdout=", "annfw-stderr="};
+    static const uint32_t file_mode[3] = {1u, 5u, 5u}; /* rb, wb, wb */
+    static const uint32_t tty_mode[3] = {0u, 4u, 8u};  /* ":tt" r, w, a */
+    char cmdline[CMDLINE_MAX];
+    char path[CMDLINE_MAX];
+    uint32_t block[2];
+    int i;
+
+    if (stdio_ready) {
+        return;
+    }
+    stdio_ready = 1;
+    block[0] = (uint32_t)(uintptr_t)cmdline;
+    block[1] = CMDLINE_MAX - 1u;
+    if (semihost_call(SEMIHOST_SYS_GET_CMDLINE, block) != 0) {
+        cmdline[0] = '\0';
+    }
+    cmdline[CMDLINE_MAX - 1] = '\0';
+    for (i = 0; i < 3; i++) {
+        if (cmdline_path(cmdline, keys[i], path, sizeof path)) {
+            std_handle[i] = semihost_open(path, file_mode[i]);
+            if (std_handle[i] < 0) {
+                semihost_puts("annfw: semihosting cannot open a stdio file\n");
+            }
+        } else {
+            std_handle[i] = semihost_open(":tt", tty_mode[i]);
+        }
+    }
+}
+
+/* ---- fread / fwrite / fflush --------------------------------------------- */
+
+static unsigned char rbuf[RAW_BUF];
+static size_t rpos, rlen;
+static unsigned char wbuf[RAW_BUF];
+static size_t wlen;
+static int wfd = -1; /* whose bytes wbuf holds */
+
+static int fd_of(const FILE *fp)
+{
+    const annfw_raw_file *f = (const annfw_raw_file *)(const void *)fp;
+    return (f >= &annfw_raw_std[0] && f <= &annfw_raw_std[2]) ? f->fd : -1;
+}
+
+static int flush_fd(void)
+{
+    int ok = 1;
+    if (wfd >= 0 && wlen > 0u) {
+        ok = semihost_write(std_handle[wfd], wbuf, wlen) == wlen;
+    }
+    wlen = 0u;
+    return ok ? 0 : -1;
+}
+
+size_t fread(void *restrict ptr, size_t size, size_t nmemb, FILE *restrict stream)
+{
+    unsigned char *p = (unsigned char *)ptr;
+    size_t want;
+    size_t got = 0;
+    if (fd_of(stream) != 0 || size == 0u || nmemb == 0u) {
+        return 0;
+    }
+    semihost_stdio_init();
+    want = size * nmemb;
+    while (got < want) {
+        size_t n;
+        if (rpos < rlen) { /* what the buffer holds first */
+            n = rlen - rpos;
+            if (n > want - got) {
+                n = want - got;
+            }
+            memcpy(p + got, rbuf + rpos, n);
+            rpos += n;
+            got += n;
+            continue;
+        }
+        if (want - got >= RAW_BUF) { /* a buffer or more: straight into the caller's memory */
+            n = semihost_read(std_handle[0], p + got, (want - got) / RAW_BUF * RAW_BUF);
+            got += n;
+        } else {
+            n = semihost_read(std_handle[0], rbuf, RAW_BUF);
+            rpos = 0u;
+            rlen = n;
+        }
+        if (n == 0u) {
+            break; /* end of file */
+        }
+    }
+    return got / size;
+}
+
+size_t fwrite(const void *restrict ptr, size_t size, size_t nmemb, FILE *restrict stream)
+{
+    const unsigned char *p = (const unsigned char *)ptr;
+    int fd = fd_of(stream);
+    size_t len;
+    size_t done = 0;
+    if (fd < 1 || size == 0u || nmemb == 0u) {
+        return 0;
+    }
+    semihost_stdio_init();
+    len = size * nmemb;
+    if (fd != wfd) {
+        (void)flush_fd();
+        wfd = fd;
+    }
+    while (done < len) {
+        size_t n;
+        if (wlen == 0u && len - done >= RAW_BUF) {
+            n = semihost_write(std_handle[fd], p + done, len - done);
+            done += n;
+            if (n == 0u) {
+                break;
+            }
+            continue;
+        }
+        n = RAW_BUF - wlen;
+        if (n > len - done) {
+            n = len - done;
+        }
+        memcpy(wbuf + wlen, p + done, n);
+        wlen += n;
+        done += n;
+        if (wlen == RAW_BUF && flush_fd() != 0) {
+            break;
+        }
+    }
+    if (fd == 2) {
+        (void)flush_fd(); /* stderr unbuffered, as on the host */
+    }
+    return done / size;
+}
+
+int fflush(FILE *stream)
+{
+    int fd = stream == NULL ? wfd : fd_of(stream);
+    if (fd < 0 || fd != wfd) {
+        return 0;
+    }
+    return flush_fd();
+}
+
+void annfw_raw_exit(int status)
+{
+    (void)flush_fd();
+    semihost_exit(status);
+}
+
+/* Unhandled exception (see startup_nrf51.c): leave the emulator with 128 + vector. */
+void port_fault(uint32_t vector);
+void port_fault(uint32_t vector)
+{
+    semihost_puts("annfw: unhandled exception\n");
+    semihost_exit(128 + (int)(vector & 0x7Fu));
+}
