@@ -9,8 +9,15 @@ Two shapes, the same integers (both computed exactly as annfw.codegen.reference.
   nothing, and the outputs are stored as packed pairs for the next layer.
   Odd layers are padded with one all-zero neuron (its output is 0 and the next
   layer's weight for it is 0).
+* *looped*: a layer of at least LOOP_MACS multiply-accumulates with right shifts
+  runs four rows at a time through the shared kernels of annfw_dot.h (annfw_dot_m4.S with
+  SMLAD/SMLALD on a core with the DSP extension, annfw_dot.c elsewhere), any width, the weights
+  in packed int16 tables at 2 bytes each.  Rows that need int64 go to groups of their own
+  (annfw_dot4_64); the layer's outputs are stored in that order (int32 rows first) and the next
+  layer's weight columns follow it.  Activations live in two ping-pong buffers of packed pairs,
+  so the stack holds at most the two widest adjacent layers.
 * *unrolled*: any other layer (int64 accumulators, left shifts) is written
-  neuron by neuron with literal weights.
+  neuron by neuron with literal weights (small layers, where unrolling pays).
 """
 
 from __future__ import annotations
@@ -64,6 +71,131 @@ def neuron_expr(n: Neuron, inputs: list[str], tanh: bool, force_clamp: bool, lp:
     return f"(int16_t){pre}"
 
 
+LOOP_MACS = 256   # a layer with at least this many MACs is looped (the shipped 5-5-1 and 6-10-1 stay unrolled)
+
+
+def looped(lp: LayerPlan) -> bool:
+    """Looped through annfw_dot.h: many MACs, int16 weights and inputs (not a widened layer of
+    --max-error), right shifts of 0..31 bits only."""
+    if getattr(lp, "widened", False) or getattr(lp, "widened_in", False):
+        return False
+    n_in = len(lp.neurons[0].weights)
+    return n_in * len(lp.neurons) >= LOOP_MACS and all(0 <= n.shift <= 31 for n in lp.neurons)
+
+
+def uses_looped(plan: MlpPlan) -> bool:
+    return any(looped(lp) for lp in plan.layers)
+
+
+def _groups(lp: LayerPlan) -> int:
+    """Groups of four rows of a looped layer: int32 rows, then int64 rows."""
+    n64 = sum(1 for n in lp.neurons if n.acc64)
+    return (len(lp.neurons) - n64 + 3) // 4 + (n64 + 3) // 4
+
+
+def _pad4(n: int) -> int:
+    return (n + 3) // 4 * 4
+
+
+def _looped_layer(plan: MlpPlan, li: int, lp: LayerPlan, src_cols: list[int | None], nw_in: int,
+                xin: str, xout: str, tables: list[str], body: list[str]) -> tuple[list[int | None], int]:
+    """Statements of one looped layer reading the packed words ``xin`` (nw_in of them; value
+    position p holds the layer's input src_cols[p], None: a zero pad) and writing ``xout``.
+    Returns (the positions of this layer's neurons in xout, the padded word count of xout)."""
+    name = plan.name
+    order = [j for j, n in enumerate(lp.neurons) if not n.acc64] + [j for j, n in enumerate(lp.neurons) if n.acc64]
+    n32 = sum(1 for n in lp.neurons if not n.acc64)
+    g32, g64 = (n32 + 3) // 4, (len(lp.neurons) - n32 + 3) // 4
+    rows: list[int | None] = (order[:n32] + [None] * (4 * g32 - n32) + order[n32:]
+                              + [None] * (4 * g64 - (len(lp.neurons) - n32)))
+    ng = g32 + g64
+    pos: list[int | None] = [None] * len(lp.neurons)
+    for p, j in enumerate(rows):
+        if j is not None:
+            pos[j] = p
+    nw_out = _pad4(2 * ng)
+
+    def wrow(j: int | None) -> list[int]:
+        vals = [0] * (2 * nw_in)
+        if j is not None:
+            for p, c in enumerate(src_cols):
+                if c is not None:
+                    vals[p] = lp.neurons[j].weights[c]
+        return [int(fixed.pack16(vals[2 * k], vals[2 * k + 1])) for k in range(nw_in)]
+
+    packed = [wrow(j) for j in rows]
+    tw, tb, ts = f"{name}_w{li}", f"{name}_b{li}", f"{name}_s{li}"
+    lines = []
+    for g in range(ng):
+        for k in range(nw_in):
+            lines.append(", ".join(c_int32(packed[4 * g + r][k]) for r in range(4)))
+    tables.append(f"/* layer {li}: {len(lp.neurons)} x {lp.activation}, looped four rows at a time "
+                  f"({g32} int32 + {g64} int64 groups); per group and input pair the four rows' packed "
+                  f"weight pairs */\n"
+                  f"static const int32_t {tw}[{ng * nw_in * 4}] = {{\n"
+                  + "".join(f"    {ln},\n" for ln in lines) + "};")
+
+    def bias(j):
+        n = lp.neurons[j]
+        return n.bias + ((1 << (n.shift - 1)) if n.shift > 0 else 0)
+
+    if g32:
+        tables.append(f"static const int32_t {tb}[{4 * g32}] = {{ "
+                      + ", ".join(c_int32(bias(j)) if j is not None else "0" for j in rows[:4 * g32]) + " };")
+    if g64:
+        tables.append(f"static const int64_t {tb}_64[{4 * g64}] = {{ "
+                      + ", ".join(f"INT64_C({bias(j)})" if j is not None else "0" for j in rows[4 * g32:]) + " };")
+    tables.append(f"static const uint8_t {ts}[{4 * ng}] = {{ "
+                  + ", ".join(str(lp.neurons[j].shift) if j is not None else "0" for j in rows) + " };")
+    out = lp.is_output
+    if out:
+        tables.append(f"static const int16_t {name}_lo{li}[{4 * ng}] = {{ "
+                      + ", ".join(str(lp.neurons[j].out_lo) if j is not None else "0" for j in rows) + " };")
+        tables.append(f"static const int16_t {name}_hi{li}[{4 * ng}] = {{ "
+                      + ", ".join(str(lp.neurons[j].out_hi) if j is not None else "0" for j in rows) + " };")
+        lo, hi = f"{name}_lo{li}[i + r]", f"{name}_hi{li}[i + r]"
+    else:
+        n0 = lp.neurons[0]
+        lo, hi = str(n0.out_lo), str(n0.out_hi)
+
+    def act(x: str) -> str:
+        if out or lp.activation in ("linear", "relu", "clip"):
+            return f"(int16_t){x}"
+        if lp.activation == "tanh":
+            return f"annfw_tanh_q16_q15({x})"
+        if lp.activation == "sigmoid":
+            return f"annfw_sigmoid_q15_q15({x})"
+        if lp.activation == "leaky_relu":
+            return f"annfw_leaky_q15((int16_t){x}, {lp.alpha_q})"
+        raise ValueError(lp.activation)
+
+    body.append(f"/* layer {li}: {len(lp.neurons)} x {lp.activation}{' (output)' if out else ''}, looped */")
+    body.append("{")
+    body.append(f"    const int32_t *w = {tw};")
+    body.append("    int i, r;")
+    for kind, g0, g1 in (("32", 0, g32), ("64", g32, ng)):
+        if g1 == g0:
+            continue
+        btab = tb if kind == "32" else f"{tb}_64"
+        body.append(f"    for (i = {4 * g0}; i < {4 * g1}; i += 4, w += {4 * nw_in}) {{")
+        body.append("        int32_t a[4];")
+        body.append("        int16_t y[4];")
+        if kind == "32":
+            body.append(f"        annfw_dot4_32(w, {xin}, {nw_in}, &{btab}[i], a);")
+            pre = f"annfw_clamp32(a[r] >> {ts}[i + r], {lo}, {hi})"
+        else:   # the kernel shifts and saturates to int32
+            body.append(f"        annfw_dot4_64(w, {xin}, {nw_in}, &{btab}[i - {4 * g0}], &{ts}[i], a);")
+            pre = f"annfw_clamp32(a[r], {lo}, {hi})"
+        body.append(f"        for (r = 0; r < 4; r++) y[r] = {act(pre)};")
+        body.append(f"        {xout}[i / 2] = annfw_pack16(y[0], y[1]);")
+        body.append(f"        {xout}[i / 2 + 1] = annfw_pack16(y[2], y[3]);")
+        body.append("    }")
+    for k in range(2 * ng, nw_out):
+        body.append(f"    {xout}[{k}] = 0;")
+    body.append("}")
+    return pos, nw_out
+
+
 def packable(lp: LayerPlan) -> bool:
     """int32 accumulators and right shifts; tanh layers need shift >= 2 so that the
     unclamped pre-activation already lies within +/-2**29 (the tanh input range)."""
@@ -111,7 +243,38 @@ def emit_step_outputs(plan: MlpPlan) -> tuple[list[str], list[str], list[str]]:
     words: list[str] | None = None
     tables: list[str] = []
     body: list[str] = []
+    bufs = ("annfw_xa", "annfw_xb")
+    cur: tuple[str, list[int | None], int] | None = None   # packed words of vals: (buffer, positions, words)
+    nbuf = 0
+    if uses_looped(plan):
+        tables.insert(0, '#include "annfw_dot.h"')
+        nbuf = max(max(_pad4((len(lp.neurons[0].weights) + 1) // 2), _pad4(2 * _groups(lp)))
+                   for lp in plan.layers if looped(lp))
+        body.append(f"int32_t {bufs[0]}[{nbuf}], {bufs[1]}[{nbuf}];   /* packed activations, ping-pong */")
     for li, lp in enumerate(plan.layers):
+        if looped(lp):
+            n_in = len(lp.neurons[0].weights)
+            if cur is None:   # pack the inputs into the free buffer
+                xin = bufs[0]
+                nw_in = _pad4((n_in + 1) // 2)
+                for k in range(nw_in):
+                    w = _pair(vals, 2 * k) if 2 * k < n_in else "0"
+                    body.append(f"{xin}[{k}] = {w};")
+                src_cols: list[int | None] = [c if c < n_in else None for c in range(2 * nw_in)]
+            else:
+                xin, pos_in, nw_in = cur
+                src_cols = [None] * (2 * nw_in)
+                for c, p in enumerate(pos_in):
+                    if p is not None:
+                        src_cols[p] = c
+            xout = bufs[1] if xin == bufs[0] else bufs[0]
+            pos, nw_out = _looped_layer(plan, li, lp, src_cols, nw_in, xin, xout, tables, body)
+            cur = (xout, pos, nw_out)
+            vals = [f"annfw_{'hi' if p % 2 else 'lo'}16({xout}[{p // 2}])" for p in pos]
+            words = ([f"{xout}[{k}]" for k in range((len(pos) + 1) // 2)]
+                     if pos == list(range(len(pos))) else None)
+            continue
+        cur = None
         body.append(f"/* layer {li}: {len(lp.neurons)} x {lp.activation}"
                     f"{' (output)' if lp.is_output else ''} */")
         if not packable(lp):
@@ -152,7 +315,7 @@ def emit_step_outputs(plan: MlpPlan) -> tuple[list[str], list[str], list[str]]:
         # every real neuron of a packable hidden layer has the same activation bounds
         act = lambda x: _activation(lp, lp.neurons[0], x)  # noqa: E731
         nxt = plan.layers[li + 1]
-        fuse = nxt.is_output and packable(nxt) and len(nxt.neurons) == 1
+        fuse = nxt.is_output and packable(nxt) and len(nxt.neurons) == 1 and not looped(nxt)
         if fuse:
             # the output neuron accumulates pair by pair inside this loop: no hidden vector in memory
             on = nxt.neurons[0]
@@ -191,4 +354,6 @@ def emit_step_outputs(plan: MlpPlan) -> tuple[list[str], list[str], list[str]]:
             break
         words = [f"h{li}[{k}]" for k in range(npairs)]
         vals = [f"annfw_{'hi' if j % 2 else 'lo'}16(h{li}[{j // 2}])" for j in range(len(lp.neurons))]
+    if looped(plan.layers[-1]):
+        return tables, body, vals
     return tables, body, [f"v{len(plan.layers) - 1}_{j}" for j in range(len(plan.layers[-1].neurons))]

@@ -71,6 +71,7 @@ def render_mlp(plan: MlpPlan) -> dict[str, tuple[str, str]]:
     if plan.model.version >= 2:   # annfw-mlp/2: its own templates (codegen/render_mlp2.py)
         from .render_mlp2 import render_mlp2
         return render_mlp2(plan)
+    from .render_mlp2 import dot_files
     env = environment()
     ctx = mlp_context(plan)
     common = {"version": __version__, "tanh": tanh_context()}
@@ -80,6 +81,8 @@ def render_mlp(plan: MlpPlan) -> dict[str, tuple[str, str]]:
         "annfw_fixed.h": ("header", env.get_template("annfw_fixed.h.j2").render(common)),
         "annfw_tanh.c": ("source", env.get_template("annfw_tanh.c.j2").render(common)),
         "annfw_kernels_m4.S": ("source", (TEMPLATE_DIR / "annfw_kernels_m4.S").read_text()),
+
+        **dot_files(plan),
     }
 
 

@@ -58,6 +58,18 @@ def uses_tanh_table(plan: MlpPlan) -> bool:
     return any(lp.activation in ("tanh", "sigmoid") and not lp.is_output for lp in plan.layers)
 
 
+def dot_files(plan: MlpPlan) -> dict[str, tuple[str, str]]:
+    """The looped kernels (annfw_dot.h, annfw_dot.c, annfw_dot_m4.S) where a layer uses them."""
+    from annfw.firmware_templates import TEMPLATE_DIR
+
+    from .emit_mlp import uses_looped
+    if not uses_looped(plan):
+        return {}
+    return {"annfw_dot.h": ("header", (TEMPLATE_DIR / "annfw_dot.h").read_text()),
+            "annfw_dot.c": ("source", (TEMPLATE_DIR / "annfw_dot.c").read_text()),
+            "annfw_dot_m4.S": ("source", (TEMPLATE_DIR / "annfw_dot_m4.S").read_text())}
+
+
 def _macro_check(plan: MlpPlan) -> None:
     """The header's macros must be distinct (signal names differing only in case, or a signal called N)."""
     from annfw.errors import InputError
@@ -119,6 +131,7 @@ def render_mlp2(plan: MlpPlan) -> dict[str, tuple[str, str]]:
         "annfw_fixed.h": ("header", env.get_template("annfw_fixed.h.j2").render(common)),
         **act_header(),
     }
+    files.update(dot_files(plan))
     if uses_tanh_table(plan):
         from annfw.firmware_templates import TEMPLATE_DIR
         files["annfw_tanh.c"] = ("source", env.get_template("annfw_tanh.c.j2").render(common))
