@@ -13,7 +13,7 @@ where there is one, and what was expected, never an ``OSError`` traceback.
   be written: not an existing file, not under a file, and writable (a probe
   file is created and removed, which also finds a read-only file system when
   running as root, where permission bits do not stop a write).
-- :func:`write_files_atomic` writes several files into one directory so that
+- :func:`write_files_atomic` writes several files into one directory (or its sub-directories) so that
   either all of them appear or none changes: each goes to a temporary file in
   the same directory (on the cleanup list before its first byte is written),
   and only when every one is complete are they renamed into place.  On an
@@ -219,9 +219,9 @@ def write_files_atomic(out_dir: str | os.PathLike, files: Mapping[str, str | byt
     made here are removed) and an InputError names the file and the reason.
     """
     out = check_output_dir(out_dir, field)
-    for name in files:
-        if not name or name in (".", "..") or "/" in name or (os.altsep and os.altsep in name):
-            raise ValueError(f"expected a plain file name, got {name!r}")   # a bug of the caller, not input
+    for name in files:   # a plain file name, or one under sub-directories ("cmake/x.cmake"), made here if missing
+        if not name or any(p in ("", ".", "..") for p in name.split("/")) or (os.altsep and os.altsep in name):
+            raise ValueError(f"expected a relative file name, got {name!r}")   # a bug of the caller, not input
         if (out / name).is_dir():
             raise InputError(str(out / name), field, "cannot write the file: a directory of that name is in the way")
     blobs = {n: (t.encode("utf-8") if isinstance(t, str) else bytes(t)) for n, t in files.items()}
@@ -235,6 +235,8 @@ def write_files_atomic(out_dir: str | os.PathLike, files: Mapping[str, str | byt
         pending = []
         for name, data in blobs.items():
             current = out / name
+            if "/" in name:
+                created += _makedirs(current.parent)
             while True:
                 tpath = _temp_name(current)
                 try:

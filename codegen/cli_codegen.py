@@ -12,6 +12,7 @@ from annfw.models.model_file import load_model
 
 from annfw.errors import InputError
 from annfw.files import check_output_dir
+from .integration import integration_files
 from .plan import plan_model
 from .render import render_mlp, write_sources
 from .targets import TARGET_NAMES, get_target
@@ -36,6 +37,7 @@ def generate_model(model_path: str, out_dir: str) -> Path:
     for w in plan_warnings(plan):
         print(f"annfw: warning: {w}", file=sys.stderr)
     files = render_mlp(plan)
+    files.update(integration_files(plan.name, files, [plan]))   # CMake, Make, example (docs/integration.md)
     inputs = {"model": {"path": Path(model_path).name, "sha256": model.sha256}}
     blocks = [mlp_block(plan)]
     return write_sources(Path(out_dir), files, inputs, blocks)
@@ -65,7 +67,9 @@ def generate_board(board_path: str, out_dir: str, model_path: str | None = None,
     from .firmware import manifest_blocks, plan_firmware, render_firmware
     board = board or load_board_and_model(board_path, model_path)
     fw = plan_firmware(board)
-    return write_sources(Path(out_dir), render_firmware(fw), board_inputs(board), manifest_blocks(fw))
+    files = render_firmware(fw)
+    files.update(integration_files(board.name, files, fw=fw))
+    return write_sources(Path(out_dir), files, board_inputs(board), manifest_blocks(fw))
 
 
 def split_models(model_paths: list[str], board: bool) -> tuple[str | None, list[str]]:
@@ -90,6 +94,7 @@ def generate_set(model_paths: list[str], out_dir: str, board_path: str | None = 
     blocks: list[dict] = []
     inputs: dict[str, dict] = {}
     owner: dict[str, str] = {}
+    plans, fw = [], None
     if board_path:
         from .firmware import manifest_blocks, plan_firmware, render_firmware
         board = load_board_and_model(board_path, ctrl)
@@ -106,6 +111,7 @@ def generate_set(model_paths: list[str], out_dir: str, board_path: str | None = 
                                          f"directory (another model or the board's)")
         names.add(model.name)
         plan = plan_model(model)
+        plans.append(plan)
         for w in plan_warnings(plan):
             print(f"annfw: warning: {w}", file=sys.stderr)
         for fname, (role, text) in render_mlp(plan).items():
@@ -116,6 +122,8 @@ def generate_set(model_paths: list[str], out_dir: str, board_path: str | None = 
             owner.setdefault(fname, str(mp))
         blocks.append(mlp_block(plan))
         inputs[f"model:{model.name}"] = {"path": Path(mp).name, "sha256": model.sha256}
+    # the library is named after the board, else after the first model
+    files.update(integration_files(fw.board.name if fw is not None else plans[0].name, files, plans, fw))
     return write_sources(Path(out_dir), files, inputs, blocks)
 
 

@@ -11,6 +11,7 @@ declare -A need=(
   [clang]=clang
   [arm-none-eabi-gcc]="gcc-arm-none-eabi libnewlib-arm-none-eabi"
   [qemu-system-arm]=qemu-system-arm
+  [cmake]=cmake
 )
 # the Debian packages this script installs: the ones above, and
 listed=(${need[@]} python3-venv)

@@ -112,6 +112,7 @@ def _regen(case: str, kind: str, roles: dict, got: dict) -> None:
     if copy:
         d.mkdir()
         for n, t in got.items():
+            (d / n).parent.mkdir(parents=True, exist_ok=True)   # cmake/, example/
             (d / n).write_text(t, encoding="utf-8")
 
 

@@ -61,7 +61,7 @@ int main(void) {
     return 0;
 }
 """)
-    srcs = [tmp_path / "src" / p for p in paths if p.endswith(".c")]
+    srcs = [tmp_path / "src" / f["path"] for f in man["files"] if f["role"] == "source" and f["path"].endswith(".c")]
     exe = build.compile_exe([main, *srcs], [tmp_path / "src"], tmp_path / "prog", werror=True)
     subprocess.run([str(exe)], check=True, capture_output=True)
     res = annfw("verify", a, b, SHIPPED_IDENTIFIER, "--source", tmp_path / "src", "--vectors", "3000", "--json")
@@ -82,8 +82,8 @@ def test_two_models_and_the_board_firmware(tmp_path):
     assert man["inputs"]["model"]["path"] == CONTROLLER.name and "model:n1" in man["inputs"]
     # the controller's and the board's C are those of `generate CONTROLLER --board BOARD` alone
     assert annfw("generate", CONTROLLER, "--board", BOARD, "-o", tmp_path / "alone").returncode == 0
-    for f in (tmp_path / "alone").iterdir():
-        if f.name != "annfw-manifest.json":
+    for f in (tmp_path / "alone").iterdir():   # not the build files and the example, which list every block
+        if f.is_file() and f.name not in ("annfw-manifest.json", "CMakeLists.txt", "annfw.mk"):
             assert f.read_text() == (tmp_path / "src" / f.name).read_text(), f.name
     res = annfw("verify", a, b, CONTROLLER, "--board", BOARD, "--source", tmp_path / "src", "--vectors", "2000", "--json")
     assert res.returncode == 0, res.stderr
