@@ -39,7 +39,7 @@ def cmd_import(args) -> int:
     net = read_network(src, args.kind)
     doc = build_document(net, name=args.name, calibration=args.calibration, ranges=ranges,
                          input_names=args.input_names, output_names=args.output_names,
-                         clamp_outputs=args.clamp_outputs, sample_time_s=args.sample_time)
+                         clamp_outputs=args.clamp_outputs, sample_time_s=args.sample_time, lags=args.lags)
     for note in doc["metadata"].get("notes", []):
         print(f"annfw: note: {note}", file=sys.stderr)
     write_document(doc, out)
@@ -77,6 +77,11 @@ def register(sub) -> None:
                    help="the range of a signal (repeatable); overrides the calibration and the model's scaling")
     p.add_argument("--input-names", metavar="a,b,...", help="names of the inputs (default x0, x1, ... or the file's)")
     p.add_argument("--output-names", metavar="u,v,...", help="names of the outputs (default y0, y1, ... or the file's)")
+    p.add_argument("--lags", metavar="SIGNAL:LAG,...",
+                   help="the input columns of a static network as lags of signals, one SIGNAL:LAG per column in "
+                        "order (e.g. u:0,u:1,y:1,y:2 for features u(k), u(k-1), y(k-1), y(k-2)); a signal named by "
+                        "--output-names is that output fed back (lags >= 1), the others are inputs; needs "
+                        "--sample-time")
     p.add_argument("--sample-time", metavar="S", type=_positive_float,
                    help="sample time in seconds of a network with lagged inputs (narxnet), if the file has none")
     p.add_argument("--clamp-outputs", action="store_true",

@@ -2,7 +2,8 @@
 
 ``generate``, ``verify``, ``bench`` and ``run`` take SRC (``.onnx``, ``.keras``, ``.h5``, ``.skops``,
 or a MATLAB ``.json`` written by ``annfw_export_net.m``) wherever they take MODEL, with the options of
-``annfw import`` (``--name``, ``--calibration``, ``--range``, ``--input-names``, ``--output-names``).
+``annfw import`` (``--name``, ``--calibration``, ``--range``, ``--input-names``, ``--output-names``,
+``--lags``, ``--sample-time``).
 The document is written to a temporary directory that lives as long as the process; the import is
 deterministic, so ``generate SRC`` and ``verify SRC`` see the same document (the same SHA-256).
 A board's ``controller.model`` stays an annfw JSON file: import first.
@@ -18,7 +19,7 @@ from pathlib import Path
 
 from annfw.errors import InputError
 
-IMPORT_OPTIONS = ("name", "calibration", "range", "input_names", "output_names")
+IMPORT_OPTIONS = ("name", "calibration", "range", "input_names", "output_names", "lags", "sample_time")
 _SUFFIXES = (".onnx", ".keras", ".h5", ".hdf5", ".skops")
 _tmp: Path | None = None
 
@@ -32,6 +33,10 @@ def add_import_options(p, name: bool = True) -> None:
     g.add_argument("--range", metavar="SIGNAL=LO:HI", action="append", help="the range of a signal (repeatable)")
     g.add_argument("--input-names", metavar="a,b,...", help="names of SRC's inputs")
     g.add_argument("--output-names", metavar="u,v,...", help="names of SRC's outputs")
+    g.add_argument("--lags", metavar="SIGNAL:LAG,...",
+                   help="SRC's input columns as lags of signals, one per column (e.g. u:0,u:1,y:1,y:2; an output "
+                        "named there is fed back): a static network as a NARX")
+    g.add_argument("--sample-time", metavar="S", type=float, help="sample time in seconds of a network with lags")
 
 
 def is_source(path: str | Path) -> bool:
@@ -60,7 +65,9 @@ def import_options(args, calibration_default=None) -> dict:
             "calibration": getattr(args, "calibration", None) or calibration_default,
             "ranges": dict(parse_range(r) for r in (getattr(args, "range", None) or [])),
             "input_names": getattr(args, "input_names", None),
-            "output_names": getattr(args, "output_names", None)}
+            "output_names": getattr(args, "output_names", None),
+            "lags": getattr(args, "lags", None),
+            "sample_time_s": getattr(args, "sample_time", None)}
 
 
 def import_document(src: str | Path, args, calibration_default=None) -> dict:

@@ -192,6 +192,19 @@ def _probabilities(src: Path, sess, X) -> tuple[np.ndarray, list]:
     return y, list(range(y.shape[1]))
 
 
+_LOADED: dict = {}
+
+
+def _loaded(p: Path, load):
+    """The framework's model of ``p``, loaded once per file version (the closed loop calls it per row)."""
+    st = p.stat()
+    key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
+    if key not in _LOADED:
+        _LOADED.clear()
+        _LOADED[key] = load()
+    return _LOADED[key]
+
+
 def framework_outputs(src: str | os.PathLike, doc: dict, X: np.ndarray) -> tuple[np.ndarray, str, list | None]:
     """The framework's own outputs on X (rows, the network's inputs in the document's order):
     onnxruntime for .onnx, Keras for .keras/.h5, scikit-learn for .skops.  (outputs, framework, labels):
@@ -207,7 +220,7 @@ def framework_outputs(src: str | os.PathLike, doc: dict, X: np.ndarray) -> tuple
         except ImportError:
             raise InputError(str(p), "--against", "needs the package onnxruntime to run the ONNX model "
                                                   "(pip install onnxruntime)") from None
-        sess = ort.InferenceSession(str(p), providers=["CPUExecutionProvider"])
+        sess = _loaded(p, lambda: ort.InferenceSession(str(p), providers=["CPUExecutionProvider"]))
         inp = sess.get_inputs()[0]
         dt = np.float64 if "double" in inp.type else np.float32
         if classifier:
@@ -225,7 +238,7 @@ def framework_outputs(src: str | os.PathLike, doc: dict, X: np.ndarray) -> tuple
             raise InputError(str(p), "--against", f"needs the package keras (with a backend: pip install keras jax) "
                                                   f"to run {p.name}: {type(exc).__name__}: {exc}") from None
         try:
-            model = keras.saving.load_model(str(p), compile=False)
+            model = _loaded(p, lambda: keras.saving.load_model(str(p), compile=False))
         except Exception as exc:
             raise InputError(str(p), "--against", f"Keras {keras.__version__} cannot load the file: "
                                                   f"{type(exc).__name__}: {exc}") from None
@@ -239,7 +252,7 @@ def framework_outputs(src: str | os.PathLike, doc: dict, X: np.ndarray) -> tuple
         except ImportError as exc:
             raise InputError(str(p), "--against", f"needs the packages skops and scikit-learn to run {p.name}: "
                                                   f"{exc}") from None
-        est = sio.load(p, trusted=sio.get_untrusted_types(file=p))
+        est = _loaded(p, lambda: sio.load(p, trusted=sio.get_untrusted_types(file=p)))
         import warnings
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -270,6 +283,37 @@ def _sklearn_logits(est, X):
 
 # --------------------------------------------------------------------------- --against
 
+def lagged_rows(doc: dict, series: dict[str, np.ndarray]) -> np.ndarray:
+    """The network's input rows of a document with lags: column c at row k is the physical value of its
+    signal at row k - lag, NAME_init's value (0 clamped into the signal's range) before the first row."""
+    n = len(next(iter(series.values())))
+    X = np.empty((n, len(doc["inputs"])))
+    for c, i in enumerate(doc["inputs"]):
+        sd = doc["signals"][i["signal"]]
+        lag = min(i["lag"], n)
+        X[:lag, c] = min(max(0.0, sd["min"]), sd["max"])
+        X[lag:, c] = series[i["signal"]][:n - lag]
+    return X
+
+
+def _framework_closed_loop(src, doc: dict, cols: dict, fed: list[str], n: int):
+    """The framework row by row, its own previous outputs as the fed-back columns (closed loop)."""
+    outs = list(doc["outputs"])
+    past = {o: np.zeros(n) for o in fed}
+    y = None
+    framework = labels = None
+    for k in range(n):
+        window = {s: v[:k + 1] for s, v in cols.items()}
+        window.update({o: past[o][:k + 1] for o in fed})
+        yk, framework, labels = framework_outputs(src, doc, lagged_rows(doc, window)[k:k + 1])
+        if y is None:
+            y = np.empty((n, yk.shape[1]))
+        y[k] = yk[0]
+        for o in fed:
+            past[o][k] = yk[0, outs.index(o)]
+    return (y if y is not None else np.zeros((0, len(outs)))), framework, labels
+
+
 def _same_signals(plan: MlpPlan, doc: dict, src) -> None:
     m = plan.model
     ins = [s for s in doc["signals"] if s not in doc["outputs"]]
@@ -290,16 +334,27 @@ def against(plan: MlpPlan, manifest, check, target, src: str | os.PathLike, doc:
     m = plan.model
     ins = list(m.input_signals)
     outs = list(m.output_signals)
-    fed = sorted({i.signal for i in m.inputs if i.signal in outs})
-    cols = read_data(data_path, ins)
+    fed = [o for o in outs if any(i.signal == o for i in m.inputs)]
+    from .importers.document import read_csv
+    measured = bool(fed) and all(o in read_csv(data_path, "--data") for o in fed)
+    cols = read_data(data_path, ins + (fed if measured else []))
     q_in, in_share = quantise(plan, ins, cols)
     n = len(cols[ins[0]])
-    # the framework: its inputs are the document's inputs in order (all at lag 0 for the runtimes here)
-    if fed or any(i["lag"] for i in doc["inputs"]):
-        raise InputError(str(src), "--against", "a network with lagged inputs: no framework runtime here runs it "
-                                                "teacher-forced (ONNX, Keras and scikit-learn networks are static)")
-    X = np.stack([cols[i["signal"]] for i in doc["inputs"]], axis=1)
-    y_fw, framework, labels = framework_outputs(src, doc, X)
+    # the framework: its inputs are the document's input columns in order; a network with lags (a static
+    # network imported with --lags) gets at row k each signal's value at row k - lag (NAME_init's value,
+    # 0 clamped into the range, before the first row); the fed-back outputs teacher-forced (lagged_rows)
+    fb: dict[str, np.ndarray] = {}
+    if not any(i["lag"] for i in doc["inputs"]):
+        X = np.stack([cols[i["signal"]] for i in doc["inputs"]], axis=1)
+        y_fw, framework, labels = framework_outputs(src, doc, X)
+    elif measured:        # one step ahead on the CSV's measured outputs
+        fb = {o: cols[o] for o in fed}
+        y_fw, framework, labels = framework_outputs(src, doc, lagged_rows(doc, {**cols, **fb}))
+    else:                 # closed loop: the framework's own previous outputs, one row at a time
+        y_fw, framework, labels = _framework_closed_loop(src, doc, cols, fed, n)
+        fb = {o: y_fw[:, outs.index(o)] for o in fed}
+    if labels is not None and fed:
+        raise InputError(str(src), "--against", "a classifier with fed-back outputs: expected a regressor")
     head = doc.get("metadata", {}).get("classifier_output") if labels is not None else None
     if labels is not None and head not in ("softmax", "logistic"):
         raise InputError(str(src), "--against", f"a classifier whose stripped head is {head!r}: expected softmax or "
@@ -307,21 +362,24 @@ def against(plan: MlpPlan, manifest, check, target, src: str | os.PathLike, doc:
     if head is None and y_fw.shape[1] != len(outs):
         raise InputError(str(src), "--against", f"the framework gives {y_fw.shape[1]} outputs, MODEL has {len(outs)}")
     set_q = None
-    if fed:   # teacher forcing: before each step, set_last_outputs gets the framework's previous output
-        set_q = np.stack([np.clip(np.rint(y_fw[:, j] * 2.0**plan.signals[o].frac), -32768, 32767)
-                          for j, o in enumerate(outs)], axis=1).astype(np.int64)
+    if fed:   # teacher forcing: before step k >= 1, set_last_outputs gets the fed-back values of row k - 1
+        set_q = np.stack([np.clip(np.rint((fb[o] if o in fb else y_fw[:, j]) * 2.0**plan.signals[o].frac),
+                                  -32768, 32767) for j, o in enumerate(outs)], axis=1).astype(np.int64)
     yq = run_c(plan, manifest, check, target, q_in, set_q)
     ys, clamped, yf = reference(plan, q_in, set_q, want_float=True)
     mism = int(np.any(yq != ys, axis=1).sum())
     lsb = np.array([plan.signals[o].lsb for o in outs])
     y_c = yq * lsb[None, :]
     # the float64 of SRC's network: on the raw rows, and on the inputs the C sees with its output clamp
-    raw = dict(cols)
+    raw = {**cols, **fb}
     y64 = evaluate(doc, raw, dtype="float64", saturate=False, feedback="measured" if fed else None)
     seen = {s: np.clip(q_in[s], plan.signals[s].lo, plan.signals[s].hi) * plan.signals[s].lsb for s in ins}
+    for j, o in enumerate(outs):      # the fed-back values as set_last_outputs gives them to the C
+        if o in fb:
+            seen[o] = np.clip(set_q[:, j], plan.signals[o].lo, plan.signals[o].hi) * plan.signals[o].lsb
     d2 = dict(doc, signals={k: dict(v, **({"min": m.signals[k].min, "max": m.signals[k].max})) for k, v in doc["signals"].items()},
               clamp_outputs=False)
-    y64c = evaluate(d2, seen, dtype="float64", saturate=True)
+    y64c = evaluate(d2, seen, dtype="float64", saturate=True, feedback="measured" if fed else None)
     for j, o in enumerate(outs):
         y64c[:, j] = np.clip(y64c[:, j], m.signals[o].min, m.signals[o].max)
     blk = next((b for b in manifest.blocks if b["name"] == plan.name), {})
@@ -329,6 +387,8 @@ def against(plan: MlpPlan, manifest, check, target, src: str | os.PathLike, doc:
     computed = error_bounds(plan)
     res = {"source": str(src), "framework": framework, "data": str(data_path), "rows": n, "mismatches": mism,
            "inputs_clamped_share": {s: in_share[s] for s in ins}, "outputs": {}}
+    if fed:
+        res["teacher_forcing"] = {"outputs": fed, "from": "measured" if measured else "framework"}
     ok = True
     if head:
         return _against_classifier(res, head, labels, outs, y_c, y64, y64c, yf, y_fw, lsb, bl, computed, clamped,
@@ -432,6 +492,11 @@ def _against_classifier(res, head, labels, outs, y_c, y64, y64c, yf, y_fw, lsb, 
 
 def print_against(res: dict, out=sys.stdout) -> None:
     print(f"against {res['source']} ({res['framework']}) on {res['rows']} rows of {res['data']}:", file=out)
+    tf = res.get("teacher_forcing")
+    if tf:
+        print(f"  teacher-forced: {', '.join(tf['outputs'])} fed back from "
+              f"{'the CSV (measured), one step ahead' if tf['from'] == 'measured' else 'the framework (its previous output, closed loop)'}",
+              file=out)
     for s, sh in res["inputs_clamped_share"].items():
         if sh:
             print(f"  input {s}: {100 * sh:.2f} % of rows outside its range, saturated by the C", file=out)

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Regenerate tests/fixtures/importers/: small networks trained and saved by the frameworks themselves.
 
-    .venv/bin/python scripts/make_importer_fixtures.py [--only sklearn,onnx,keras,matlab]
+    .venv/bin/python scripts/make_importer_fixtures.py [--only sklearn,onnx,narx,keras,matlab]
 
 Each case is a model file, a calibration CSV (the inputs x0.., an extra column ``t`` that
 the importer ignores, and for a NARX the measured outputs) and an expected CSV: the
@@ -130,6 +130,89 @@ def make_sklearn(man: Manifest, fitted: dict) -> None:
         exp = exp.reshape(len(Xc), -1)
         save_case(man, "sklearn", cid, f"{cid}.skops", Xc, exp, dtype="float64", kind=kind, hidden=hidden,
                   activations=acts, note=f"scikit-learn {__import__('sklearn').__version__}, skops")
+
+
+# --------------------------------------------------------------------------- a NARX from a static network
+
+NARX_LAGS = "u:0,u:1,y:1,y:2"
+NARX_TS = 0.01
+
+
+def narx_plant(rng, n) -> tuple[np.ndarray, np.ndarray]:
+    """A simulated signal pair: u held random levels plus a sine, y a nonlinear second-order plant."""
+    k = np.arange(n)
+    u = np.repeat(rng.uniform(-2, 2, n // 8 + 1), 8)[:n] + 0.5 * np.sin(0.07 * k + rng.uniform(0, 6))
+    y = np.zeros(n)
+    for t in range(n):
+        y1 = y[t - 1] if t >= 1 else 0.0
+        y2 = y[t - 2] if t >= 2 else 0.0
+        u1 = u[t - 1] if t >= 1 else 0.0
+        y[t] = 1.1 * y1 - 0.35 * y2 + 0.4 * np.tanh(u[t]) + 0.25 * u1
+    return u, y
+
+
+def lagged(u: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The features u(k), u(k-1), y(k-1), y(k-2) (--lags u:0,u:1,y:1,y:2); 0 before the first row."""
+    def sh(x, lag):
+        return np.r_[np.zeros(lag), x[:len(x) - lag]]
+    return np.c_[u, sh(u, 1), sh(y, 1), sh(y, 2)]
+
+
+def make_narx(man: Manifest) -> None:
+    """``skl_narx_lags``: an MLPRegressor (StandardScaler per feature) trained as a one-step-ahead NARX
+    predictor on lagged columns of a simulated signal, saved as .skops and through skl2onnx as ONNX; the
+    calibration CSV is the time series u, y (and t); the expected outputs are predict on its lagged features."""
+    from sklearn.neural_network import MLPRegressor
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    rng = np.random.default_rng(21)
+    u, y = narx_plant(rng, 1200)
+    est = make_pipeline(StandardScaler(), MLPRegressor(hidden_layer_sizes=(8,), activation="tanh", solver="lbfgs",
+                                                       random_state=0, max_iter=3000, tol=1e-8))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est.fit(lagged(u, y), y)
+    uc, yc = narx_plant(rng, N_ROWS)
+    Xc = lagged(uc, yc)
+    opts = {"lags": NARX_LAGS, "output_names": "y", "sample_time_s": NARX_TS}
+    cal = {"u": uc, "y": yc, "t": np.arange(N_ROWS) * NARX_TS}
+    common = dict(kind="regressor", hidden=[8], activations=["tanh"], options=opts, evaluate={"feedback": "measured"})
+    import skops.io as sio
+    d = OUT / "sklearn"
+    d.mkdir(parents=True, exist_ok=True)
+    small = copy.deepcopy(est)
+    mlp = small.steps[-1][1]
+    for attr in ("_optimizer", "loss_curve_", "validation_scores_", "_random_state"):
+        if hasattr(mlp, attr):
+            delattr(mlp, attr)
+    sio.dump(small, d / "skl_narx_lags.skops")
+    write_csv(d / "skl_narx_lags.calibration.csv", cal)
+    write_csv(d / "skl_narx_lags.expected.csv", {"y": est.predict(Xc)})
+    man.add(id="skl_narx_lags", framework="sklearn", model="sklearn/skl_narx_lags.skops",
+            calibration="sklearn/skl_narx_lags.calibration.csv", expected="sklearn/skl_narx_lags.expected.csv",
+            dtype="float64", **common, note=f"scikit-learn {__import__('sklearn').__version__}, skops; "
+                                            f"NARX one step ahead, --lags {NARX_LAGS}")
+    try:
+        import onnx
+        import onnxruntime as ort
+        from skl2onnx import to_onnx
+    except ImportError as exc:
+        print(f"onnx_skl_narx_lags skipped: {exc}")
+        return
+    d = OUT / "onnx"
+    d.mkdir(parents=True, exist_ok=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = to_onnx(est, Xc[:1].astype(np.float32), target_opset={"": 17, "ai.onnx.ml": 1})
+    onnx.save(model, d / "onnx_skl_narx_lags.onnx")
+    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    out = sess.run(None, {sess.get_inputs()[0].name: Xc.astype(np.float32)})[0].reshape(-1)
+    write_csv(d / "onnx_skl_narx_lags.calibration.csv", cal)
+    write_csv(d / "onnx_skl_narx_lags.expected.csv", {"y": out})
+    man.add(id="onnx_skl_narx_lags", framework="onnx", model="onnx/onnx_skl_narx_lags.onnx",
+            calibration="onnx/onnx_skl_narx_lags.calibration.csv", expected="onnx/onnx_skl_narx_lags.expected.csv",
+            dtype="float32", **common, note=f"skl2onnx (opset 17) of skl_narx_lags, onnxruntime {ort.__version__}")
 
 
 # --------------------------------------------------------------------------- ONNX
@@ -351,7 +434,7 @@ def make_tf(man: Manifest, tf_python: str) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--only", default="sklearn,keras,onnx,matlab,tf")
+    ap.add_argument("--only", default="sklearn,keras,onnx,narx,matlab,tf")
     ap.add_argument("--tf-python", metavar="PYTHON",
                     help="an interpreter with tensorflow, tf_keras and tf2onnx for the tf part (tf.keras 2 .h5 and "
                          "tf2onnx fixtures; a separate venv: TensorFlow is not an annfw dependency)")
@@ -381,6 +464,8 @@ def main(argv=None) -> int:
             print(f"keras cases skipped: {exc}")
     if "onnx" in parts:
         make_onnx(man, fitted)
+    if "narx" in parts:
+        make_narx(man)
     if "tf" in parts:
         if args.tf_python:
             make_tf(man, args.tf_python)

@@ -288,21 +288,106 @@ def _widen(lo: float, hi: float) -> tuple[float, float]:
     return lo - WIDEN * span, hi + WIDEN * span
 
 
+def parse_lags(text) -> list[tuple[str, int]]:
+    """``--lags u:0,u:1,y:1,y:2`` (or a list of (signal, lag)) -> [(signal, lag), ...], one per network input."""
+    items = text
+    if isinstance(text, str):
+        items = []
+        for part in text.split(","):
+            m = re.fullmatch(r"\s*([A-Za-z_][A-Za-z0-9_]*)\s*:\s*(\d+)\s*", part)
+            if not m:
+                raise InputError(None, "--lags", f"expected SIGNAL:LAG,... (e.g. u:0,u:1,y:1,y:2), got {part.strip()!r}")
+            items.append((m.group(1), int(m.group(2))))
+    out = []
+    for sig, lag in items:
+        out.append((_check_name(sig, "--lags"), int(lag)))
+    if len(set(out)) != len(out):
+        dup = sorted({f"{a}:{b}" for a, b in out if out.count((a, b)) > 1})
+        raise InputError(None, "--lags", f"each SIGNAL:LAG once, {', '.join(dup)} repeats")
+    return out
+
+
+def _affine(sc: Scaling) -> tuple[float, float]:
+    """x_n = g x + o of a scaling."""
+    if sc.kind == "std":
+        return 1.0 / sc.std, -sc.mean / sc.std
+    if sc.kind == "minmax":
+        g = (sc.b - sc.a) / (sc.hi - sc.lo)
+        return g, sc.a - g * sc.lo
+    return 1.0, 0.0
+
+
+def apply_lags(net: Network, lags, out_names: list[str]) -> Network:
+    """A static network whose input columns are lags of signals (``--lags``: one SIGNAL:LAG per column, in
+    order) as a network with lagged inputs: the signals among ``out_names`` are fed-back outputs (lag >= 1),
+    the others external inputs in the order of their first appearance.  The framework's per-column scaling
+    (a StandardScaler's mean and std per feature) becomes one scaling per signal: an external signal keeps
+    its first column's, a fed-back output its own output scaling, and every other column's difference is
+    folded into the first layer (W[:, c] and b; the same function of the physical value)."""
+    entries = parse_lags(lags)
+    if any(lag for _, lag in net.inputs):
+        raise InputError(net.source, "--lags", "the network already has lagged inputs (a NARX); --lags maps the "
+                                               "columns of a static network")
+    if len(entries) != len(net.inputs):
+        raise InputError(net.source, "--lags", f"expected one SIGNAL:LAG per network input ({len(net.inputs)}), "
+                                               f"got {len(entries)}")
+    ext: list[str] = []
+    for sig, lag in entries:
+        if sig in out_names:
+            if lag < 1:
+                raise InputError(None, "--lags", f"{sig} is an output: fed back at lags >= 1, got {sig}:{lag}")
+        elif sig not in ext:
+            ext.append(sig)
+    ident = {sig: f"x{i}" for i, sig in enumerate(ext)}
+    ident.update({o: f"y{j}" for j, o in enumerate(out_names)})
+    cols = [c for c, _ in net.inputs]
+    inputs = [(ident[sig], lag) for sig, lag in entries]
+    w0 = net.layers[0].weights.copy()
+    b0 = np.zeros(w0.shape[0]) if net.layers[0].bias is None else net.layers[0].bias.copy()
+    scaling: dict[str, Scaling] = {k: v for k, v in net.scaling.items() if k.startswith("y")}
+    folded = False
+    for c, (pid, _) in enumerate(inputs):
+        sc_c = net.scaling.get(cols[c], Scaling())
+        ref = scaling.setdefault(pid, sc_c) if pid.startswith("x") else scaling.get(pid, Scaling())
+        if ref == sc_c:
+            continue
+        (g_c, o_c), (g, o) = _affine(sc_c), _affine(ref)
+        # x_n(c) = g_c x + o_c = (g_c / g) (g x + o) + (o_c - g_c o / g)
+        b0 = b0 + w0[:, c] * (o_c - g_c * o / g)
+        w0[:, c] = w0[:, c] * (g_c / g)
+        folded = True
+    layers = [Dense(w0, b0 if (folded or net.layers[0].bias is not None) else None, net.layers[0].activation),
+              *net.layers[1:]]
+    notes = list(net.notes) + [f"--lags: input columns as {', '.join(f'{s}:{l}' for s, l in entries)}"
+                               + (" (per-column scaling folded into the first layer)" if folded else "")]
+    return Network(net.framework, net.source, layers, len(ext), net.n_outputs, inputs, scaling, net.dtype, notes,
+                   net.classifier, {**{k: v for k, v in net.names.items() if k.startswith("y")},
+                                    **{ident[s]: s for s in ext}, **{f"y{j}": o for j, o in enumerate(out_names)}},
+                   {}, net.name, net.sample_time_s, net.description, {})
+
+
 # --------------------------------------------------------------------------- the document
 
 def build_document(net: Network, *, name: str | None = None, calibration=None,
                    ranges: Mapping[str, tuple[float, float]] | Sequence[str] | None = None,
                    input_names=None, output_names=None, clamp_outputs: bool = False,
-                   sample_time_s: float | None = None, units: Mapping[str, str] | None = None) -> dict:
+                   sample_time_s: float | None = None, units: Mapping[str, str] | None = None,
+                   lags=None) -> dict:
     """The annfw-mlp/2 document of an imported network.
 
     Ranges, per signal: ``ranges`` (``--range``) first, then the calibration data
     (inputs: observed min/max; outputs: the network's float outputs on those rows,
     and the measured column too where the output is fed back), widened by 5 % of the
     span each side, then the model's own scaling (mapminmax, MinMaxScaler).  A signal
-    with none of them is an error naming it.
+    with none of them is an error naming it.  ``lags`` (``--lags u:0,u:1,y:1,y:2``) declares the input
+    columns of a static network as lags of signals (:func:`apply_lags`).
     """
     src = net.source
+    if lags:
+        if input_names is not None:
+            raise InputError(None, "--lags", "names the inputs itself: give no --input-names with it")
+        out_names0 = _names(output_names, [net.names.get(s, s) for s in net.output_signals], "--output-names")
+        net = apply_lags(net, lags, out_names0)
     in_int, out_int = net.input_signals, net.output_signals
     in_names = _names(input_names, [net.names.get(s, s) for s in in_int], "--input-names")
     out_names = _names(output_names, [net.names.get(s, s) for s in out_int], "--output-names")

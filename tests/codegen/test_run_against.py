@@ -313,3 +313,96 @@ def test_verify_against_refuses_annfw_mlp1(tmp_path, capsys):
     assert main(["verify", str(path), "--source", str(d), "--vectors", "200", "--against", str(ONNX),
                  "--data", str(ONNX_CAL)]) == 2
     assert "annfw-mlp/1" in capsys.readouterr().err
+
+
+NARX = FIX / "sklearn" / "skl_narx_lags.skops"
+NARX_ONNX = FIX / "onnx" / "onnx_skl_narx_lags.onnx"
+NARX_CAL = FIX / "sklearn" / "skl_narx_lags.calibration.csv"
+NARX_OPTS = ["--lags", "u:0,u:1,y:1,y:2", "--output-names", "y", "--sample-time", "0.01", "--calibration", str(NARX_CAL)]
+
+
+@pytest.fixture(scope="module")
+def narx_dir(tmp_path_factory):
+    pytest.importorskip("skops")
+    d = tmp_path_factory.mktemp("narx") / "out"
+    assert main(["generate", str(NARX), *NARX_OPTS, "-o", str(d)]) == 0
+    return d
+
+
+def _perturbed_skops(src: Path, dst: Path) -> None:
+    import skops.io as sio
+    est = sio.load(src, trusted=sio.get_untrusted_types(file=src))
+    w = est.steps[-1][1].coefs_[0]
+    idx = np.unravel_index(np.argmax(np.abs(w)), w.shape)
+    w[idx] += np.sign(w[idx]) * 0.02 * np.abs(w).max()
+    sio.dump(est, dst)
+
+
+def test_import_lags_maps_a_static_network_onto_lagged_inputs(tmp_path):
+    pytest.importorskip("skops")
+    from annfw.codegen.importers import evaluate, import_file, read_csv
+    from annfw.codegen.run_data import framework_outputs, lagged_rows
+    doc = import_file(NARX, calibration=NARX_CAL, lags="u:0,u:1,y:1,y:2", output_names="y", sample_time_s=0.01)
+    assert [(i["signal"], i["lag"]) for i in doc["inputs"]] == [("u", 0), ("u", 1), ("y", 1), ("y", 2)]
+    assert doc["outputs"] == ["y"] and doc["sample_time_s"] == 0.01 and list(doc["signals"]) == ["u", "y"]
+    cal = read_csv(NARX_CAL)
+    y_fw = framework_outputs(NARX, doc, lagged_rows(doc, cal))[0]
+    y = evaluate(doc, cal, feedback="measured")      # per-column StandardScaler folded into the first layer
+    assert np.abs(y - y_fw).max() < 1e-12 * (y_fw.max() - y_fw.min())
+    for bad, msg in [(dict(lags="u:0,u:1,y:1"), "one SIGNAL:LAG per network input"),
+                     (dict(lags="u:0,u:1,y:0,y:2", output_names="y"), "lags >= 1"),
+                     (dict(lags="u:0,u:1,y:1,y:2", input_names="a,b,c,d"), "--input-names"),
+                     (dict(lags="u:0,u-1"), "SIGNAL:LAG")]:
+        with pytest.raises(Exception, match=msg):
+            import_file(NARX, calibration=NARX_CAL, sample_time_s=0.01, **bad)
+
+
+@pytest.mark.parametrize("src", [NARX, NARX_ONNX], ids=["skops", "onnx"])
+def test_verify_against_narx_teacher_forced(src, narx_dir, tmp_path, capsys):
+    """A static network imported with --lags: the framework on the CSV's lagged features, the C teacher-forced.
+    With y in the CSV the fed-back values are the measured ones (one step ahead); without it, the
+    framework's own previous outputs (closed loop).  A perturbed SRC fails (exit 1)."""
+    if src.suffix == ".onnx" and importlib.util.find_spec("onnxruntime") is None:
+        pytest.skip("onnxruntime not installed")
+    args = ["verify", str(NARX), *NARX_OPTS, "--source", str(narx_dir), "--vectors", "500", "--json"]
+    u_only = tmp_path / "u.csv"
+    u_only.write_text("".join(line.split(",")[0] + "\n" for line in NARX_CAL.read_text().splitlines()))
+    for data, mode in [(NARX_CAL, "measured"), (u_only, "framework")]:
+        assert main(args + ["--against", str(src), "--data", str(data)]) == 0
+        a = _last_json(capsys)["against"]
+        assert a["passed"] and a["mismatches"] == 0 and a["teacher_forcing"] == {"outputs": ["y"], "from": mode}
+        r = a["outputs"]["y"]
+        print(f"{src.name} ({mode}): max |C - framework| {r['share_of_span']:.3g} of span, "
+              f"bound {r['bound_share_of_span']:.3g}")
+        assert r["max_abs_error"] < 0.5 * r["bound"] and r["share_of_span"] < 5e-4 and r["same_network"]
+    bad = tmp_path / "perturbed.skops"
+    _perturbed_skops(NARX, bad)
+    assert main(args + ["--against", str(bad), "--data", str(NARX_CAL)]) == 1
+    a = _last_json(capsys)["against"]
+    assert not a["passed"] and not a["outputs"]["y"]["same_network"]
+
+
+def test_run_narx_free_run(narx_dir, tmp_path, capsys):
+    out = tmp_path / "y.csv"
+    assert main(["run", str(NARX), *NARX_OPTS, "--source", str(narx_dir), "--data", str(NARX_CAL),
+                 "-o", str(out), "--json"]) == 0
+    s = _last_json(capsys)
+    assert s["dynamic"] and s["mismatches_vs_reference"] == 0 and s["rows"] == 160
+
+
+def test_bench_takes_src(tmp_path, capsys):
+    """annfw bench SRC --source DIR: the import options, then the unicorn count of an annfw-mlp/2 block."""
+    from annfw.codegen.targets import icount, qemu_m4
+    if not qemu_m4.toolchain_available():
+        pytest.skip("needs arm-none-eabi-gcc (Debian: gcc-arm-none-eabi libnewlib-arm-none-eabi)")
+    if not icount.unicorn_available():
+        pytest.skip("needs the unicorn package")
+    d = tmp_path / "gen"
+    assert main(["generate", str(ONNX), "--calibration", str(ONNX_CAL), "-o", str(d)]) == 0
+    capsys.readouterr()
+    assert main(["bench", str(ONNX), "--calibration", str(ONNX_CAL), "--source", str(d), "--calls", "200",
+                 "--json"]) == 0
+    doc = _last_json(capsys)
+    (name, b), = doc["blocks"].items()
+    assert name == "onnx_torch_sequential" and b["calls"] == 200 and b["mismatches"] == 0
+    assert 0 < b["instructions_mean"] <= b["instructions_max"] and b["flash_bytes"] > 0

@@ -19,7 +19,8 @@ if getattr(model_file, "FORMAT2", None) != "annfw-mlp/2":
 from annfw.codegen.plan import plan_model  # noqa: E402
 from annfw.codegen.reference.mlp import MlpReference  # noqa: E402
 
-STATIC = [c for c in cases() if not c["framework"] == "matlab" or "narx" not in c["id"]]
+STATIC = [c for c in cases() if (not c["framework"] == "matlab" or "narx" not in c["id"])
+          and not c.get("options", {}).get("lags")]     # a NARX runs as a time series (test_run_against.py)
 
 
 def c_outputs(doc: dict, data: dict) -> np.ndarray:
