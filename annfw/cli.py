@@ -32,6 +32,7 @@ SUBCOMMAND_MODULES = [
     "annfw.codegen.cli_target",    # build, bench
     "annfw.codegen.cli_import",    # import (ONNX, Keras, scikit-learn, MATLAB -> annfw-mlp/2)
     "annfw.codegen.cli_run",       # run (the C on the rows of a CSV file)
+    "annfw.codegen.inspect",       # inspect (per layer: formats, accumulators, MACs, flash, share of the bound)
     "annfw.models.cli_plant",      # plant
     "annfw.models.cli_train",      # train
     "annfw.hil.cli_sim",           # sim (the firmware's reference on the plant)

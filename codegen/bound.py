@@ -47,30 +47,34 @@ def _max_slope(kind: str, lo: float, hi: float) -> float:
     return s * (1.0 - s)
 
 
-def _neuron_pre_error(n: Neuron, x_lo: list[int], x_hi: list[int], e_in: list[float]) -> float:
-    """Error bound of the shifted (pre-activation) value, in its LSB."""
+def _neuron_pre_error(n: Neuron, x_lo: list[int], x_hi: list[int], e_in: list[float], local: bool = True) -> float:
+    """Error bound of the shifted (pre-activation) value, in its LSB (``local``: with the neuron's own
+    quantisation and rounding; without, only the inputs' errors through the exact weights)."""
     E = n.exp
     w = np.array(n.w_eff) if n.w_eff else np.zeros(len(n.weights))
     W = np.array(n.weights, dtype=np.float64)
     xm = np.maximum(np.abs(np.array(x_lo, dtype=np.float64)), np.abs(np.array(x_hi, dtype=np.float64)))
-    acc = float(np.sum(np.abs(W * 2.0**-E - w) * xm)) + abs(n.bias * 2.0**-E - n.b_eff)
+    acc = float(np.sum(np.abs(W * 2.0**-E - w) * xm)) + abs(n.bias * 2.0**-E - n.b_eff) if local else 0.0
     acc += float(np.sum(np.abs(w) * np.array(e_in)))
     tgt = E - n.shift
-    return acc * 2.0**tgt + (0.5 if n.shift > 0 else 0.0)
+    return acc * 2.0**tgt + (0.5 if n.shift > 0 and local else 0.0)
 
 
-def layer_errors(plan: MlpPlan) -> list[list[float]]:
-    """Per layer, per neuron: the bound on its output's error against float64, in its output's LSB."""
+def layer_errors(plan: MlpPlan, sources=None) -> list[list[float]]:
+    """Per layer, per neuron: the bound on its output's error against float64, in its output's LSB.
+    ``sources``: the layers whose own error terms (quantisation, rounding, tables) count; default all
+    (:func:`layer_shares` runs one layer at a time)."""
     tanh_err, sig_err = _table_errors()
     x_lo = [plan.signals[i.signal].lo - plan.signals[i.signal].centre for i in plan.model.inputs]
     x_hi = [plan.signals[i.signal].hi - plan.signals[i.signal].centre for i in plan.model.inputs]
     e_in = [0.0] * len(x_lo)
     out: list[list[float]] = []
-    for lp in plan.layers:
+    for li, lp in enumerate(plan.layers):
+        local = sources is None or li in sources
         errs = []
         for n in lp.neurons:
-            pre = _neuron_pre_error(n, x_lo, x_hi, e_in)
-            errs.append(_activation_error(lp, n, pre, tanh_err, sig_err, plan))
+            pre = _neuron_pre_error(n, x_lo, x_hi, e_in, local)
+            errs.append(_activation_error(lp, n, pre, tanh_err, sig_err, plan, local))
         out.append(errs)
         x_lo = [n.post_lo for n in lp.neurons]
         x_hi = [n.post_hi for n in lp.neurons]
@@ -78,14 +82,21 @@ def layer_errors(plan: MlpPlan) -> list[list[float]]:
     return out
 
 
-def _activation_error(lp: LayerPlan, n: Neuron, pre: float, tanh_err: float, sig_err: float, plan: MlpPlan) -> float:
+def _activation_error(lp: LayerPlan, n: Neuron, pre: float, tanh_err: float, sig_err: float, plan: MlpPlan,
+                      local: bool = True) -> float:
     act = lp.activation if not lp.is_output else "output"
     tgt = n.exp - n.shift
     if act in ("tanh", "sigmoid"):
         d = pre * 2.0**-tgt                          # in real units of the argument
         lo, hi = n.pre_lo * 2.0**-tgt - d, n.pre_hi * 2.0**-tgt + d
         slope = _max_slope(act, lo, hi)
-        return (tanh_err if act == "tanh" else sig_err) + slope * d * 2.0**fixed.TANH_OUT_FRAC
+        if lp.widened:   # the Q30 table (codegen/tanh_q30.py)
+            from .tanh_q30 import max_error_lsb
+            return (max_error_lsb(act) if local else 0.0) + slope * d * 2.0**fixed.TANHW_OUT_FRAC
+        table = tanh_err if act == "tanh" else sig_err
+        return (table if local else 0.0) + slope * d * 2.0**fixed.TANH_OUT_FRAC
+    if not local:
+        return pre
     if act == "clip":
         lo_r, hi_r = plan.model.layers[plan.layers.index(lp)].clip
         q = lp.clip_q
@@ -99,13 +110,37 @@ def _activation_error(lp: LayerPlan, n: Neuron, pre: float, tanh_err: float, sig
     return pre      # linear, relu
 
 
+def _range_rounding(plan: MlpPlan) -> list[float]:
+    """Per output: the rounding of its range ends to the LSB (the float is clipped to the declared range)."""
+    out = []
+    for f in plan.outputs:
+        sg = plan.model.signals[f.name]
+        out.append(max(f.lo - sg.min * 2.0**f.frac, sg.max * 2.0**f.frac - f.hi, 0.0))
+    return out
+
+
 def error_bounds(plan: MlpPlan) -> list[float]:
     """The bound per output (in the model's order) on |C - float64| in LSB of that output, for one step."""
     errs = layer_errors(plan)[-1]
-    out = []
-    for k, f in enumerate(plan.outputs):
-        sg = plan.model.signals[f.name]
-        rnd = max(f.lo - sg.min * 2.0**f.frac, sg.max * 2.0**f.frac - f.hi, 0.0)
-        b = errs[k] + rnd
-        out.append(b * (1 + SLACK_REL) + SLACK_ABS)
-    return out
+    return [(e + r) * (1 + SLACK_REL) + SLACK_ABS for e, r in zip(errs, _range_rounding(plan))]
+
+
+def layer_shares(plan: MlpPlan) -> list[list[float]]:
+    """Per layer, per output (LSB of that output): the part of the bound that the layer's own error
+    terms make, carried to the output with every other layer exact (its weights' and bias'
+    quantisation, its rounding shifts, its activation table; the output layer also the rounding of
+    the range ends).  The shares add up to at most the bound: the rest, :func:`interaction`, is
+    the activations' slope taken over intervals widened by every layer's error at once."""
+    n = len(plan.layers)
+    rr = _range_rounding(plan)
+    shares = []
+    for li in range(n):
+        last = layer_errors(plan, {li})[-1]
+        shares.append([e + (r if li == n - 1 else 0.0) for e, r in zip(last, rr)])
+    return shares
+
+
+def interaction(plan: MlpPlan, shares: list[list[float]] | None = None) -> list[float]:
+    """Per output: the bound minus the sum of the layers' shares (>= 0, up to float rounding)."""
+    shares = layer_shares(plan) if shares is None else shares
+    return [b - sum(s[k] for s in shares) for k, b in enumerate(error_bounds(plan))]

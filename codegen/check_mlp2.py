@@ -178,9 +178,14 @@ def mlp_block(plan: MlpPlan) -> dict:
     """The manifest's entry of a model's block, with the proven error bound of each output."""
     from .bound import error_bounds
     m = plan.model
-    return {"name": m.name, "kind": "mlp", "format": m.format, "files": [f"{m.name}.h", f"{m.name}.c"],
-            "outputs": [o.name for o in plan.outputs],
-            "error_bound_lsb": {o.name: round(b, 4) for o, b in zip(plan.outputs, error_bounds(plan))}}
+    block = {"name": m.name, "kind": "mlp", "format": m.format, "files": [f"{m.name}.h", f"{m.name}.c"],
+             "outputs": [o.name for o in plan.outputs],
+             "error_bound_lsb": {o.name: round(b, 4) for o, b in zip(plan.outputs, error_bounds(plan))}}
+    if plan.budget:     # generate --max-error (codegen/max_error.py): verify plans the model as written here
+        block["max_error"] = dict(plan.budget)
+    if plan.widened:
+        block["widened_layers"] = list(plan.widened)
+    return block
 
 
 def plan_warnings(plan: MlpPlan) -> list[str]:

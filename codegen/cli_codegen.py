@@ -13,6 +13,7 @@ from annfw.models.model_file import load_model
 from annfw.errors import InputError
 from annfw.files import check_output_dir
 from .integration import integration_files
+from .max_error import plan_for_source
 from .plan import plan_model
 from .render import render_mlp, write_sources
 from .targets import TARGET_NAMES, get_target
@@ -30,10 +31,18 @@ def _positive_int(text: str) -> int:
     return v
 
 
-def generate_model(model_path: str, out_dir: str) -> Path:
+def _plan(model, max_error: list[str] | None):
+    """The model's plan: the default formats, or widened where ``--max-error`` needs it (codegen/max_error.py)."""
+    from .max_error import parse_max_error, plan_for_budget
+    outs = set(model.output_signals)
+    items = [t for t in max_error or [] if "=" not in t or t.rpartition("=")[0] in outs]
+    return plan_for_budget(model, parse_max_error(items, model))[0] if items else plan_model(model)
+
+
+def generate_model(model_path: str, out_dir: str, max_error: list[str] | None = None) -> Path:
     from .check_mlp2 import mlp_block, plan_warnings
     model = load_model(model_path)
-    plan = plan_model(model)
+    plan = _plan(model, max_error)
     for w in plan_warnings(plan):
         print(f"annfw: warning: {w}", file=sys.stderr)
     files = render_mlp(plan)
@@ -85,7 +94,8 @@ def split_models(model_paths: list[str], board: bool) -> tuple[str | None, list[
     return (ctrl[0] if ctrl else None), [p for p in model_paths if p not in ctrl]
 
 
-def generate_set(model_paths: list[str], out_dir: str, board_path: str | None = None) -> Path:
+def generate_set(model_paths: list[str], out_dir: str, board_path: str | None = None,
+                 max_error: list[str] | None = None) -> Path:
     """Several models (and a board's firmware) into one directory with one manifest: each shared file
     (annfw_fixed.h, annfw_act.h, annfw_tanh.c, annfw_kernels_m4.S, ...) once, so they link into one firmware."""
     from .check_mlp2 import mlp_block, plan_warnings
@@ -110,7 +120,7 @@ def generate_set(model_paths: list[str], out_dir: str, board_path: str | None = 
             raise InputError(mp, "name", f"expected a name of its own: {model.name!r} is already a block of this "
                                          f"directory (another model or the board's)")
         names.add(model.name)
-        plan = plan_model(model)
+        plan = _plan(model, max_error)
         plans.append(plan)
         for w in plan_warnings(plan):
             print(f"annfw: warning: {w}", file=sys.stderr)
@@ -133,12 +143,15 @@ def cmd_generate(args) -> int:
     resolve_models(args)            # SRC (a trained network) in place of MODEL: imported (codegen/model_source.py)
     models = list(args.model or [])
     ctrl, extra = split_models(models, bool(args.board)) if models else (None, [])
+    if args.max_error:   # --max-error: every named output must be one of a model's (codegen/max_error.py)
+        from .max_error import check_max_error
+        check_max_error(args.max_error, [load_model(p) for p in extra], bool(ctrl or (args.board and not extra)))
     if args.board and not extra:
         manifest = generate_board(args.board, args.output, ctrl)
     elif args.board or len(models) > 1:
-        manifest = generate_set(models, args.output, args.board)
+        manifest = generate_set(models, args.output, args.board, args.max_error)
     elif models:
-        manifest = generate_model(models[0], args.output)
+        manifest = generate_model(models[0], args.output, args.max_error)
     else:
         raise InputError(None, "MODEL", "expected a model file, or --board BOARD")
     doc = json.loads(manifest.read_text())
@@ -149,6 +162,9 @@ def cmd_generate(args) -> int:
         if "error_bound_lsb" in b:
             figs = ", ".join(f"{o} {v:.2f} LSB" for o, v in b["error_bound_lsb"].items())
             print(f"{b['name']}: proven |C - float64| per step: {figs}")
+    if args.max_error or args.report:   # what --max-error widened and its cost; the per-layer table
+        from .max_error import generate_report
+        generate_report(extra if (args.board or len(models) > 1) else models, args.max_error, args.report)
     return 0
 
 
@@ -187,7 +203,7 @@ def cmd_verify(args) -> int:
     checks, expected = [], {}
     for mp in extra:   # the models of ``annfw generate A B ...``: one check each
         model = load_model(mp)
-        checks.append(mlp_check(plan_model(model)))
+        checks.append(mlp_check(plan_for_source(model, args.source)))   # as generated (--max-error)
         expected[f"model:{model.name}" if args.board or len(models) > 1 else "model"] = model.sha256
     if args.board:
         from .firmware import firmware_checks, plan_firmware
@@ -236,6 +252,13 @@ def register(sub) -> None:
                         "the board's ANN controller, annfw-mlp/2 models are blocks beside the firmware")
     g.add_argument("--board", metavar="BOARD", help="board file (annfw-board/1 TOML, see docs/board-config.md)")
     g.add_argument("-o", "--output", metavar="DIR", required=True, help="output directory (created if missing)")
+    g.add_argument("--max-error", metavar="OUTPUT=VALUE", action="append",
+                   help="a budget for the proven |C - float64| of OUTPUT in its physical units (repeatable; a bare "
+                        "VALUE: every output): the plan widens formats (int32 weights, the Q30 tanh table) only "
+                        "where the proven bound exceeds it, and reports what it widened and what that costs; exit 2 "
+                        "when widening cannot meet it. Default: today's formats (docs/fixed-point.md)")
+    g.add_argument("--report", action="store_true",
+                   help="print the per-layer table of `annfw inspect` for each model generated")
     from .model_source import add_import_options  # SRC in place of MODEL
     add_import_options(g)
     g.set_defaults(func=cmd_generate)

@@ -23,7 +23,8 @@ def cmd_run(args) -> int:
     if Path(args.data).resolve() == out.resolve():
         raise InputError(str(out), "-o", "expected an output file other than --data")
     resolve_models(args)
-    plan = plan_model(load_model(args.model))
+    from .max_error import plan_for_source
+    plan = plan_for_source(load_model(args.model), args.source)   # as DIR's manifest says (--max-error)
     manifest, check = open_source(plan, args.source, "run")
     ins = list(plan.model.input_signals)
     outs = list(plan.model.output_signals)
@@ -96,7 +97,8 @@ def verify_against(args, model_paths: list[str], summary: dict) -> bool:
     if len(model_paths) != 1 or getattr(args, "board", None):
         raise InputError(None, "--against", f"expected one annfw-mlp/2 model (or SRC) and no --board, got "
                                             f"{len(model_paths)} model{'s' if len(model_paths) != 1 else ''}")
-    plan = plan_model(load_model(model_paths[0]))
+    from .max_error import plan_for_source
+    plan = plan_for_source(load_model(model_paths[0]), args.source)
     if plan.model.version < 2:
         raise InputError(plan.model.path, "format", "expected an annfw-mlp/2 model for --against (SRC imports as "
                                                     "annfw-mlp/2), got annfw-mlp/1")

@@ -11,14 +11,15 @@ from annfw.files import check_output_dir, read_bytes_capped
 TARGETS = ("qemu-m4", "qemu-m0", "qemu-m3", "qemu-m7", "qemu-m33")   # one per core (targets/cores.py)
 
 
-def _plans(model_paths: list[str]) -> dict:
+def _plans(model_paths: list[str], source=None) -> dict:
     from annfw.models.model_file import load_model
 
     from .plan import plan_model
 
     plans = {}
     for p in model_paths or []:
-        plan = plan_model(load_model(p))
+        from .max_error import plan_for_source
+        plan = plan_for_source(load_model(p), source)   # as DIR's manifest says (--max-error)
         plans[plan.name] = plan
     return plans
 
@@ -39,7 +40,7 @@ def _checks(args) -> list:
         return _board_checks(args)
     from .check_mlp2 import mlp_check   # annfw-mlp/1 and /2 models alike
 
-    plans = _plans(args.model)
+    plans = _plans(args.model, getattr(args, "source", None))
     if not plans:
         raise InputError(None, "MODEL", "expected a model file, or --board BOARD")
     return [mlp_check(p) for p in plans.values()]

@@ -34,20 +34,22 @@ def c_int32(v: int) -> str:
     return "(-2147483647 - 1)" if v == -(2**31) else str(int(v))
 
 
-def _acc_expr(n: Neuron, inputs: list[str]) -> str:
+def _acc_expr(n: Neuron, inputs: list[str], widened: bool = False) -> str:
     t = "int64_t" if n.acc64 else "int32_t"
     terms = []
     if n.bias:
         terms.append(f"INT64_C({n.bias})" if n.acc64 else f"(int32_t){c_int32(n.bias)}")
     for w, x in zip(n.weights, inputs):
-        if w:  # int16 x int16 always fits int32: widen the product, not the operands
+        if w and widened:  # int32 weights or inputs (--max-error, always acc64): the product in int64
+            terms.append(f"(int64_t){w} * {x}")
+        elif w:  # int16 x int16 always fits int32: widen the product, not the operands
             terms.append(f"(int64_t)((int32_t){w} * {x})" if n.acc64 else f"(int32_t){w} * {x}")
     return "(" + " + ".join(terms) + ")" if terms else f"({t})0"
 
 
 def neuron_expr(n: Neuron, inputs: list[str], tanh: bool, force_clamp: bool, lp: LayerPlan | None = None) -> str:
     """Unrolled C expression of one neuron (``lp``: its layer, for the annfw-mlp/2 activations)."""
-    acc = _acc_expr(n, inputs)
+    acc = _acc_expr(n, inputs, lp is not None and (lp.widened or lp.widened_in))
     bits = "64" if n.acc64 else "32"
     if n.shift < 0:
         pre = f"annfw_lshift_sat{bits}({acc}, {-n.shift}, {n.out_lo}, {n.out_hi})"
@@ -61,6 +63,8 @@ def neuron_expr(n: Neuron, inputs: list[str], tanh: bool, force_clamp: bool, lp:
                 pre = f"annfw_clamp32({shifted}, {n.out_lo}, {n.out_hi})"
         else:
             pre = shifted
+    if lp is not None and lp.widened and not lp.is_output:   # the Q30 table (codegen/tanh_q30.py)
+        return f"annfw_{'tanh_q20' if lp.activation == 'tanh' else 'sigmoid_q19'}_q30({pre})"
     if tanh:
         return f"annfw_tanh_q16_q15({pre})"
     act = lp.activation if lp is not None and not lp.is_output else "linear"
@@ -243,6 +247,8 @@ def emit_step_outputs(plan: MlpPlan) -> tuple[list[str], list[str], list[str]]:
     words: list[str] | None = None
     tables: list[str] = []
     body: list[str] = []
+    if any(lp.widened and not lp.is_output for lp in plan.layers):
+        tables.append('#include "annfw_tanh_q30.h"')
     bufs = ("annfw_xa", "annfw_xb")
     cur: tuple[str, list[int | None], int] | None = None   # packed words of vals: (buffer, positions, words)
     nbuf = 0
@@ -280,7 +286,8 @@ def emit_step_outputs(plan: MlpPlan) -> tuple[list[str], list[str], list[str]]:
         if not packable(lp):
             tanh = lp.activation == "tanh" and not lp.is_output
             for j, n in enumerate(lp.neurons):
-                body.append(f"const int16_t v{li}_{j} = {neuron_expr(n, vals, tanh, lp.is_output, lp)};")
+                typ = "int32_t" if lp.widened and not lp.is_output else "int16_t"
+                body.append(f"const {typ} v{li}_{j} = {neuron_expr(n, vals, tanh, lp.is_output, lp)};")
             vals = [f"v{li}_{j}" for j in range(len(lp.neurons))]
             words = None
             continue

@@ -205,3 +205,109 @@ def mulmod(m, a: int, c: int, r: int, s: int):
     q = (m * r) >> s
     x = a * m - q * c
     return np.where(x >= c, x - c, x)
+
+
+# --- the Q30 tanh (``--max-error``: a layer whose error the bound must not carry) ------------------
+# Input: int32 in Q20 (|z| <= 2**30).  Output: int32 in Q30.  Odd symmetry as tanh_q16_q15; a =
+# min(|z|, TANHW_A_MAX) (tanh(10) = 1 - 4e-9, within 5 LSB of Q30 of 1); [0, 10) is cut into
+# TANHW_SEGMENTS segments of 2**TANHW_SEG_BITS counts (h = 1/4), each with a quintic in
+# u = t / 2**18, t = a mod 2**18, int32 coefficients in Q30, evaluated by Horner's rule with
+# int64 products and floor shifts:  v = c5;  v = c_k + ((v * t) >> 18) for k = 4 .. 0;
+# then v is clamped to [0, 2**30] and the sign restored.  The table lives in its own shared file,
+# annfw_tanh_q30.c (symbol annfw_tanh_q30_table), declared with the function in annfw_tanh_q30.h,
+# so a model using it links beside models using the Q15 table.
+TANHW_IN_FRAC = 20
+TANHW_OUT_FRAC = 30
+TANHW_SEG_BITS = 18
+TANHW_SEGMENTS = 40
+TANHW_DEGREE = 5
+TANHW_A_MAX = TANHW_SEGMENTS * (1 << TANHW_SEG_BITS) - 1   # 10 - 2**-20 in Q20
+TANHW_Z_LIM = 1 << 30
+TANHW_ONE = 1 << TANHW_OUT_FRAC
+SIGMOIDW_IN_FRAC = 19    # Q19 of x is Q20 of x/2
+
+
+def _tanhw_poly(T, i, t):
+    v = T[i, TANHW_DEGREE]
+    for k in range(TANHW_DEGREE - 1, -1, -1):
+        v = T[i, k] + ((v * t) >> TANHW_SEG_BITS)
+    return v
+
+
+def _fit_tanhw_table() -> np.ndarray:
+    """Per-segment int32 coefficients (c0 .. c5) in Q30: least squares in float64 (on every 16th
+    count; the first segment through 0, so tanh(0) = 0), rounded, then c0 centred on the integer
+    formula's error band (on every 4th count; the error is then measured on every count,
+    codegen/tanh_q30.py)."""
+    h = 1 << TANHW_SEG_BITS
+    t = np.arange(0, h, 4, dtype=np.int64)
+    ts = t[::4]
+    V = np.stack([(ts / h) ** k for k in range(TANHW_DEGREE + 1)], axis=1)
+    rows = []
+    for i in range(TANHW_SEGMENTS):
+        target = np.tanh((i * h + ts) / 2.0**TANHW_IN_FRAC) * 2.0**TANHW_OUT_FRAC
+        c = np.linalg.lstsq(V[:, 1:] if i == 0 else V, target, rcond=None)[0]
+        c = np.concatenate([[0.0], c]) if i == 0 else c
+        row = np.array([0] + [int(round(v)) for v in c[1:]], dtype=np.int64)
+        if i:
+            full = np.tanh((i * h + t) / 2.0**TANHW_IN_FRAC) * 2.0**TANHW_OUT_FRAC
+            resid = full - _tanhw_poly(row[None, :], 0, t)
+            row[0] = int(np.floor((resid.max() + resid.min()) / 2 + 0.5))
+        rows.append(row)
+    tab = np.array(rows, dtype=np.int64)
+    assert np.all(np.abs(tab) <= INT32_MAX)
+    return tab
+
+
+_TANHW: list[np.ndarray] = []
+
+
+def tanhw_table() -> np.ndarray:
+    """The Q30 tanh's coefficients, (TANHW_SEGMENTS, 6) int64 (fitted once, on first use)."""
+    if not _TANHW:
+        _TANHW.append(_fit_tanhw_table())
+    return _TANHW[0]
+
+
+def tanh_q20_q30(z):
+    """tanh of an int32 Q20 value (|z| <= 2**30), as int32 Q30 (quintic segments, see above)."""
+    z = np.asarray(z, dtype=np.int64)
+    a = np.minimum(np.abs(z), TANHW_A_MAX)
+    i = a >> TANHW_SEG_BITS
+    t = a & ((1 << TANHW_SEG_BITS) - 1)
+    y = np.minimum(np.maximum(_tanhw_poly(tanhw_table(), i, t), 0), TANHW_ONE)
+    m = z >> 63
+    return (y ^ m) - m
+
+
+def sigmoid_q19_q30(z):
+    """sigmoid of an int32 Q19 value (|z| <= 2**30), as int32 Q30 in [0, 2**30]: (tanh_q20_q30(z) + 2**30 + 1) >> 1."""
+    return (tanh_q20_q30(z) + TANHW_ONE + 1) >> 1
+
+
+def sigmoid_from_tanhw(t):
+    """sigmoid_q19_q30 from the tanh_q20_q30 value of the same argument."""
+    return (np.asarray(t, dtype=np.int64) + TANHW_ONE + 1) >> 1
+
+
+_TANHW_VAL: list[np.ndarray] = []
+
+
+def tanhw_values() -> np.ndarray:
+    """tanh_q20_q30 of every count of [0, TANHW_A_MAX] (int32; computed once, 42 MB)."""
+    if not _TANHW_VAL:
+        out = np.empty(TANHW_A_MAX + 1, dtype=np.int32)
+        step = 1 << 21
+        for a in range(0, TANHW_A_MAX + 1, step):
+            b = min(a + step, TANHW_A_MAX + 1)
+            out[a:b] = tanh_q20_q30(np.arange(a, b, dtype=np.int64))
+        _TANHW_VAL.append(out)
+    return _TANHW_VAL[0]
+
+
+def tanhw_extremes(a: int, b: int) -> tuple[int, int]:
+    """(min, max) of tanh_q20_q30 over every integer of [a, b], 0 <= a <= b (every count evaluated)."""
+    y = tanhw_values()
+    a, b = min(a, TANHW_A_MAX), min(b, TANHW_A_MAX)   # beyond TANHW_A_MAX: its value
+    s = y[a:b + 1]
+    return int(s.min()), int(s.max())

@@ -81,6 +81,9 @@ class LayerPlan:
     is_output: bool = False
     alpha_q: int | None = None   # leaky_relu: the slope as a Q15 multiplier (fixed.leaky_alpha_q)
     clip_q: int | None = None    # clip: the layer's output Q format (every neuron), bounds out_lo/out_hi
+    widened: bool = False        # widened (--max-error): int32 weights, int64 accumulators, and for a hidden
+                                 # tanh/sigmoid layer the Q30 table (int32 Q20/Q19 in, int32 Q30 out)
+    widened_in: bool = False     # its inputs are the int32 outputs of a widened layer (int32 weights too)
 
 
 @dataclass
@@ -90,6 +93,8 @@ class MlpPlan:
     layers: list[LayerPlan]
     appended_identity: bool = False
     notes: list[str] = field(default_factory=list)
+    widened: tuple[int, ...] = ()    # the layers widened (plan_model's ``widen``; --max-error)
+    budget: dict[str, float] = field(default_factory=dict)   # --max-error per output (physical units)
 
     @property
     def name(self) -> str:
@@ -131,14 +136,40 @@ def signal_format(name: str, lo: float, hi: float, unit: str, history: int, path
     return SignalFormat(name, frac, qlo, qhi, centre, min(max(0, qlo), qhi), unit, history)
 
 
-def _weight_exp(row: np.ndarray) -> int:
+def _weight_exp(row: np.ndarray, wmax: int = 32767) -> int:
     m = float(np.max(np.abs(row))) if row.size else 0.0
     if m == 0.0:
-        return 15
-    e = math.floor(math.log2(32767.0 / m))
-    while e > -60 and np.max(np.abs(np.round(row * 2.0**e))) > 32767:
+        return 15 if wmax == 32767 else 31
+    e = math.floor(math.log2(wmax / m))
+    while e > -60 and np.max(np.abs(np.round(row * 2.0**e))) > wmax:
         e -= 1
     return min(e, 62)
+
+
+WIDE_ACTIVATIONS = ("tanh", "sigmoid")   # hidden activations with a widened (Q30) form
+
+
+def widenable(model: Model, li: int) -> bool:
+    """Whether layer li of the plan (the appended identity is the last) can be widened: a hidden tanh or
+    sigmoid layer (the Q30 table, int32 weights), or the output layer (int32 weights)."""
+    n = len(model.layers) + (1 if model.layers[-1].activation != "linear" else 0)
+    return li == n - 1 or (0 <= li < n - 1 and model.layers[li].activation in WIDE_ACTIVATIONS)
+
+
+def _tanhw_range(lo: int, hi: int, sigmoid: bool = False) -> tuple[int, int]:
+    """(min, max) of tanh_q20_q30 (or sigmoid_q19_q30) over [lo, hi]: every count evaluated, by
+    segment, the full segments' extremes computed once (fixed.tanhw_extremes)."""
+    lim = fixed.TANHW_A_MAX + 1
+    lo, hi = max(lo, -lim), min(hi, lim)
+    ys = []
+    for a, b, neg in ((max(lo, 0), hi, False), (max(-hi, 1), -lo, True)):   # [0, hi] and the mirror of [lo, -1]
+        if a > b:
+            continue
+        mn, mx = fixed.tanhw_extremes(a, b)
+        ys += [-mx, -mn] if neg else [mn, mx]
+    if sigmoid:
+        ys = [int(fixed.sigmoid_from_tanhw(v)) for v in ys]
+    return int(min(ys)), int(max(ys))
 
 
 def _acc_bounds(W: list[int], B: int, x_lo: list[int], x_hi: list[int]) -> tuple[int, int, int]:
@@ -189,7 +220,9 @@ def _clip_format(lo: float, hi: float) -> tuple[int, int, int]:
     return q, int(round(lo * 2.0**q)), int(round(hi * 2.0**q))
 
 
-def _post_range(activation: str, lo: int, hi: int, alpha_q: int | None) -> tuple[int, int]:
+def _post_range(activation: str, lo: int, hi: int, alpha_q: int | None, wide: bool = False) -> tuple[int, int]:
+    if wide:
+        return _tanhw_range(lo, hi, activation == "sigmoid")
     if activation == "tanh":
         return _tanh_range(lo, hi)
     if activation == "sigmoid":
@@ -201,13 +234,17 @@ def _post_range(activation: str, lo: int, hi: int, alpha_q: int | None) -> tuple
 
 def _neuron(w_eff: np.ndarray, b_eff: float, e: int, x_lo: list[int], x_hi: list[int], activation: str,
             last: bool, out: SignalFormat, path, fp: str, clip: tuple[int, int, int] | None = None,
-            alpha_q: int | None = None) -> Neuron:
+            alpha_q: int | None = None, wide: bool = False, wide_in: bool = False) -> Neuron:
     """Integer weights, shift, accumulator type and proven ranges of one neuron at weight exponent e."""
     W = [int(v) for v in np.round(w_eff * 2.0**e)]
     B = int(round(float(b_eff) * 2.0**e))
     acc_lo, acc_hi, absum = _acc_bounds(W, B, x_lo, x_hi)
     tanh = activation == "tanh" and not last
-    if tanh:
+    wide_act = wide and not last
+    if wide_act:
+        tgt = fixed.TANHW_IN_FRAC if activation == "tanh" else fixed.SIGMOIDW_IN_FRAC
+        lo_c, hi_c = -fixed.TANHW_Z_LIM, fixed.TANHW_Z_LIM
+    elif tanh:
         tgt, lo_c, hi_c = fixed.TANH_IN_FRAC, -fixed.TANH_Z_LIM, fixed.TANH_Z_LIM
     elif last:
         tgt, lo_c, hi_c = 0, out.lo - out.centre, out.hi - out.centre
@@ -231,10 +268,13 @@ def _neuron(w_eff: np.ndarray, b_eff: float, e: int, x_lo: list[int], x_hi: list
     if sh < -30:
         raise InputError(path, fp, "expected weights below 2**30 per LSB of the next format")
     # int32 needs every partial sum in range, and a C shift count below 31 either way
-    acc64 = absum + rnd > fixed.INT32_MAX or sh > 30
+    # (int32 weights or inputs: always int64, so no int16-only path ever sees them)
+    acc64 = absum + rnd > fixed.INT32_MAX or sh > 30 or wide or wide_in
     n = Neuron(W, B, e, sh, lo_c, hi_c, acc64, acc_lo, acc_hi, int(pre[0]), int(pre[1]))
     n.w_eff, n.b_eff = tuple(float(v) for v in w_eff), float(b_eff)
-    if tanh:
+    if wide_act:
+        n.post_lo, n.post_hi = _post_range(activation, n.pre_lo, n.pre_hi, alpha_q, True)
+    elif tanh:
         n.post_lo, n.post_hi = _tanh_range(n.pre_lo, n.pre_hi)
     elif not last and activation != "linear":
         n.post_lo, n.post_hi = _post_range(activation, n.pre_lo, n.pre_hi, alpha_q)
@@ -243,8 +283,10 @@ def _neuron(w_eff: np.ndarray, b_eff: float, e: int, x_lo: list[int], x_hi: list
     return n
 
 
-def plan_model(model: Model) -> MlpPlan:
-    """Compute the fixed-point plan of ``model``."""
+def plan_model(model: Model, widen=()) -> MlpPlan:
+    """Compute the fixed-point plan of ``model``; ``widen``: the indices of the layers to widen
+    (:func:`widenable`; ``annfw generate --max-error``, codegen/max_error.py), none by default."""
+    widen = tuple(sorted(set(int(i) for i in widen)))
     hist = model.history
     sigs = {s.name: signal_format(s.name, s.min, s.max, s.unit, hist[s.name], model.path)
             for s in model.signals.values()}
@@ -288,9 +330,17 @@ def plan_model(model: Model) -> MlpPlan:
         act = layer.activation if not last else "linear"
         clip = _clip_format(*layer.clip) if act == "clip" else None
         alpha_q = fixed.leaky_alpha_q(layer.alpha) if act == "leaky_relu" else None
+        wide = li in widen
+        if wide and not widenable(model, li):
+            raise InputError(model.path, f"layers[{li}]", "expected a hidden tanh or sigmoid layer, or the output "
+                                                          "layer, to widen")
+        wide_in = li - 1 in widen and li > 0
+        wx = dict(wide=wide, wide_in=wide_in)
         neurons, out_fracs = [], []
         for i in range(layer.n_out):
-            e_max = _weight_exp(w_eff[i])
+            # int32 weights where widened, and where the inputs are a widened layer's int32 values (the
+            # products are int64 either way: one SMLAL on the M4, int16 weights would only lose bits)
+            e_max = _weight_exp(w_eff[i], fixed.INT32_MAX if wide or wide_in else 32767)
             fp = f"layers[{min(li, len(model.layers) - 1)}].weights[{i}]"
             out = outs[i] if last else outs[0]
             # a bias (or an output centre) far larger than the weights: lower E until the accumulator fits
@@ -298,7 +348,7 @@ def plan_model(model: Model) -> MlpPlan:
             while True:
                 try:
                     _neuron(w_eff[i], b_eff[i], e_max, x_lo, x_hi, layer.activation, last, out, model.path, fp,
-                            clip, alpha_q)
+                            clip, alpha_q, **wx)
                     break
                 except InputError as exc:
                     if "62 bits" not in exc.expected or e_max <= -60:
@@ -308,22 +358,24 @@ def plan_model(model: Model) -> MlpPlan:
             # accumulator in int32 (one SMLAD per two MACs on the M4); beyond that, int64.
             for e in range(e_max, e_max - INT32_DROP_MAX - 1, -1):
                 n = _neuron(w_eff[i], b_eff[i], e, x_lo, x_hi, layer.activation, last, out, model.path, fp,
-                            clip, alpha_q)
+                            clip, alpha_q, **wx)
                 if not n.acc64:
                     break
             else:
                 n = _neuron(w_eff[i], b_eff[i], e_max, x_lo, x_hi, layer.activation, last, out, model.path, fp,
-                            clip, alpha_q)
-            if layer.activation in ("tanh", "sigmoid") and not last:
+                            clip, alpha_q, **wx)
+            if wide and not last:
+                out_fracs.append(fixed.TANHW_OUT_FRAC)
+            elif layer.activation in ("tanh", "sigmoid") and not last:
                 out_fracs.append(fixed.TANH_OUT_FRAC)
             else:
                 out_fracs.append(0 if last else n.exp - n.shift)
             neurons.append(n)
         plans.append(LayerPlan(act, neurons, list(scale), out_fracs, last, alpha_q,
-                               clip[0] if clip is not None else None))
+                               clip[0] if clip is not None else None, wide, wide_in))
         # next layer's inputs
         x_lo = [n.post_lo for n in neurons]
         x_hi = [n.post_hi for n in neurons]
         scale = [2.0**-q for q in out_fracs]
         offset = [0.0] * len(neurons)
-    return MlpPlan(model, sigs, plans, appended)
+    return MlpPlan(model, sigs, plans, appended, widened=widen)

@@ -14,6 +14,7 @@ from annfw.firmware_templates import TEMPLATE_DIR
 from annfw import __version__
 from annfw.files import write_files_atomic
 from annfw.codegen import fixed
+from . import tanh_q30
 from .emit_mlp import emit_step
 from .plan import MlpPlan
 
@@ -81,7 +82,7 @@ def render_mlp(plan: MlpPlan) -> dict[str, tuple[str, str]]:
         "annfw_fixed.h": ("header", env.get_template("annfw_fixed.h.j2").render(common)),
         "annfw_tanh.c": ("source", env.get_template("annfw_tanh.c.j2").render(common)),
         "annfw_kernels_m4.S": ("source", (TEMPLATE_DIR / "annfw_kernels_m4.S").read_text()),
-
+        **tanh_q30.files(plan),   # the Q30 tanh of widened layers (--max-error), where used
         **dot_files(plan),
     }
 

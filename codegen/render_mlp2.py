@@ -132,6 +132,8 @@ def render_mlp2(plan: MlpPlan) -> dict[str, tuple[str, str]]:
         **act_header(),
     }
     files.update(dot_files(plan))
+    from . import tanh_q30
+    files.update(tanh_q30.files(plan))   # the Q30 tanh of widened layers (--max-error), where used
     if uses_tanh_table(plan):
         from annfw.firmware_templates import TEMPLATE_DIR
         files["annfw_tanh.c"] = ("source", env.get_template("annfw_tanh.c.j2").render(common))

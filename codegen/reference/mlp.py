@@ -25,8 +25,11 @@ class LayerArrays:
     tanh: bool
     act: str = "linear"          # the activation of a hidden layer ("linear" for the output layer)
     alpha_q: int | None = None   # leaky_relu
+    widened: bool = False        # the Q30 tanh / sigmoid (codegen/tanh_q30.py)
 
     def activate(self, pre: np.ndarray) -> np.ndarray:
+        if self.widened:
+            return fixed.tanh_q20_q30(pre) if self.tanh else fixed.sigmoid_q19_q30(pre)
         if self.tanh:
             return fixed.tanh_q16_q15(pre)
         if self.act == "sigmoid":
@@ -53,6 +56,7 @@ class MlpReference:
                 lp.activation == "tanh" and not lp.is_output,
                 lp.activation if not lp.is_output else "linear",
                 lp.alpha_q,
+                lp.widened and not lp.is_output,
             ))
         self.hist_signals = [s for s, f in plan.signals.items() if f.history > 0]
         self.outputs = list(self.model.output_signals)
