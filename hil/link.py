@@ -374,8 +374,8 @@ class LinkSession:
         line = self.stats_text()
         gone = self._target_gone()
         if gone is not None:
-            return TargetExited(f"the target {gone} (its process): no answer to {what}; link: {line}", gone, stats)
-        limit = (f"after {resent} re-sends (--retries {self.retries if by_count else resent})" if by_count
+            return TargetExited(f"the target {gone}: no answer to {what}; link: {line}", gone, stats)
+        limit = (f"after {resent} re-sends (the --retries cap)" if by_count
                  else f"within the step budget of {budget:g} s ({resent} re-sends)")
         if heard == 0:
             return LinkDown(f"no answer to {what} {limit}: the target was silent for {spent:.2f} s; check that "
