@@ -27,8 +27,8 @@ CODE_PACKED_LOOP = 64          # the pair loop's frame, plus per packed word of 
 CODE_PACKED_PER_WORD = 8
 CODE_MAC32 = 6                 # unrolled int32 MAC (ldrsh + mla, the weight an immediate)
 CODE_MAC64 = 10                # unrolled int64 MAC (the weight from the literal pool: 4 B more data)
-CODE_ACT = {"tanh": 36, "sigmoid": 44, "tanh_q30": 96, "sigmoid_q30": 104, "leaky_relu": 16,
-            "linear": 8, "relu": 8, "clip": 8}
+CODE_ACT = {"tanh": 36, "sigmoid": 44, "tanh_q30": 360, "sigmoid_q30": 370, "leaky_relu": 16,
+            "linear": 8, "relu": 8, "clip": 8}   # per call site (inlined); a packed loop has two
 
 
 def _why(lp, n, e_max: int, xm: list[int]) -> str:
@@ -80,7 +80,7 @@ def layer_rows(plan: MlpPlan) -> list[dict]:
             code = sum((CODE_MAC64 if n.acc64 else CODE_MAC32) * sum(1 for w in n.weights if w) for n in lp.neurons)
         act = lp.activation if not lp.is_output else "linear"
         key = act + ("_q30" if lp.widened and act in ("tanh", "sigmoid") else "")
-        code += CODE_ACT.get(key, 8) * n_out
+        code += CODE_ACT.get(key, 8) * (2 if pk else n_out)
         if lp.is_output:
             out_fmt = [f"Q{f.frac} ({f.name})" for f in plan.outputs]
             pre_fmt = out_fmt
