@@ -184,7 +184,7 @@ def test_output_is_deterministic(tmp_path):
         d = tmp_path / f"o{i}"
         res = annfw("generate", SHIPPED_IDENTIFIER.resolve(), "-o", d, cwd=cwd, env=env)
         assert res.returncode == 0, res.stderr
-        outs.append({p.name: p.read_bytes() for p in sorted(d.iterdir())})
+        outs.append({p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()})
     assert outs[0] == outs[1]
     sha = load_model(SHIPPED_IDENTIFIER).sha256
     assert all(sha in outs[0][n].decode() for n in ("eps_identifier.c", "eps_identifier.h"))
