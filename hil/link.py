@@ -74,7 +74,8 @@ class LinkTimeout(LinkError):
 class LinkDown(LinkTimeout):
     """A request's step budget ran out.  ``cause``: ``"exited"`` (the target process
     ended; ``status`` says how), ``"error rate"`` (answers came, damaged; ``error_rate``
-    is the measured rate) or ``"silence"`` (nothing came back).  The message names the
+    is the measured rate), ``"silence"`` (nothing came back) or ``"transport"`` (the port or
+    bus itself failed: an OS or driver error).  The message names the
     cause, what to change, and carries the link statistics."""
 
     def __init__(self, message: str, cause: str, stats: dict[str, Any] | None = None,
@@ -352,6 +353,25 @@ class LinkSession:
                 f"{100 * q['error_rate']:.1f} % of messages (about {q['error_rate_per_unit']:.1e} per "
                 f"{q['unit']}){rtt}")
 
+    def _io(self, fn, arg):
+        """One transport call; an OS or driver error of the port or bus becomes a :class:`LinkError`
+        that names it (and the target's exit, when it is gone): exit 4, never a traceback."""
+        try:
+            return fn(arg)
+        except LinkError:
+            raise
+        except Exception as exc:  # serial.SerialException is an OSError; python-can raises CanError
+            if not isinstance(exc, OSError) and type(exc).__module__.split(".")[0] not in ("serial", "can"):
+                raise
+            what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            gone = self._target_gone()
+            line = self.stats_text()
+            if gone is not None:
+                raise TargetExited(f"the target {gone}: the link failed ({what}); link: {line}", gone,
+                                   self.summary()) from None
+            raise LinkDown(f"the link failed: {what}; check the port or bus and that the target runs; "
+                           f"link: {line}", "transport", self.summary()) from None
+
     def _target_gone(self) -> str | None:
         if self.target_status is None:
             return None
@@ -491,7 +511,7 @@ class LinkSession:
         t_sent = None       # when a re-send went out in answer to a clean message (the link's
                             # round trip is then the time to the next clean one: unambiguous)
         try:
-            tr.send(msg)
+            self._io(tr.send, msg)
             if overlap is not None:
                 overlap()
             per_try = self.try_timeout(msg_type, cap)
@@ -513,7 +533,7 @@ class LinkSession:
                     again = short if (short is not None and delivered) else msg
                     clean = False
                 else:
-                    r = tr.recv(min(deadline, end) - now)
+                    r = self._io(tr.recv, min(deadline, end) - now)
                     damage = tr.take_damage()
                     clean = not damage  # what a re-send now answers is one clean message
                     if r is not None:
@@ -573,7 +593,7 @@ class LinkSession:
                     per_try = self.try_timeout(msg_type, cap)  # the link answers: no back-off
                 if time.monotonic() >= end:
                     raise self._down(msg_type, seq, t0, heard, resent, budget, False)
-                tr.send(again)
+                self._io(tr.send, again)
                 asked_short |= again is short
                 # re-sent on one clean NACK: the next clean NACK or reply answers this re-send
                 t_sent = time.monotonic() if clean else None
@@ -586,7 +606,7 @@ class LinkSession:
 
     def send(self, msg_type: int, payload: bytes = b"") -> None:
         """Fire-and-forget message (setpoints)."""
-        self.transport.send(Message(msg_type, self._next_seq(), payload))
+        self._io(self.transport.send, Message(msg_type, self._next_seq(), payload))
         self._sync_counters()
 
     def poll(self, timeout: float) -> Message | None:
@@ -596,7 +616,7 @@ class LinkSession:
         deadline = time.monotonic() + timeout
         while True:
             left = deadline - time.monotonic()
-            r = self.transport.recv(max(0.0, left))
+            r = self._io(self.transport.recv, max(0.0, left))
             if r is None:
                 self._sync_counters()
                 return None

@@ -90,8 +90,10 @@ def test_sigint_is_interrupted_with_every_row_counted(tmp_path) -> None:
     assert m["reason"].startswith("SIGINT") and 0 < m["rows"] < 24_000
 
 
-def test_sigkill_of_the_target_fails_naming_it(tmp_path) -> None:
-    p = _annfw(["hil", "--sim", "--mode", "pil", *LONG, "--record", str(tmp_path)])
+@pytest.mark.parametrize("mode", ["pil", "stream"])
+def test_sigkill_of_the_target_fails_naming_it(tmp_path, mode) -> None:
+    """PIL notices at its next request; stream at its next setpoint write (a port error, not a traceback)."""
+    p = _annfw(["hil", "--sim", "--mode", mode, *LONG, "--record", str(tmp_path)])
     try:
         _wait_rows(tmp_path, p)
         target = [c for c in _children(p.pid) if Path(f"/proc/{c}/comm").read_text().strip() == "sim_drive"]
@@ -101,7 +103,8 @@ def test_sigkill_of_the_target_fails_naming_it(tmp_path) -> None:
     finally:
         if p.poll() is None:
             p.kill()
-    assert p.returncode in (1, 4), err   # 4 once link failures have their own exit code
+    assert p.returncode == 4, err   # the link failed
+    assert "Traceback" not in err and "the target was killed by SIGKILL" in err
     m = _check(tmp_path, "failed")
     assert "the target was killed by SIGKILL" in m["reason"] and m["rows"] > 0
 
