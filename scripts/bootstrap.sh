@@ -66,7 +66,7 @@ stamp=.venv/.annfw-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   echo "[bootstrap] installing pip packages"
   .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-  .venv/bin/python -m pip install -q -e ".[test,plot,import]"
+  .venv/bin/python -m pip install -q -e ".[test,plot,import,xcp]"
   touch "$stamp"
 fi
 # benchmark-only dependency of benchmarks/emlearn_compare.py
