@@ -115,6 +115,15 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
     if args.record:
         check_output_dir(args.record, "--record")
+    if getattr(args, "format", "csv") == "mf4":
+        from annfw.errors import InputError
+
+        from .mdf import unavailable
+
+        if not args.record:
+            raise InputError(None, "--format", "mf4 is the format of a recording: give --record DIR too")
+        if unavailable():
+            raise InputError(None, "--format", unavailable())
     if getattr(args, "plot", None):
         _check_output_file(args.plot, "--plot")
     if args.write_dbc:
@@ -154,7 +163,8 @@ def cmd_hil(args: argparse.Namespace) -> int:
     rec: Recording | None = None
     try:
         if args.record:
-            rec = Recording(args.record, meta=_meta(args), can_log=bool(args.can) or (args.sim and args.transport == "can"))
+            rec = Recording(args.record, meta=_meta(args), fmt=getattr(args, "format", "csv"),
+                            can_log=bool(args.can) or (args.sim and args.transport == "can"))
         if args.sim:
             cmd = shlex.split(args.target_cmd)
             can_cmd = cmd if "can" in cmd else cmd + ["can"]
@@ -308,8 +318,9 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
 
         print(f"wrote {write_dbc(args.write_dbc, args.node)}", file=sys.stderr)
     is_can = args.transport == "can"
-    rec = Recording(args.record, meta={**_meta(args), "scenario": args.scenario, "target": args.target},
-                    can_log=is_can) if args.record else None
+    rec = Recording(args.record, meta={**_meta(args), "scenario": args.scenario, "target": args.target,
+                                       "loop_hz": board.loop_hz},
+                    can_log=is_can, fmt=getattr(args, "format", "csv")) if args.record else None
     sim: Any = None
     try:
         with tempfile.TemporaryDirectory(prefix="annfw-sim-") as d:
@@ -523,6 +534,11 @@ def register(sub: Any) -> None:
     p.add_argument("--record", metavar="DIR",
                    help="write session.csv and session.json (status running, then complete, interrupted or "
                         "failed, with reason, rows and the link counters) into DIR (created if missing)")
+    p.add_argument("--format", choices=["csv", "mf4"], default="csv",
+                   help="recording format: csv (default), or mf4: the CSV as always (kill-safe, written row by "
+                        "row) and, at the end of the session whatever the ending, an MDF4 copy session.mf4 "
+                        "(asammdf; one channel per column with its unit, the time master), recorded in "
+                        "session.json's mf4 (docs/hil-protocol.md, section 9)")
     p.add_argument("--write-dbc", metavar="FILE", help="write the DBC of the CAN layout")
     p.add_argument("--json", action="store_true", help="last line: one JSON object")
     p.set_defaults(func=cmd_hil)

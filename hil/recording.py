@@ -22,6 +22,11 @@
 * ``<name>.asc``: on CAN, every frame as a python-can ASC log, flushed per
   frame; ``<name>.blf`` is converted from it at the end (python-can buffers
   BLF, so it is never written live).
+* ``<name>.mf4`` (``fmt="mf4"``): an MDF4 copy of the CSV's full rows, made at
+  the end whatever the ending (:mod:`annfw.hil.mdf`), after the final sidecar;
+  the sidecar's ``mf4`` says ``writing``, then ``written`` (with what it holds)
+  or ``failed`` (with why: the session's status becomes ``failed`` unless it was
+  ``interrupted``, and :meth:`Recording.close` raises :class:`RecordingError`).
 """
 
 from __future__ import annotations
@@ -46,6 +51,8 @@ SIDECAR_RESERVE = 8192
 MAX_GAPS_LISTED = 200
 
 STATUSES = ("running", "complete", "interrupted", "failed")
+#: ``--format``: the CSV alone, or the CSV and an MDF4 copy made at the end
+FORMATS = ("csv", "mf4")
 _O_CLOEXEC = getattr(os, "O_CLOEXEC", 0)
 
 
@@ -90,9 +97,13 @@ def describe_write_error(exc: OSError) -> str:
 class RecordingError(InputError):
     """The recording could not be written (exit 2): the file, why, and what is on disk."""
 
-    def __init__(self, path: Path, exc: OSError, detail: str) -> None:
-        self.reason = describe_write_error(exc)
-        self.errno = exc.errno
+    def __init__(self, path: Path, exc: BaseException, detail: str) -> None:
+        if isinstance(exc, OSError):
+            self.reason = describe_write_error(exc)
+            self.errno = exc.errno
+        else:   # a converter's own error (asammdf)
+            self.reason = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0][:300] if str(exc).strip() else ''}"
+            self.errno = None
         super().__init__(str(path), "--record", f"{self.reason}; {detail}")
 
 
@@ -155,17 +166,23 @@ class Recording:
 
     def __init__(self, directory: str | Path, columns: Sequence[tuple[str, str]] = (),
                  meta: dict[str, Any] | None = None, name: str = "session",
-                 can_log: bool = False) -> None:
+                 can_log: bool = False, fmt: str = "csv") -> None:
+        if fmt not in FORMATS:
+            raise ValueError(f"fmt must be one of {FORMATS}, not {fmt!r}")
+        self.fmt = fmt
         self.dir = Path(directory)
         self.name = name
         self.columns = list(columns)
         self.csv_path = self.dir / f"{name}.csv"
         self.json_path = self.dir / f"{name}.json"
         self.asc_path = self.dir / f"{name}.asc" if can_log else None
+        self.mf4_path = self.dir / f"{name}.mf4" if fmt == "mf4" else None
         self.meta: dict[str, Any] = dict(meta or {})
         self.meta.update(started=time.strftime("%Y-%m-%dT%H:%M:%S%z"), status="running", reason=None,
                          rows=0, link={}, csv=self.csv_path.name,
-                         columns=[{"name": n, "unit": u} for n, u in self.columns])
+                         columns=[{"name": n, "unit": u} for n, u in self.columns], format=fmt)
+        if self.mf4_path is not None:
+            self.meta["mf4"] = {"file": self.mf4_path.name, "status": "pending", "reason": None}
         self.gaps: list[dict[str, Any]] = []
         self.error: RecordingError | None = None
         self.closed = False
@@ -185,6 +202,11 @@ class Recording:
             self.dir.mkdir(parents=True, exist_ok=True)
             current = self.csv_path
             self._fd = os.open(self.csv_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | _O_CLOEXEC, 0o666)
+            current = self.dir / f"{name}.mf4"
+            try:   # an earlier session's copy must not sit beside this session's CSV
+                os.unlink(current)
+            except FileNotFoundError:
+                pass
             current = self.json_path
             _write_json_atomic(self.json_path, self.meta, SIDECAR_RESERVE)
             if self.asc_path is not None:
@@ -342,6 +364,46 @@ class Recording:
             self.meta.update(status=status, reason=reason, rows=rows, csv_bytes=size,
                              gaps=self.gaps[:MAX_GAPS_LISTED], gaps_total=len(self.gaps),
                              link=dict(stats or {}), finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+            if self.mf4_path is not None:
+                self.meta["mf4"] = {"file": self.mf4_path.name, "status": "writing", "reason": None}
+            self._write_sidecar()
+        if self.mf4_path is not None:
+            self._write_mf4()
+
+    def _write_mf4(self) -> None:
+        """The MF4 copy of the CSV's full rows, after the final sidecar (which says ``writing``);
+        the sidecar then says ``written`` or ``failed`` and why.  A failure makes a complete
+        session ``failed`` and raises :class:`RecordingError` (exit 2); an interrupted or failed
+        one keeps its status and reason.  Ctrl-C while it is written: ``interrupted`` in ``mf4``, then re-raised."""
+        from . import mdf
+
+        assert self.mf4_path is not None
+        size, rows = self._committed
+        try:
+            info = mdf.write_mf4(self.csv_path, size, self.mf4_path, self.meta)
+        except KeyboardInterrupt:
+            with _SignalsHeld():
+                self.meta["mf4"] = {"file": None, "status": "interrupted",
+                                    "reason": f"SIGINT (Ctrl-C) while {self.mf4_path.name} was written"}
+                self._write_sidecar()
+            raise
+        except Exception as exc:   # OSError (full disk ...) or asammdf's own error
+            err = RecordingError(self.mf4_path, exc, f"{self.csv_path.name} holds the recording "
+                                                     f"({rows} rows) and {self.json_path.name} says so; "
+                                                     f"{self.mf4_path.name} was not written")
+            with _SignalsHeld():
+                self.meta["mf4"] = {"file": None, "status": "failed",
+                                    "reason": f"{err.reason} writing {self.mf4_path.name}"}
+                if self.meta.get("status") == "complete":   # failed or interrupted: the session's reason stays
+                    self.meta["status"] = "failed"
+                    self.meta["reason"] = (f"{err.reason} writing {self.mf4_path.name} (the session ran to its "
+                                           f"end; {self.csv_path.name} holds all {rows} rows)")
+                if self.error is None:
+                    self.error = err
+                self._write_sidecar()
+            raise err from None
+        with _SignalsHeld():
+            self.meta["mf4"] = {"file": self.mf4_path.name, "status": "written", "reason": None, **info}
             self._write_sidecar()
 
     def finish(self, exc: BaseException | None, stats: dict[str, Any] | None = None, target: Any = None) -> None:
