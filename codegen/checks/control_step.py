@@ -38,6 +38,26 @@ OUT_CTRL = np.dtype([("cmd", "<u4"), ("state", "u1"), ("fault", "u1"), ("corr", 
                      ("steer", "<i2"), ("cl", "<i2")])
 FAST_FIELDS = OUT_FAST.names
 CTRL_FIELDS = OUT_CTRL.names
+# the drive runner writes after each control event's 16 bytes the measurement fields of annfw_drive_t
+# (the A2L's MEASUREMENTs): control_step_count, cal_applied_step, meas_angle, meas_current_ma, meas_speed
+X_FIELDS = (("count", "<u4"), ("cal_applied", "<u4"), ("meas_angle", "<i4"), ("meas_cur", "<i4"),
+            ("meas_speed", "<i4"))
+
+
+def out_ctrl_x(fw) -> np.dtype:
+    """The drive runner's extra record after a control event's 16 bytes: the X_FIELDS; on a board with a
+    [calibration] table also the return code of the last annfw_cal_write and the page in force."""
+    fields = list(X_FIELDS)
+    n = cal_words(fw)
+    if n:
+        fields += [("cal_rc", "<i4"), ("cal", "<i4", (n,))]
+    return np.dtype(fields)
+
+
+def cal_words(fw) -> int:
+    """int32 words of the board's calibration page (0: no [calibration] table)."""
+    cal = getattr(fw, "cal", None)
+    return len(cal.fields) if cal is not None else 0
 
 # rack model (models/eps_rack.py EpsRackParams defaults)
 R_PHASE, KE_PHASE, J_MOTOR, J_RACK = 0.025, 0.02865, 1.5e-4, 0.05
@@ -61,6 +81,8 @@ class DriveVectors:
     rec: np.ndarray        # (n_seq, n_events) REC
     want: np.ndarray       # (n_seq, n_events, 16) uint8: the expected output records
     real: dict             # plant trace for the tests: steer_deg, ref_deg, state (per control event)
+    want_x: np.ndarray | None = None   # (n_seq, n_events, out_ctrl_x size) uint8: control events' extra record
+    cal: list | None = None            # per sequence: [(event, offset, bytes), ...] annfw_cal_write before the event
 
     @property
     def shape(self):
@@ -237,6 +259,11 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
 
     rec = np.zeros((n, ne), dtype=REC)
     want = np.zeros((n, ne, 16), dtype=np.uint8)
+    xd = out_ctrl_x(fw)
+    want_x = np.zeros((n, ne, xd.itemsize), dtype=np.uint8)
+    ncal = cal_words(fw)
+    cal_plan = cal_schedule(fw, rng, n, steps, ev_per, kind) if ncal else None
+    cal_log: list | None = [[] for _ in range(n)] if ncal else None
     steer_tr = np.zeros((n, steps))
     state_tr = np.zeros((n, steps), dtype=np.int64)
     cnt_tr = np.zeros((n, steps), dtype=np.int64)
@@ -299,6 +326,11 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
             if counter_board:
                 lat_cap = np.where(idx, pend_cap, lat_cap)
                 lat_v = lat_v | idx
+            if cal_plan is not None and e in cal_plan:
+                # annfw_cal_write from the main loop before this event (it preempts nothing: the steps do)
+                for q, off, data in cal_plan[e]:
+                    drv.cal_write(st, q, off, data)
+                    cal_log[q].append((e, off, data))
             if cm.any():
                 # counter boards: the control step reads the counter and the edge times itself, at its own
                 # instant (the record's counter, t_edge, t_now: the plant now, after the period's fast steps)
@@ -312,6 +344,11 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
                 for f in CTRL_FIELDS:
                     rw[f] = o[f]
                 want[cm, e] = rw[cm].view(np.uint8).reshape(-1, 16)
+                xo = drv.control_extras(st)
+                rx = np.zeros(n, dtype=xd)
+                for f in xd.names:
+                    rx[f] = xo[f]
+                want_x[cm, e] = rx[cm].view(np.uint8).reshape(-1, xd.itemsize)
                 steer_tr[:, kc] = plant.steer_deg()
                 state_tr[:, kc] = st["state"]
                 cnt_tr[:, kc] = plant.cnt if counter_board else cnt_seen   # the count of the position
@@ -335,7 +372,44 @@ def _one_batch(fw, rng, n, steps, k_fast, stress):
                 pend = pend | cross
     real = {"steer_deg": steer_tr, "ref_deg": ref / af, "state": state_tr, "count": cnt_tr, "torque_agree": agree,
             "torque_driven": driven}
-    return DriveVectors("closed_loop_stress" if stress else "closed_loop", rec, want, real)
+    return DriveVectors("closed_loop_stress" if stress else "closed_loop", rec, want, real, want_x, cal_log)
+
+
+def cal_schedule(fw, rng, n: int, steps: int, ev_per: int, kind) -> dict:
+    """The calibration writes of a batch (boards with a [calibration] table): {event: [(sequence, offset,
+    bytes), ...]}.  Per sequence a few writes at random events (before a fast or a control event), mostly in
+    RUN: one field or several contiguous ones, values at the raw limits or random inside them, and refused
+    ones (a value one LSB outside its range, a partial field, a misaligned offset, past the page's end)."""
+    cal = fw.cal
+    words = len(cal.fields)
+    lo = np.array([f.raw_min for f in cal.fields], dtype=np.int64)
+    hi = np.array([f.raw_max for f in cal.fields], dtype=np.int64)
+    lead = run_lead(fw)
+    out: dict = {}
+    for q in range(n):
+        for _ in range(int(rng.integers(2, 9))):
+            kc = int(rng.integers(lead, steps)) if rng.random() < 0.85 or steps <= lead else int(rng.integers(0, steps))
+            e = kc * ev_per + int(rng.integers(0, ev_per))
+            a = int(rng.integers(0, words))
+            b = int(rng.integers(a + 1, words + 1))
+            vals = np.where(rng.random(b - a) < 0.3, np.where(rng.random(b - a) < 0.5, lo[a:b], hi[a:b]),
+                            rng.integers(lo[a:b], hi[a:b] + 1))
+            data = vals.astype("<i4").tobytes()
+            off = 4 * a
+            bad = rng.random()
+            if bad < 0.08:        # one LSB outside the range
+                j = int(rng.integers(0, b - a))
+                v = list(vals)
+                v[j] = lo[a + j] - 1 if rng.random() < 0.5 else hi[a + j] + 1
+                data = np.array(v, dtype=np.int64).astype("<i4").tobytes()
+            elif bad < 0.12:      # a partial field
+                data = data[:-int(rng.integers(1, 4))] if len(data) > 4 or rng.random() < 0.5 else data[:2]
+            elif bad < 0.16:      # misaligned
+                off += int(rng.integers(1, 4))
+            elif bad < 0.18:      # past the end of the page
+                off = 4 * words - 4 * (b - a) + 4
+            out.setdefault(e, []).append((q, off, data))
+    return out
 
 
 def trim_vectors(sets: list[DriveVectors], n: int, count_type: int) -> list[DriveVectors]:
@@ -352,7 +426,9 @@ def trim_vectors(sets: list[DriveVectors], n: int, count_type: int) -> list[Driv
         per = (v.rec["type"] == count_type).sum(axis=1)
         full = int(np.searchsorted(np.cumsum(per), left, side="right"))
         if full:
-            out.append(DriveVectors(v.kind, v.rec[:full], v.want[:full], {k: a[:full] for k, a in v.real.items()}))
+            out.append(DriveVectors(v.kind, v.rec[:full], v.want[:full], {k: a[:full] for k, a in v.real.items()},
+                                    None if v.want_x is None else v.want_x[:full],
+                                    None if v.cal is None else v.cal[:full]))
             left -= int(per[:full].sum())
         if full < v.shape[0] and left > 0:
             q = full
@@ -360,32 +436,64 @@ def trim_vectors(sets: list[DriveVectors], n: int, count_type: int) -> list[Driv
             ne = int(hit[left - 1]) + 1
             n_ctrl = int((v.rec["type"][q, :ne] == 1).sum())
             real = {k: (a[q:q + 1, :n_ctrl] if a.ndim == 2 else a[q:q + 1]) for k, a in v.real.items()}
-            out.append(DriveVectors(v.kind, v.rec[q:q + 1, :ne], v.want[q:q + 1, :ne], real))
+            out.append(DriveVectors(v.kind, v.rec[q:q + 1, :ne], v.want[q:q + 1, :ne], real,
+                                    None if v.want_x is None else v.want_x[q:q + 1, :ne],
+                                    None if v.cal is None else [[c for c in v.cal[q] if c[0] < ne]]))
             left = 0
     return out
 
 
+CAL_MAX_WRITES = 256   # annfw_cal_write calls per sequence the runner holds
+CAL_MAX_BYTES = 64     # bytes per write
+
+
 def encode(sets: list[DriveVectors]) -> bytes:
-    parts = [b"DRV1", np.array([sum(v.shape[0] for v in sets)], dtype="<i4").tobytes()]
+    """DRV1 (no calibration page), or DRV2: per sequence also its annfw_cal_write calls before the events."""
+    cal = any(v.cal is not None for v in sets)
+    parts = [b"DRV2" if cal else b"DRV1", np.array([sum(v.shape[0] for v in sets)], dtype="<i4").tobytes()]
     for v in sets:
         n, ne = v.shape
-        count = np.full((n, 1), ne, dtype="<i4").view(np.uint8).reshape(n, 4)
-        parts.append(np.concatenate([count, v.rec.view(np.uint8).reshape(n, -1)], axis=1).tobytes())
+        if not cal:
+            count = np.full((n, 1), ne, dtype="<i4").view(np.uint8).reshape(n, 4)
+            parts.append(np.concatenate([count, v.rec.view(np.uint8).reshape(n, -1)], axis=1).tobytes())
+            continue
+        for q in range(n):
+            writes = v.cal[q] if v.cal is not None else []
+            if len(writes) > CAL_MAX_WRITES:
+                raise ValueError(f"at most {CAL_MAX_WRITES} calibration writes per sequence")
+            parts.append(np.array([ne, len(writes)], dtype="<i4").tobytes())
+            for e, off, data in writes:
+                if len(data) > CAL_MAX_BYTES:
+                    raise ValueError(f"at most {CAL_MAX_BYTES} bytes per calibration write")
+                parts.append(np.array([e], dtype="<i4").tobytes() + np.array([off, len(data)], dtype="<u2").tobytes()
+                             + data.ljust(CAL_MAX_BYTES, b"\0"))
+            parts.append(v.rec[q].tobytes())
     return b"".join(parts)
 
 
 def compare(sets: list[DriveVectors], raw: bytes, res: BlockResult, count_type: int) -> None:
-    """Every event's 16 output bytes must agree; counts steps of ``count_type`` (1 control, 0 fast)."""
-    total = sum(int(np.prod(v.shape)) for v in sets)
-    if len(raw) != 16 * total:
-        raise BuildError(f"drive runner returned {len(raw)} bytes, expected {16 * total}")
-    got_all = np.frombuffer(raw, dtype=np.uint8).reshape(-1, 16)
+    """Every event's 16 output bytes must agree, and each control event's extra record (the measurement
+    fields, the calibration page in force); counts steps of ``count_type`` (1 control, 0 fast)."""
+    xs = next((v.want_x.shape[2] for v in sets if v.want_x is not None), 0)
+    sizes = [16 + xs * (v.rec["type"].reshape(-1).astype(np.int64)) for v in sets]
+    total = sum(int(z.sum()) for z in sizes)
+    if len(raw) != total:
+        raise BuildError(f"drive runner returned {len(raw)} bytes, expected {total}")
+    got_all = np.frombuffer(raw, dtype=np.uint8)
     pos = seq_base = 0
-    for v in sets:
+    for v, size in zip(sets, sizes):
         n, ne = v.shape
-        got = got_all[pos:pos + n * ne].reshape(n, ne, 16)
-        pos += n * ne
+        start = pos + np.concatenate([[0], np.cumsum(size)[:-1]])
+        pos += int(size.sum())
+        got = got_all[start[:, None] + np.arange(16)].reshape(n, ne, 16)
         bad = (got != v.want).any(axis=2)
+        got_x = None
+        if xs:
+            ctrl = v.rec["type"].reshape(-1) == 1
+            got_x = np.zeros((n * ne, xs), dtype=np.uint8)
+            got_x[ctrl] = got_all[start[ctrl][:, None] + 16 + np.arange(xs)]
+            got_x = got_x.reshape(n, ne, xs)
+            bad = bad | (got_x != v.want_x).any(axis=2)
         res.vectors += v.count(count_type)
         res.mismatches += int(bad.sum())
         if bad.any() and res.first_mismatch is None:
@@ -401,11 +509,26 @@ def compare(sets: list[DriveVectors], raw: bytes, res: BlockResult, count_type: 
                 "inputs": {f: int(rr[f]) for f in REC.names if not f.startswith("pad")},
                 "expected": {f: int(exp[f]) for f in dt.names}, "got": {f: int(gt[f]) for f in dt.names},
             }
+            if typ == 1 and got_x is not None:
+                xd = _x_dtype_of(xs)
+                ex, gx = v.want_x[q, k].copy().view(xd)[0], got_x[q, k].copy().view(xd)[0]
+                for f in xd.names:
+                    res.first_mismatch["expected"][f] = np.asarray(ex[f]).tolist()
+                    res.first_mismatch["got"][f] = np.asarray(gx[f]).tolist()
         seq_base += n
 
 
+def _x_dtype_of(size: int) -> np.dtype:
+    """out_ctrl_x's dtype from its size (the extra record's layout is fixed but for the page's words)."""
+    base = np.dtype(list(X_FIELDS))
+    if size == base.itemsize:
+        return base
+    return np.dtype(list(X_FIELDS) + [("cal_rc", "<i4"), ("cal", "<i4", ((size - base.itemsize) // 4 - 1,))])
+
+
 def runner_ctx(fw) -> dict:
-    return {"p": fw.drive}
+    return {"p": fw.drive, "cal": getattr(fw, "cal", None), "cal_max_writes": CAL_MAX_WRITES,
+            "cal_max_bytes": CAL_MAX_BYTES}
 
 
 class ControlStepCheck:

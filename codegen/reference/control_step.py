@@ -123,7 +123,8 @@ class DriveReference:
         st = {k: z() for k in ("cmd", "wd", "reference", "arm", "brake", "state", "fault", "timer", "cl", "corr",
                                "home_last", "home_cnt", "home_done", "seq", "fast_faults", "setpos_req", "setpos_val",
                                "speed_req", "cmd_age", "last_seq", "err_prev", "u_applied", "u_cmd", "idx_corr",
-                               "elec_fast", "sel", "active", "ang", "pat", "pub_duty", "pub_lim", "pub_sec")}
+                               "elec_fast", "sel", "active", "ang", "pat", "pub_duty", "pub_lim", "pub_sec",
+                               "count", "cal_applied", "meas_angle", "meas_cur", "meas_speed")}
         st["enc"] = self.enc.init_state(batch)
         st["six"] = self.six.init_state(batch)
         st["ctrl"] = self._ctrl_init(batch)
@@ -218,6 +219,7 @@ class DriveReference:
         w = lambda key, v: st.__setitem__(key, np.where(m, v, st[key]))  # noqa: E731
         es = st["enc"]
         counter = p.enc_input != "levels"
+        w("count", (st["count"] + 1) & 0xFFFFFFFF)   # first thing
         if counter:
             self._encoder_in(st, hal, m)
         faults = (np.asarray(hal["faults"], dtype=np.int64) | st["fast_faults"]) != 0
@@ -228,6 +230,8 @@ class DriveReference:
         errs = es["errors"]
         new_err = errs != st["err_prev"]
         w("err_prev", errs)
+        w("meas_angle", steer)
+        w("meas_speed", es["speed"])
         r = fixed.clamp(st["reference"], p.lim_lo, p.lim_hi)
         arm = st["arm"] != 0
         state, fault, timer = st["state"].copy(), st["fault"].copy(), st["timer"].copy()
@@ -254,7 +258,9 @@ class DriveReference:
             cur = np.asarray(hal["cur_ma"], dtype=np.int64)
             excess = fixed.clamp(np.abs(fixed.clamp(cur, -2**30, 2**30)) - p.ilim_ma, -EXCESS_LIM, EXCESS_LIM)
             cl = fixed.clamp(st["cl"] + fixed.rshift_round(excess * p.cl_k, CL_BITS), 0, uabs)
-            upd = arm & (np.asarray(hal["cur_valid"]) != 0)
+            valid = np.asarray(hal["cur_valid"]) != 0
+            w("meas_cur", np.where(valid, cur, 0))
+            upd = arm & valid
             w("cl", np.where(upd, cl, st["cl"]))
         else:
             w("cl", np.zeros(n, dtype=np.int64))
@@ -428,6 +434,13 @@ class DriveReference:
         e = np.where(e >= p.cpr, e - p.cpr, e)
         w("ang", publish_angle(fk, e, st["enc"]["last_raw"]))
         w("cmd_age", np.zeros_like(st["cmd_age"]))
+
+    def control_extras(self, st) -> dict:
+        """The measurement fields the drive runner reports after a control step besides control_outputs:
+        control_step_count, cal_applied_step, meas_angle, meas_current_ma, meas_speed."""
+        return {"count": st["count"].copy(), "cal_applied": st["cal_applied"].copy(),
+                "meas_angle": st["meas_angle"].copy(), "meas_cur": st["meas_cur"].copy(),
+                "meas_speed": st["meas_speed"].copy()}
 
     def control_outputs(self, st) -> dict:
         """What the runner reports after a control step."""

@@ -114,6 +114,11 @@ void annfw_drive_init(annfw_drive_t *d)
             }
         }
     }
+    d->control_step_count = 0;
+    d->cal_applied_step = 0;
+    d->meas_angle = 0;
+    d->meas_current_ma = 0;
+    d->meas_speed = 0;
     encoder_init(&d->enc);
     six_step_init(&d->six);
     pid_init(&d->ctrl);
@@ -280,6 +285,7 @@ static void publish(annfw_drive_t *d, uint32_t mode, uint32_t aux, int32_t u)
 
 void annfw_control_step(annfw_drive_t *d)
 {
+    d->control_step_count++;
     encoder_in(d);
     {
     const int faults = (annfw_hal_faults() | d->fast_faults) != 0u;
@@ -299,6 +305,8 @@ void annfw_control_step(annfw_drive_t *d)
     uint32_t cmd;
     d->wd = wd;
     d->err_prev = errs;
+    d->meas_angle = steer;
+    d->meas_speed = d->enc.speed;
 
     /* arming and faults */
     if (!arm) {
@@ -326,8 +334,10 @@ void annfw_control_step(annfw_drive_t *d)
     /* current-limit foldback */
 #if ILIM_MA > 0
     {
-        int32_t cur;
-        if (annfw_hal_current_ma(&cur) && arm) {
+        int32_t cur = 0;
+        const int cur_valid = annfw_hal_current_ma(&cur);
+        d->meas_current_ma = cur_valid ? cur : 0;
+        if (cur_valid && arm) {
             const int32_t c = annfw_clamp32(cur, -(1 << 30), 1 << 30);
             /* beyond +-120003 mA the foldback saturates anyway: clamped there, the product fits 32 bits */
             const int32_t excess = annfw_clamp32((c < 0 ? -c : c) - ILIM_MA, -120003, 120003);

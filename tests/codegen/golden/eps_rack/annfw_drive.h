@@ -56,9 +56,16 @@ typedef union {
 } annfw_out_t;
 
 typedef struct {
-    /* handed between the steps (docs/timing.md): each written by one side, one aligned access each */
-    const annfw_out_t *volatile fcmd; /* control -> fast: the six_step outputs per sector of the command
-                                   * in force (tab[0], tab[1], or a constant coast / brake table) */
+    /* measurement (XCP/A2L, docs/xcp.md), written by the control step */
+    uint32_t control_step_count;   /* +1 by every control step, first thing (wraps at 2^32) */
+    uint32_t cal_applied_step;     /* control_step_count of the step at which the last calibration write took
+                                    * effect (0: none yet) */
+    int32_t meas_angle;            /* this step's steering angle, deg * 2^ANNFW_ANGLE_FRAC */
+    int32_t meas_current_ma;       /* this step's phase current reading, mA (0 when the HAL has none) */
+    int32_t meas_speed;            /* the encoder block's speed, mechanical rpm * 2^ENCODER_SPEED_FRAC, motor sense */
+    /* handed between the steps (docs/timing.md): each written by one side, one aligned access each
+     * (fcmd, the pointer, is the struct's last member: every field before it has the same offset on
+     * LP64 hosts and ILP32 Cortex-M, as the A2L's segment-relative addresses need) */
     volatile uint32_t ang;         /* control -> fast: the angle word, elec = (ang + K raw) mod CPR */
     uint16_t cmd_age;              /* fast steps since the control step last published (it stores 0;
                                     * the fast step counts up to FAST_TIMEOUT + 1; fast steps preempt it) */
@@ -91,6 +98,8 @@ typedef struct {
     volatile int32_t reference;    /* steering reference, deg * 2^ANNFW_ANGLE_FRAC */
     volatile uint32_t wd;          /* control steps since the last watchdog feed (saturates at 0xFFFF) */
     volatile uint8_t arm, brake;
+    const annfw_out_t *volatile fcmd; /* control -> fast: the six_step outputs per sector of the command
+                                   * in force (tab[0], tab[1], or a constant coast / brake table) */
 } annfw_drive_t;
 
 /* Everything off and zero: DISARMED, command COAST. */
