@@ -55,10 +55,23 @@ CASES = ([("model", p.stem, p) for p in MODELS] + [("board", BOARD.stem, None)]
          + [("board", f"{BOARD.stem}+{p.stem}", p) for p in CONTROLLERS])
 
 
+_EPK = re.compile(r'(EPK[ "]+)[0-9a-f]{32}')
+
+
 def normalise(name: str, text: str) -> str:
-    """The version string of the first comment (its first two lines) becomes ``annfw VERSION``."""
+    """The version string of the first comment (its first two lines) becomes ``annfw VERSION``.
+
+    The A2L and the XCP ROM carry the version (and the EPK, which hashes it) throughout: there every
+    version string, the EPK and the lengths that follow from them are normalised, and the ROM's byte
+    array (the EPK, the name and the A2L text, checked against the A2L in tests/codegen/test_a2l.py)
+    becomes its row count."""
     if name.endswith(".json"):
         return text
+    if name.endswith(".a2l") or name.startswith("annfw_xcp_rom."):
+        text = _EPK.sub(r"\1EPK", _VERSION.sub(r"\1VERSION", text))
+        text = re.sub(r"(_(?:LEN|SIZE)) \d+u", r"\1 Nu", text)
+        text = re.sub(r"A2L text \(\d+ bytes\)", "A2L text (N bytes)", text)
+        return re.sub(r"(= \{\n)(.*?)(\n\};)", lambda m: f"{m.group(1)}    /* bytes */{m.group(3)}", text, flags=re.S)
     lines = text.split("\n")
     for i in range(min(2, len(lines))):
         lines[i] = _VERSION.sub(r"\1VERSION", lines[i])
