@@ -197,6 +197,8 @@ def render_firmware(fw: Firmware) -> dict[str, tuple[str, str]]:
     files["annfw_drive.h"] = ("header", render_template("drive.h.j2", ctx))
     # role "drive": built into the firmware and the drive runner, not into the block runners (it needs the HAL)
     files["annfw_drive.c"] = ("drive", render_template("drive.c.j2", ctx))
+    from .render_xcp import render_xcp   # the XCP slave, role "xcp" (docs/xcp.md)
+    files.update(render_xcp(fw, files))
     return files
 
 

@@ -66,7 +66,7 @@ def integration_files(name: str, files: dict[str, tuple[str, str]], plans: list[
     """
     from .render import environment
     ident = re.sub(r"\W", "_", name)
-    lib_c = sorted(n for n, (r, _) in files.items() if r in ("source", "drive") and n.endswith(".c"))
+    lib_c = sorted(n for n, (r, _) in files.items() if r in ("source", "drive", "xcp") and n.endswith(".c"))
     asm = sorted(n for n, (r, _) in files.items() if r == "source" and n.endswith(".S"))
     headers = sorted(n for n, (r, _) in files.items() if n.endswith(".h"))
     drive = None

@@ -1,0 +1,141 @@
+"""The XCP slave's files in a board's firmware (docs/xcp.md).
+
+``render_xcp(fw, files)`` returns, for the rendered firmware ``files`` of a board:
+
+* ``annfw_xcp.h``/``annfw_xcp.c``: the transport-independent packet processor (copied from
+  ``firmware_templates/xcp/``);
+* ``annfw_xcp_tl.h``/``annfw_xcp_tl.c``: the transport framing (ETH, SxI, CAN) around it;
+* ``annfw_xcp_drive.h``/``annfw_xcp_drive.c``: annfw's address map on an ``annfw_drive_t``;
+* ``annfw_xcp_cfg.h``: the board's events (cycle and time unit from ``loop_hz``, the commutation
+  prescaler), MAX_CTO/MAX_DTO per transport, the CAN identifiers, the sizes;
+* ``annfw_xcp_rom.h``/``annfw_xcp_rom.c`` only when ``files`` has no ROM yet (the A2L generator,
+  :mod:`annfw.codegen.a2l`, normally provides it): :func:`rom_files`, with the A2L text given.
+
+Role ``xcp``: built into the library (CMake, Make), not into verify's block runners.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from fractions import Fraction
+
+from annfw import __version__
+from annfw.firmware_templates import TEMPLATE_DIR
+
+XCP_DIR = TEMPLATE_DIR / "xcp"
+ROLE = "xcp"
+MAX_CTO = {"tcp": 255, "udp": 255, "sxi": 64, "can": 8}
+MAX_DTO = {"tcp": 512, "udp": 512, "sxi": 64, "can": 8}
+CAN_ID_CMD = 0x18FFA000
+CAN_ID_RES = 0x18FFA001
+ETH_PORT = 5555
+MAX_DAQ = 4
+MAX_ENTRY_SIZE = 8
+COMM_EVENT_HZ = 2000.0
+COPIED = ("annfw_xcp.h", "annfw_xcp.c", "annfw_xcp_tl.h", "annfw_xcp_tl.c", "annfw_xcp_drive.h",
+          "annfw_xcp_drive.c")
+# the identification ROM's layout (docs/xcp.md, "Address map"): EPK, name, A2L file name, A2L text
+ROM_EPK_LEN, ROM_NAME_OFF, ROM_A2LNAME_OFF, ROM_A2L_OFF = 32, 32, 64, 128
+
+
+def time_unit(period_s: Fraction) -> tuple[int, int]:
+    """(cycle, XCP time unit code) of an event period: the coarsest unit (0 = 1 ns .. 6 = 1 ms) in which
+    the period is a whole number of at most 255 units (2.5 ms: 25 x 100 us), else the nearest of 1 us."""
+    for code in range(6, -1, -1):
+        cyc = period_s / Fraction(10) ** (code - 9)
+        if cyc.denominator == 1 and 1 <= cyc <= 255:
+            return int(cyc), code
+    for code in range(6, -1, -1):
+        cyc = period_s / Fraction(10) ** (code - 9)
+        if cyc >= 25:
+            return min(255, round(cyc)), code
+    return 1, 0
+
+
+def comm_prescaler(commutation_hz: float) -> int:
+    """Event 1 fires every this many commutation steps (about 2 kHz: 10 at 20 kHz)."""
+    return max(1, int(round(commutation_hz / COMM_EVENT_HZ)))
+
+
+def events(board) -> list[dict]:
+    """The two event channels of a board: name, cycle, unit code, priority, rate (Hz)."""
+    pre = comm_prescaler(board.commutation_hz)
+    ctl = Fraction(1) / Fraction(board.loop_hz).limit_denominator(10**6)
+    com = Fraction(pre) / Fraction(board.commutation_hz).limit_denominator(10**6)
+    out = []
+    for name, period, prio in (("control", ctl, 0), ("commutation", com, 1)):
+        cyc, unit = time_unit(period)
+        out.append({"name": name, "cycle": cyc, "unit": unit, "priority": prio, "hz": float(1 / period)})
+    return out
+
+
+def cfg_header(fw) -> str:
+    """annfw_xcp_cfg.h of the board."""
+    from .render import environment
+
+    b = fw.board
+    ev = events(b)
+    init = "{" + ", ".join(f'{{"{e["name"]}", {e["cycle"]}u, {e["unit"]}u, {e["priority"]}u}}' for e in ev) + "}"
+    xcp = getattr(b, "xcp", None) or {}
+    ctx = {"version": __version__, "b": b, "ev": ev, "events_init": init, "prescaler": comm_prescaler(b.commutation_hz),
+           "comm_hz": ev[1]["hz"], "max_cto": MAX_CTO, "max_dto": MAX_DTO,
+           "can_id_cmd": int(xcp.get("can_id_cmd", CAN_ID_CMD)), "can_id_res": int(xcp.get("can_id_res", CAN_ID_RES)),
+           "port": ETH_PORT, "max_daq": MAX_DAQ, "max_entry": MAX_ENTRY_SIZE}
+    return environment().get_template("xcp/annfw_xcp_cfg.h.j2").render(ctx)
+
+
+def _c_bytes(data: bytes, per_line: int = 16) -> str:
+    return "\n".join("    " + ", ".join(f"0x{x:02X}" for x in data[i:i + per_line]) + ","
+                     for i in range(0, len(data), per_line))
+
+
+def rom_files(name: str, epk: str, a2l_name: str, a2l_text: str) -> dict[str, tuple[str, str]]:
+    """annfw_xcp_rom.h/.c: the identification ROM (segment 2) holding the EPK (32 ASCII bytes), the name
+    (NUL padded to 32 bytes), the A2L file name (NUL padded to 64) and the A2L text (docs/xcp.md).  The
+    *_LEN macros are the unpadded lengths, which GET_ID answers."""
+    key = epk.encode("ascii")[:ROM_EPK_LEN]
+    nm = name.encode("ascii", "replace")[:ROM_A2LNAME_OFF - ROM_NAME_OFF - 1]
+    an = a2l_name.encode("ascii", "replace")[:ROM_A2L_OFF - ROM_A2LNAME_OFF - 1]
+    body = a2l_text.encode("ascii", "replace")
+    rom = (key.ljust(ROM_EPK_LEN, b"\0") + nm.ljust(ROM_A2LNAME_OFF - ROM_NAME_OFF, b"\0")
+           + an.ljust(ROM_A2L_OFF - ROM_A2LNAME_OFF, b"\0") + body)
+    hdr = (f"/* annfw_xcp_rom.h - the XCP identification ROM of \"{name}\" (segment 2, read-only), generated by "
+           f"annfw {__version__}.\n * docs/xcp.md.  GET_ID 5 (EPK), 0 (name), 1 (A2L file name), 4 (A2L text). */\n"
+           f"#ifndef ANNFW_XCP_ROM_H\n#define ANNFW_XCP_ROM_H\n\n#include <stdint.h>\n\n"
+           f"#define ANNFW_XCP_EPK \"{key.decode()}\"\n"
+           f"#define ANNFW_XCP_ROM_EPK_OFF 0u\n#define ANNFW_XCP_ROM_EPK_LEN {len(key)}u\n"
+           f"#define ANNFW_XCP_ROM_NAME_OFF {ROM_NAME_OFF}u\n#define ANNFW_XCP_ROM_NAME_LEN {len(nm)}u\n"
+           f"#define ANNFW_XCP_ROM_A2LNAME_OFF {ROM_A2LNAME_OFF}u\n#define ANNFW_XCP_ROM_A2LNAME_LEN {len(an)}u\n"
+           f"#define ANNFW_XCP_ROM_A2L_OFF {ROM_A2L_OFF}u\n#define ANNFW_XCP_ROM_A2L_LEN {len(body)}u\n"
+           f"#define ANNFW_XCP_ROM_SIZE {len(rom)}u\n\n"
+           f"extern const uint8_t annfw_xcp_rom[ANNFW_XCP_ROM_SIZE];\n\n#endif /* ANNFW_XCP_ROM_H */\n")
+    src = (f"/* annfw_xcp_rom.c - the XCP identification ROM of \"{name}\", generated by annfw {__version__}. */\n"
+           f"#include <stdint.h>\n\n#include \"annfw_xcp_rom.h\"\n\n"
+           f"const uint8_t annfw_xcp_rom[ANNFW_XCP_ROM_SIZE] = {{\n{_c_bytes(rom)}\n}};\n")
+    return {"annfw_xcp_rom.h": ("header", hdr), "annfw_xcp_rom.c": (ROLE, src)}
+
+
+def interim_epk(fw) -> str:
+    """The EPK of docs/xcp.md: hex of the first 16 bytes of SHA-256 over the board file's and the model
+    file's SHA-256 and annfw's version (used only while no A2L generator provides the ROM)."""
+    b = fw.board
+    model = b.controller.model
+    msha = getattr(model, "sha256", "") if model is not None else ""
+    return hashlib.sha256(f"{b.sha256}\n{msha}\nannfw {__version__}\n".encode()).hexdigest()[:ROM_EPK_LEN]
+
+
+def render_xcp(fw, files: dict[str, tuple[str, str]]) -> dict[str, tuple[str, str]]:
+    """The XCP slave's files of board firmware ``fw`` ({name: (role, text)}; module docstring)."""
+    out: dict[str, tuple[str, str]] = {}
+    for n in COPIED:
+        text = (XCP_DIR / n).read_text(encoding="utf-8")
+        out[n] = ("header" if n.endswith(".h") else ROLE, text)
+    out["annfw_xcp_cfg.h"] = ("header", cfg_header(fw))
+    if "annfw_xcp_rom.h" not in files:
+        name = fw.board.name
+        a2l_name = f"{re.sub(r'[^A-Za-z0-9_.-]', '_', name)}.a2l"
+        text = (f"/* {a2l_name}: placeholder A2L text of the identification ROM (annfw {__version__}); "
+                f"the A2L generator replaces it */\n")
+        out.update(rom_files(name, interim_epk(fw), a2l_name, text))
+    return out
