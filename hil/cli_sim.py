@@ -37,6 +37,19 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _bounded(lo: float, hi: float, what: str, integer: bool = False):
+    """An argparse type: a finite number (an integer with ``integer``) in [lo, hi]."""
+    def parse(text: str):
+        try:
+            v = int(text, 0) if integer else float(text)
+        except ValueError:
+            v = math.nan
+        if not (lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"expected {what} in [{lo}, {hi}], got {text!r}")
+        return v
+    return parse
+
+
 def _settle_float(text: str) -> float:
     from annfw.models.closed_loop import MAX_SETTLE_S
 
@@ -261,9 +274,11 @@ def register(sub) -> None:
     e.add_argument("--six-step", action="store_true",
                    help="drive the plant through six-step phase outputs (slower) instead of the averaged voltage")
     e.add_argument("--extra-delay", type=int, default=0, choices=(0, 1, 2), help="extra samples of delay on u")
-    e.add_argument("--encoder-noise", type=float, default=0.0, metavar="COUNTS",
+    e.add_argument("--encoder-noise", type=_bounded(0.0, 1000.0, "a noise in encoder counts"), default=0.0,
+                   metavar="COUNTS",
                    help="Gaussian encoder noise, std in counts (seeded)")
-    e.add_argument("--seed", type=int, default=0, help="seed for the encoder noise")
+    e.add_argument("--seed", type=_bounded(0, 2**32 - 1, "a seed", integer=True), default=0,
+                   help="seed for the encoder noise")
     e.add_argument("--no-stribeck", action="store_true", help="switch off the Stribeck friction term")
     e.add_argument("--no-end-stops", action="store_true", help="switch off the end stops at +-46 deg")
     e.set_defaults(func=cmd_sim)

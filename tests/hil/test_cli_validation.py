@@ -60,6 +60,9 @@ SIM_CASES = [   # annfw sim eps: the same scenario limits
     (["--scenario", "step:+10", "--settle", "1e9"], "--settle", "in [0, 600]"),
     (["--scenario", "step:+10", "--settle", "-1"], "--settle", "in [0, 600]"),
     (["--scenario", "step:+10", "--plot", "/nonexistent-dir/p.png"], "--plot", "is missing"),
+    (["--scenario", "step:+10", "--float", "--encoder-noise", "nan"], "--encoder-noise", "in [0.0, 1000.0]"),
+    (["--scenario", "step:+10", "--float", "--encoder-noise", "-2"], "--encoder-noise", "in [0.0, 1000.0]"),
+    (["--scenario", "step:+10", "--float", "--seed", "-1"], "--seed", "in [0, 4294967295]"),
 ]
 
 
