@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 
 from annfw import __version__
-from annfw.errors import AnnfwError
+from annfw.errors import AnnfwError, Terminated
 
 EXIT_CODES = """\
 exit codes (every command):
@@ -23,6 +25,7 @@ exit codes (every command):
   3    the C does not build, or a built runner fails
   4    the link failed: the target stopped answering, exited, or the error rate was too high
   130  interrupted (Ctrl-C); a recording is closed and marked "interrupted"
+  143  terminated (SIGTERM): the same, the recording's reason "SIGTERM"
 """
 
 # Modules that add subcommands.  Each defines register(subparsers) and sets
@@ -67,14 +70,36 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    old = _catch_sigterm()
     try:
         return int(args.func(args) or 0)
     except AnnfwError as exc:
         print(f"annfw: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except Terminated:
+        print("annfw: terminated (SIGTERM)", file=sys.stderr)
+        return Terminated.exit_code
     except KeyboardInterrupt:
         print("annfw: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+def _catch_sigterm():
+    """SIGTERM raises :class:`Terminated` in the main thread, so that a session ends as on Ctrl-C
+    (its recording closed, "interrupted"); returns the previous handler (None: not installed)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise Terminated()
+
+    try:
+        return signal.signal(signal.SIGTERM, handler)
+    except (ValueError, OSError):  # pragma: no cover - not the main thread of the interpreter
+        return None
 
 
 if __name__ == "__main__":  # pragma: no cover

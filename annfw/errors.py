@@ -31,3 +31,10 @@ class BuildError(AnnfwError):
 
     exit_code = 3
 
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived: handled as an interruption (a recording is closed and marked "interrupted",
+    reason ``SIGTERM``), exit 143 (128 + 15)."""
+
+    exit_code = 143

@@ -42,7 +42,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from annfw.errors import InputError
+from annfw.errors import InputError, Terminated
 from annfw.files import replace_file, write_all
 
 #: The ``"running"`` sidecar's size on disk (padded), reserved for the final one.
@@ -133,6 +133,8 @@ def ending(exc: BaseException | None, target: Any = None) -> tuple[str, str | No
     """(status, reason) of a session that ended with ``exc`` (None: it ran to its end)."""
     if exc is None:
         return "complete", None
+    if isinstance(exc, Terminated):
+        return "interrupted", "SIGTERM"
     if isinstance(exc, KeyboardInterrupt):
         return "interrupted", "SIGINT (Ctrl-C)"
     if isinstance(exc, RecordingError):
@@ -381,10 +383,10 @@ class Recording:
         size, rows = self._committed
         try:
             info = mdf.write_mf4(self.csv_path, size, self.mf4_path, self.meta)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:   # Ctrl-C (or SIGTERM) while it is written
             with _SignalsHeld():
                 self.meta["mf4"] = {"file": None, "status": "interrupted",
-                                    "reason": f"SIGINT (Ctrl-C) while {self.mf4_path.name} was written"}
+                                    "reason": f"{ending(exc)[1]} while {self.mf4_path.name} was written"}
                 self._write_sidecar()
             raise
         except Exception as exc:   # OSError (full disk ...) or asammdf's own error

@@ -1,6 +1,6 @@
 """``annfw hil --record``: the sidecar says how every session ended (issue 11, "Honest recordings").
 
-complete, SIGINT (exit 130, "interrupted"), SIGKILL of the target ("failed", naming it), an abort
+complete, SIGINT (exit 130, "interrupted"), SIGTERM of the harness (exit 143, "interrupted"), SIGKILL of the target ("failed", naming it), an abort
 with 0 rows, a failed build, and a full disk (RLIMIT_FSIZE: writes past it fail with EFBIG): each
 time ``rows`` equals the CSV's data rows and the CSV ends with a full line."""
 
@@ -88,6 +88,27 @@ def test_sigint_is_interrupted_with_every_row_counted(tmp_path) -> None:
     assert "Traceback" not in err
     m = _check(tmp_path, "interrupted")
     assert m["reason"].startswith("SIGINT") and 0 < m["rows"] < 24_000
+
+
+def test_sigterm_of_the_harness_is_interrupted_not_lost(tmp_path) -> None:
+    """SIGTERM to the harness alone (a service manager stopping it): the session ends as on Ctrl-C,
+    the sidecar says interrupted / SIGTERM with every row counted, exit 143; the target goes with it."""
+    p = _annfw(["hil", "--sim", "--mode", "pil", *LONG, "--record", str(tmp_path)])
+    try:
+        _wait_rows(tmp_path, p)
+        target = [c for c in _children(p.pid) if Path(f"/proc/{c}/comm").read_text().strip() == "sim_drive"]
+        os.kill(p.pid, signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 143, err
+    assert "Traceback" not in err and "terminated (SIGTERM)" in err
+    m = _check(tmp_path, "interrupted")
+    assert m["reason"] == "SIGTERM" and 0 < m["rows"] < 24_000
+    time.sleep(0.2)
+    assert not [t for t in target if Path(f"/proc/{t}").exists()
+                and Path(f"/proc/{t}/stat").read_text().split()[2] != "Z"], "the target outlived the harness"
 
 
 @pytest.mark.parametrize("mode", ["pil", "stream"])
