@@ -15,14 +15,17 @@ it when the recording is closed, whatever the ending, from the CSV's full rows:
   step / loop_hz``, the simulated time of the control step; else (a PIL session
   of ``--target-cmd``, whose rate is unknown) the ``step`` column (or the row
   number) as an index master (``sync_type`` index);
-* the file is written whole to a temporary file beside it and renamed into place
-  (:func:`annfw.files.replace_file`): there is a complete ``NAME.mf4`` or none.
+* the rows go to asammdf a chunk at a time (``MDF.extend``, into asammdf's own
+  temporary file), so memory stays bounded; the file is saved into a temporary
+  file beside ``NAME.mf4`` and renamed into place: a complete ``NAME.mf4`` or none.
 
-Why at the end: asammdf (8.x) builds a file only in :meth:`asammdf.MDF.save`,
-which writes every block, and the data blocks' lengths last; ``MDF.extend`` only
-grows the in-memory copy.  A file cut short during ``save`` is not a readable
-MDF, and re-saving the whole file every N rows costs O(rows^2).  So the MF4 is
-made once, when the session ends, and the CSV is the one that survives a kill.
+Why at the end: asammdf (8.x) writes an MDF file only in :meth:`asammdf.MDF.save`,
+which writes every block from the start, the data blocks' lengths and links
+last; ``MDF.append``/``extend`` only grow its working copy.  A file cut short
+during ``save`` is not a readable MDF (asammdf can read an "unfinalized" MF4,
+but writes none), and saving the whole file again every N rows costs O(rows^2).
+So the MF4 is made once, when the session ends, and the CSV is the one that
+survives a kill.
 """
 
 from __future__ import annotations
@@ -30,17 +33,16 @@ from __future__ import annotations
 import csv
 import datetime as _dt
 import io
+import os
 import re
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, BinaryIO, Iterator, Sequence
 
 import numpy as np
 
-from annfw.files import replace_file
-
 MDF_VERSION = "4.10"
 #: rows parsed at a time (bounded memory while the CSV is read)
-CHUNK_ROWS = 1 << 16
+CHUNK_ROWS = 1 << 13
 
 _INT = re.compile(r"-?[0-9]+\Z")
 _KINDS = ("int", "float", "text")
@@ -76,6 +78,15 @@ def _rows(text: str) -> Iterator[list[list[str]]]:
         yield chunk
 
 
+def _columns(text: str, n_cols: int) -> Iterator[list[tuple[str, ...]]]:
+    """The cells of each column, chunk by chunk."""
+    for chunk in _rows(text):
+        for r in chunk:
+            if len(r) != n_cols:
+                raise ValueError(f"a row of {len(r)} fields for {n_cols} columns")
+        yield list(zip(*chunk))
+
+
 def _kind_of(cells: Sequence[str]) -> str:
     if all(_INT.match(c) for c in cells):
         return "int"
@@ -87,135 +98,106 @@ def _kind_of(cells: Sequence[str]) -> str:
     return "float"
 
 
-def _convert(cells: Sequence[str], kind: str) -> np.ndarray:
+def scan_columns(text: str, n_cols: int) -> tuple[list[str], list[int], int]:
+    """First pass: each column's kind (``int`` if every cell is an integer that fits int64,
+    ``float`` if every cell is a number, else ``text``), the widest cell in UTF-8 bytes (for
+    a text column's fixed width), and the number of rows."""
+    kinds, widths, rows = ["int"] * n_cols, [1] * n_cols, 0
+    for cols in _columns(text, n_cols):
+        rows += len(cols[0])
+        for j, cells in enumerate(cols):
+            w = max(map(len, cells))
+            if not all(map(str.isascii, cells)):
+                w = max(len(c.encode("utf-8")) for c in cells)
+            widths[j] = max(widths[j], w)
+            if kinds[j] != "text":
+                k = _kind_of(cells)
+                if k == "int" and w > 18 and any(not -2**63 <= int(c) < 2**63 for c in cells):
+                    k = "text"   # beyond int64: exact as text
+                if _KINDS.index(k) > _KINDS.index(kinds[j]):
+                    kinds[j] = k
+    return kinds, widths, rows
+
+
+def _convert(cells: Sequence[str], kind: str, width: int) -> np.ndarray:
+    """One chunk of a column: int64, float64 (Python's ``float`` of each cell: the CSV's value
+    bit for bit) or fixed-width UTF-8 bytes."""
     if kind == "int":
-        try:
-            return np.fromiter(map(int, cells), dtype=np.int64, count=len(cells))
-        except OverflowError:   # beyond int64: exact as text
-            raise _Promote("text") from None
+        return np.fromiter(map(int, cells), dtype=np.int64, count=len(cells))
     if kind == "float":
         return np.fromiter(map(float, cells), dtype=np.float64, count=len(cells))
-    return np.array([c.encode("utf-8") for c in cells], dtype=object)
+    return np.array([c.encode("utf-8") for c in cells], dtype=f"S{width}")
 
 
-class _Promote(Exception):
-    def __init__(self, kind: str) -> None:
-        self.kind = kind
+def convert_chunks(text: str, kinds: list[str], widths: list[int]) -> Iterator[list[np.ndarray]]:
+    """Second pass: each chunk of rows as one array per column."""
+    for cols in _columns(text, len(kinds)):
+        yield [_convert(cells, k, w) for cells, k, w in zip(cols, kinds, widths)]
 
 
-def parse_columns(text: str, n_cols: int, forced: dict[int, str] | None = None) -> list[tuple[str, np.ndarray]]:
-    """(kind, values) per column of a recording's CSV ``text`` (its full rows only).
-
-    A column is int64 if every cell is an integer, float64 if every cell is a number,
-    else its UTF-8 bytes; a column found to be text after earlier chunks were numbers
-    is read again as text."""
-    kinds = dict(forced or {})
-    parts: list[list[np.ndarray]] = [[] for _ in range(n_cols)]
-    seen: list[str] = ["int"] * n_cols
-    for chunk in _rows(text):
-        for r in chunk:
-            if len(r) != n_cols:
-                raise ValueError(f"a row of {len(r)} fields for {n_cols} columns")
-        cols = list(zip(*chunk))
-        for j, cells in enumerate(cols):
-            kind = kinds.get(j) or _kind_of(cells)
-            if _KINDS.index(kind) < _KINDS.index(seen[j]):
-                kind = seen[j]
-            try:
-                arr = _convert(cells, kind)
-            except _Promote as p:
-                kind, arr = p.kind, _convert(cells, p.kind)
-            if kind == "text" and seen[j] != "text" and parts[j]:
-                return parse_columns(text, n_cols, {**kinds, j: "text"})
-            seen[j] = kind
-            parts[j].append(arr)
-    out = []
-    for j in range(n_cols):
-        kind = seen[j]
-        if not parts[j]:
-            arr = np.zeros(0, dtype=np.float64)
-            kind = "float"
-        elif kind == "float":   # int chunks join exactly as float(text) would parse them
-            arr = np.concatenate([a.astype(np.float64) for a in parts[j]])
-        elif kind == "int":
-            arr = np.concatenate(parts[j])
-        else:
-            arr = np.concatenate(parts[j])
-        out.append((kind, arr))
-    return out
+def _master(named: list[tuple[str, str]], kinds: list[str], meta: dict[str, Any]) -> tuple[Any, ...]:
+    """(column index or None, derive(arrays, first_row) -> float64 times, name, sync_type, unit, comment)."""
+    by_name = {n: j for j, (n, _) in enumerate(named)}
+    t, step = by_name.get("t"), by_name.get("step")
+    if t is not None and named[t][1] == "s" and kinds[t] != "text":
+        return (t, lambda a, r0: a[t].astype(np.float64), "t", SYNC_TIME, "s",
+                "the CSV's t column: seconds since the session started")
+    if meta.get("loop_hz") and step is not None and kinds[step] == "int":
+        hz = float(meta["loop_hz"])
+        return (None, lambda a, r0: a[step].astype(np.float64) / hz, _free_name("t", by_name), SYNC_TIME, "s",
+                f"the simulated time of the control step: step / {hz:g} Hz")
+    if step is not None and kinds[step] == "int":
+        return (step, lambda a, r0: a[step].astype(np.float64), "step", SYNC_INDEX, "index",
+                "the step number (the session's sample rate is not known)")
+    return (None, lambda a, r0: np.arange(r0, r0 + len(a[0]), dtype=np.float64), _free_name("row", by_name),
+            SYNC_INDEX, "index", "the row number (the recording has no time column)")
 
 
-def _text_array(values: np.ndarray) -> np.ndarray:
-    width = max(1, max((len(v) for v in values), default=1))
-    return np.array(list(values), dtype=f"S{width}")
-
-
-def build_mf4(csv_text: str, meta: dict[str, Any]) -> tuple[bytes, dict[str, Any]]:
-    """The MF4 file image of a recording's CSV text (full rows only), and what it holds
-    (``rows``, ``channels``, ``master``) for the sidecar.  ``meta`` is the sidecar's
-    (``columns``, ``loop_hz``, ``mode``, ``started`` ...)."""
+def build_mf4(csv_text: str, meta: dict[str, Any], out: BinaryIO) -> dict[str, Any]:
+    """Write the MF4 of a recording's CSV text (full rows only) into ``out``; returns what it
+    holds (``rows``, ``channels``, ``master`` ...) for the sidecar.  ``meta`` is the sidecar's
+    (``columns``, ``loop_hz``, ``mode``, ``started`` ...).  The rows go to asammdf a chunk at a
+    time (``MDF.extend``: its own temporary file), so memory stays bounded."""
     from asammdf import MDF, Signal
 
     header_line = csv_text.split("\n", 1)[0]
     header = next(csv.reader([header_line])) if header_line else []
-    named = [split_header(h) for h in header]
     units = {c["name"]: c.get("unit", "") for c in meta.get("columns", [])}
-    named = [(n, units.get(n, u) if n != "event" else "") for n, u in named]
-    cols = parse_columns(csv_text, len(named)) if named else []
-    n_rows = len(cols[0][1]) if cols else 0
-    by_name = {n: (j, u) for j, (n, u) in enumerate(named)}
-
-    master_col: int | None = None
-    comment = ""
-    if "t" in by_name and by_name["t"][1] == "s" and cols[by_name["t"][0]][0] != "text":
-        master_col = by_name["t"][0]
-        t = cols[master_col][1].astype(np.float64)
-        master = ("t", SYNC_TIME, "s")
-        comment = "the CSV's t column: seconds since the session started"
-    elif meta.get("loop_hz") and "step" in by_name and cols[by_name["step"][0]][0] == "int":
-        hz = float(meta["loop_hz"])
-        t = cols[by_name["step"][0]][1].astype(np.float64) / hz
-        master = (_free_name("t", by_name), SYNC_TIME, "s")
-        comment = f"simulated time of the control step: step / {hz:g} Hz"
-    elif "step" in by_name and cols[by_name["step"][0]][0] == "int":
-        master_col = by_name["step"][0]
-        t = cols[master_col][1].astype(np.float64)
-        master = ("step", SYNC_INDEX, "index")
-        comment = "the step number (the session's sample rate is not known)"
-    else:
-        t = np.arange(n_rows, dtype=np.float64)
-        master = (_free_name("row", by_name), SYNC_INDEX, "index")
-        comment = "the row number (the recording has no time column)"
-
-    signals = []
-    for j, ((name, unit), (kind, values)) in enumerate(zip(named, cols)):
-        if j == master_col:
-            continue
-        if kind == "text":
-            sig = Signal(_text_array(values), t, name=name, unit=unit, encoding="utf-8",
-                         comment=f"{name} column of {meta.get('csv', 'the CSV')}")
-        else:
-            sig = Signal(values, t, name=name, unit=unit, comment=f"{name} column of {meta.get('csv', 'the CSV')}")
-        signals.append(sig)
+    named = [(n, "" if n == "event" else units.get(n, u)) for n, u in map(split_header, header)]
+    kinds, widths, n_rows = scan_columns(csv_text, len(named)) if named else ([], [], 0)
+    kinds = [k if n_rows else "float" for k in kinds]
+    mcol, times, mname, msync, munit, mcomment = _master(named, kinds, meta)
+    csv_name = meta.get("csv", "session.csv")
     mdf = MDF(version=MDF_VERSION)
     try:
         mdf.header.comment = _header_comment(meta)
         started = _started(meta)
         if started is not None:
             mdf.header.start_time = started
-        if signals:
-            for s in signals:
-                s.master_metadata = master[:2]
-            mdf.append(signals, acq_name=f"annfw hil {meta.get('mode', '')}".strip(),
-                       comment=f"{meta.get('csv', 'session.csv')}: master {master[0]} [{master[2]}], {comment}",
-                       common_timebase=True)
-        buf = io.BytesIO()
-        mdf.save(buf, overwrite=True)
+        chunks = convert_chunks(csv_text, kinds, widths) if n_rows else iter(
+            [[np.zeros(0, np.float64) for _ in named]])
+        row0 = 0
+        for arrays in chunks if named else ():
+            t = times(arrays, row0)
+            rest = [(j, a) for j, a in enumerate(arrays) if j != mcol]
+            if row0 == 0:
+                signals = []
+                for j, a in rest:
+                    name, unit = named[j]
+                    extra = {"encoding": "utf-8"} if kinds[j] == "text" else {}
+                    sig = Signal(a, t, name=name, unit=unit, comment=f"the {name} column of {csv_name}", **extra)
+                    sig.master_metadata = (mname, msync)
+                    signals.append(sig)
+                mdf.append(signals, acq_name=f"annfw hil {meta.get('mode') or ''}".strip(),
+                           comment=f"{csv_name}: master {mname} [{munit}], {mcomment}", common_timebase=True)
+            else:
+                mdf.extend(0, [(t, None)] + [(a, None) for _, a in rest])
+            row0 += len(t)
+        mdf.save(out, overwrite=True)
     finally:
         mdf.close()
-    info = {"rows": n_rows, "channels": len(named), "master": master[0], "master_unit": master[2],
-            "master_sync": "time" if master[1] == SYNC_TIME else "index", "version": MDF_VERSION}
-    return buf.getvalue(), info
+    return {"rows": n_rows, "channels": len(named), "master": mname, "master_unit": munit,
+            "master_sync": "time" if msync == SYNC_TIME else "index", "version": MDF_VERSION}
 
 
 def _free_name(want: str, taken: dict[str, Any]) -> str:
@@ -241,15 +223,32 @@ def _header_comment(meta: dict[str, Any]) -> str:
     return "annfw hil recording: " + ", ".join(parts)
 
 
+def _create(path: Path) -> BinaryIO:
+    """A new file, opened for asammdf's writes (seeks and reads back)."""
+    return open(path, "x+b")
+
+
 def write_mf4(csv_path: Path, csv_bytes: int, mf4_path: Path, meta: dict[str, Any]) -> dict[str, Any]:
     """Write ``mf4_path`` atomically from the first ``csv_bytes`` bytes of ``csv_path`` (its full
-    rows).  Returns what it holds; an OSError (or asammdf's error) is raised as it is, and
-    then ``mf4_path`` is unchanged (no temporary file is left)."""
+    rows): into a temporary file beside it (``.NAME.mf4.XXXXXXXX.tmp``), then ``os.replace``.
+    Returns what it holds; an OSError (or asammdf's error) is raised as it is, and then
+    ``mf4_path`` is unchanged and the temporary file removed."""
     with open(csv_path, "rb") as f:
         text = f.read(csv_bytes).decode("utf-8")
-    data, info = build_mf4(text, meta)
-    replace_file(mf4_path, data)
-    info["bytes"] = len(data)
+    tmp = mf4_path.with_name(f".{mf4_path.name}.{os.urandom(4).hex()}.tmp")
+    out = _create(tmp)
+    try:
+        with out:
+            info = build_mf4(text, meta, out)
+            out.flush()
+            info["bytes"] = os.fstat(out.fileno()).st_size
+        os.replace(tmp, mf4_path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
     return info
 
 

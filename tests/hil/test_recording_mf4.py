@@ -7,6 +7,7 @@ back with asammdf independently (channels, units, the master)."""
 from __future__ import annotations
 
 import errno
+import io
 import json
 import os
 import signal
@@ -157,20 +158,18 @@ def test_invalid_format_exits_2_before_work(tmp_path, monkeypatch, capsys) -> No
 
 # ------------------------------------------------------------------ a failing MF4 write
 def _enospc_for_the_mf4(monkeypatch) -> None:
-    """ENOSPC from every write into the MF4's temporary file (.session.mf4.XXXXXXXX.tmp) alone."""
-    import annfw.files as files
-
-    real = files.write_all
-
-    def write_all(fd: int, data: bytes) -> None:
-        if os.path.basename(os.readlink(f"/proc/self/fd/{fd}")).startswith(".session.mf4."):
+    """ENOSPC from every write into the MF4's temporary file (.session.mf4.XXXXXXXX.tmp), as a full disk."""
+    class Full(io.BufferedRandom):
+        def write(self, data) -> int:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        real(fd, data)
 
-    monkeypatch.setattr(files, "write_all", write_all)
+    def create(path: Path):
+        assert path.name.startswith(".session.mf4.") and path.name.endswith(".tmp")
+        return Full(io.FileIO(path, "x+"))
+
+    monkeypatch.setattr(mdf, "_create", create)
 
 
-@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc/self/fd")
 def test_failing_mf4_write_keeps_csv_and_sidecar_and_exits_2(tmp_path, monkeypatch, capsys) -> None:
     _enospc_for_the_mf4(monkeypatch)
     rc = main(["hil", "--sim", "--mode", "pil", *PIL_200, "--record", str(tmp_path), "--format", "mf4"])
@@ -187,7 +186,40 @@ def test_failing_mf4_write_keeps_csv_and_sidecar_and_exits_2(tmp_path, monkeypat
     assert not (tmp_path / "session.mf4").exists() and _leftovers(tmp_path) == []
 
 
-@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc/self/fd")
+FILE_SIZE_LIMIT_AFTER_THE_BUILD = r"""
+import resource, signal, sys
+from annfw.hil import drive_target
+
+build = drive_target.build_sim_drive
+
+def build_then_limit(*a, **kw):
+    exe = build(*a, **kw)           # the compiler is not limited; the recording is
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # EFBIG instead of a core dump
+    resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), resource.RLIM_INFINITY))
+    return exe
+
+drive_target.build_sim_drive = build_then_limit
+from annfw.cli import main
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGXFSZ"), reason="needs RLIMIT_FSIZE / SIGXFSZ")
+def test_a_file_size_limit_the_csv_fits_in_but_not_the_mf4(tmp_path) -> None:
+    """A real EFBIG from the kernel: 200 rows of CSV (about 7.4 kB) fit in 12 kB, their MF4 (20 kB) does not."""
+    r = subprocess.run([sys.executable, "-c", FILE_SIZE_LIMIT_AFTER_THE_BUILD, "12000", "hil", "--sim", "--mode",
+                        "pil", *PIL_200, "--record", str(tmp_path), "--format", "mf4"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and "EFBIG" in r.stderr and "session.mf4" in r.stderr
+    m = _sidecar(tmp_path)
+    assert m["status"] == "failed" and m["reason"].startswith("file size limit reached (EFBIG")
+    assert m["mf4"]["status"] == "failed" and m["mf4"]["file"] is None
+    _, rows = read_csv(tmp_path / "session.csv")
+    assert m["rows"] == len(rows) == 200
+    assert not (tmp_path / "session.mf4").exists() and _leftovers(tmp_path) == []
+
+
 def test_failing_mf4_write_of_an_interrupted_session_stays_interrupted(tmp_path, monkeypatch, capsys) -> None:
     _enospc_for_the_mf4(monkeypatch)
     rec = Recording(tmp_path, [("step", ""), ("u", "V")], fmt="mf4")
@@ -200,7 +232,7 @@ def test_failing_mf4_write_of_an_interrupted_session_stays_interrupted(tmp_path,
 
 
 def test_a_converter_error_is_reported_too(tmp_path, monkeypatch) -> None:
-    def broken(text, meta):
+    def broken(text, meta, out):
         raise ValueError("unsupported data type\nmore")
 
     monkeypatch.setattr(mdf, "build_mf4", broken)
@@ -247,9 +279,9 @@ def test_mixed_text_and_empty_recordings(tmp_path) -> None:
         for i in range(big):
             rec.row([i, i if i % 2 else i + 0.5, "n/a" if i == big - 1 else i])
     assert compare_mf4(tmp_path / "session.csv", tmp_path / "session.mf4") == []
-    vals, _, (mname, _, msync, _) = _read_back(tmp_path / "session.mf4")
+    vals, _, (mname, _, msync, ts) = _read_back(tmp_path / "session.mf4")
     assert vals["x"].dtype == np.float64 and vals["note"].dtype.kind == "S" and vals["k"].dtype.kind == "i"
-    assert (mname, msync) == ("row", 4)
+    assert (mname, msync) == ("row", 4) and ts.tolist() == list(range(big))   # across chunks
     # 0 rows: an MF4 with the channels and no samples; no columns at all: an MF4 without groups
     d0, d1 = tmp_path / "zero", tmp_path / "none"
     Recording(d0, [("step", ""), ("u", "V")], fmt="mf4").close()
