@@ -11,7 +11,10 @@ project(eps_rack LANGUAGES C)
 
 set(eps_rack_SOURCES
     ${CMAKE_CURRENT_SOURCE_DIR}/annfw_drive.c
+    ${CMAKE_CURRENT_SOURCE_DIR}/annfw_xcp.c
+    ${CMAKE_CURRENT_SOURCE_DIR}/annfw_xcp_drive.c
     ${CMAKE_CURRENT_SOURCE_DIR}/annfw_xcp_rom.c
+    ${CMAKE_CURRENT_SOURCE_DIR}/annfw_xcp_tl.c
     ${CMAKE_CURRENT_SOURCE_DIR}/encoder.c
     ${CMAKE_CURRENT_SOURCE_DIR}/hall.c
     ${CMAKE_CURRENT_SOURCE_DIR}/pid.c

@@ -7,14 +7,17 @@
 ANNFW_EPS_RACK_DIR := $(patsubst %/,%,$(dir $(lastword $(MAKEFILE_LIST))))
 ANNFW_EPS_RACK_SRCS := \
     $(ANNFW_EPS_RACK_DIR)/annfw_drive.c \
+    $(ANNFW_EPS_RACK_DIR)/annfw_xcp.c \
+    $(ANNFW_EPS_RACK_DIR)/annfw_xcp_drive.c \
     $(ANNFW_EPS_RACK_DIR)/annfw_xcp_rom.c \
+    $(ANNFW_EPS_RACK_DIR)/annfw_xcp_tl.c \
     $(ANNFW_EPS_RACK_DIR)/encoder.c \
     $(ANNFW_EPS_RACK_DIR)/hall.c \
     $(ANNFW_EPS_RACK_DIR)/pid.c \
     $(ANNFW_EPS_RACK_DIR)/six_step.c
 # the Cortex-M4 kernels (assembled to nothing where the DSP extension is missing); ARM only
 ANNFW_EPS_RACK_ASM_SRCS :=
-ANNFW_EPS_RACK_HEADERS := $(ANNFW_EPS_RACK_DIR)/annfw_drive.h $(ANNFW_EPS_RACK_DIR)/annfw_fixed.h $(ANNFW_EPS_RACK_DIR)/annfw_hal.h $(ANNFW_EPS_RACK_DIR)/annfw_xcp_rom.h $(ANNFW_EPS_RACK_DIR)/encoder.h $(ANNFW_EPS_RACK_DIR)/hall.h $(ANNFW_EPS_RACK_DIR)/pid.h $(ANNFW_EPS_RACK_DIR)/six_step.h
+ANNFW_EPS_RACK_HEADERS := $(ANNFW_EPS_RACK_DIR)/annfw_drive.h $(ANNFW_EPS_RACK_DIR)/annfw_fixed.h $(ANNFW_EPS_RACK_DIR)/annfw_hal.h $(ANNFW_EPS_RACK_DIR)/annfw_xcp.h $(ANNFW_EPS_RACK_DIR)/annfw_xcp_cfg.h $(ANNFW_EPS_RACK_DIR)/annfw_xcp_drive.h $(ANNFW_EPS_RACK_DIR)/annfw_xcp_rom.h $(ANNFW_EPS_RACK_DIR)/annfw_xcp_tl.h $(ANNFW_EPS_RACK_DIR)/encoder.h $(ANNFW_EPS_RACK_DIR)/hall.h $(ANNFW_EPS_RACK_DIR)/pid.h $(ANNFW_EPS_RACK_DIR)/six_step.h
 ANNFW_EPS_RACK_INC := -I$(ANNFW_EPS_RACK_DIR)
 # what the code requires: C99; integer-only (no FPU, no libm), no heap
 ANNFW_EPS_RACK_CFLAGS := -std=c99
