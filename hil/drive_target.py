@@ -78,7 +78,8 @@ def build_sim_drive(board_path: str | Path, out_dir: str | Path, model_path: str
     out = Path(out_dir)
     src = generate_sim_drive_sources(board_path, out, model_path, patch)
     sources = sorted(str(p) for p in src.glob("*.c")) + [str(LINK_DIR / "annfw_link.c"),
-                                                         str(LINK_DIR / "sim_drive.c")]
+                                                         str(LINK_DIR / "sim_drive.c"),
+                                                         str(LINK_DIR / "sim_xcp.c")]   # --xcp (docs/xcp.md)
     exe = out / "sim_drive"
     flags = ([f for f in CFLAGS if f != "-O2"] + build.SANITIZE_FLAGS) if sanitize else CFLAGS
     try:

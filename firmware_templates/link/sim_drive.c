@@ -43,8 +43,11 @@
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
 #include <poll.h>
+#include <stdio.h>
 #include <time.h>
 #include <unistd.h>
+
+#include "sim_xcp.h"
 #endif
 #include <math.h>
 #include <stdint.h>
@@ -54,6 +57,7 @@
 #include "annfw_hal.h"
 #include "annfw_identity.h"
 #include "annfw_link.h"
+#include "annfw_xcp_drive.h"
 #include "sim_drive.h"
 
 #define SIM_PI 3.14159265358979323846
@@ -223,7 +227,21 @@ typedef struct {
     sim_rack_t rack;
     int32_t reference;
     uint32_t pil_steps;       /* PIL_STEP requests executed since boot (PARAM_GET 6) */
+    /* XCP (sim_drive_attach_xcp, docs/xcp.md): event 0 after every control step, event 1 every
+     * ANNFW_XCP_COMM_PRESCALER-th commutation step; timestamps: real time in stream mode, the
+     * control step's simulated time (steps / loop rate) in PIL mode */
+    annfw_xcp_t *xcp;
+    uint32_t (*xcp_now)(void *ctx);
+    uint32_t xcp_steps;
+    uint16_t xcp_comm;
 } sim_app_t;
+
+/* the DAQ timestamp of this instant: real time (stream), simulated time (PIL) */
+static uint32_t xcp_time(const sim_app_t *a)
+{
+    if (a->mode == ANNFW_MODE_STREAM && a->xcp_now != NULL) return a->xcp_now(NULL);
+    return (uint32_t)((uint64_t)a->xcp_steps * 1000000u / (uint64_t)ANNFW_SIM_LOOP_HZ);
+}
 
 static uint32_t w32(int32_t v)
 {
@@ -280,6 +298,7 @@ static void run_event(sim_app_t *a, const uint32_t *w, uint8_t *o)
     if ((w[0] & 0xFFu) == 0u) {
         uint32_t e;
         annfw_commutation_step(d);
+        if (a->xcp != NULL) annfw_xcp_comm_step(a->xcp, &a->xcp_comm, xcp_time(a));
         o[0] = (uint8_t)(h->out.cmp[0] & 0xFFu); o[1] = (uint8_t)(h->out.cmp[0] >> 8);
         o[2] = (uint8_t)(h->out.cmp[1] & 0xFFu); o[3] = (uint8_t)(h->out.cmp[1] >> 8);
         o[4] = (uint8_t)(h->out.cmp[2] & 0xFFu); o[5] = (uint8_t)(h->out.cmp[2] >> 8);
@@ -295,6 +314,10 @@ static void run_event(sim_app_t *a, const uint32_t *w, uint8_t *o)
         uint32_t c, pos;
         uint16_t st, cl;
         annfw_control_step(d);
+        if (a->xcp != NULL) {
+            a->xcp_steps++;
+            annfw_xcp_event(a->xcp, ANNFW_XCP_EVENT_CONTROL, xcp_time(a));   /* same context, right after */
+        }
         c = d->cmd;
         pos = (uint32_t)encoder_position(&d->enc);
         st = (uint16_t)encoder_steer_angle(&d->enc);
@@ -418,6 +441,7 @@ static void stream_period(sim_app_t *a, annfw_link_t *l, uint32_t tick)
         h->te = a->rack.t_edge;
         h->tn = a->rack.t_ticks;
         annfw_commutation_step(d);
+        if (a->xcp != NULL) annfw_xcp_comm_step(a->xcp, &a->xcp_comm, xcp_time(a));
         rack_step(&a->rack, &h->out, dt);
         rack_index(&a->rack, old, h);
     }
@@ -428,6 +452,10 @@ static void stream_period(sim_app_t *a, annfw_link_t *l, uint32_t tick)
     h->cur_u = (uint32_t)lround(fabs(a->rack.i) * 1000.0);
     h->abs_u = (uint16_t)(rack_steer_q(&a->rack) & 0xFFFF);
     annfw_control_step(d);
+    if (a->xcp != NULL) {
+        a->xcp_steps++;
+        annfw_xcp_event(a->xcp, ANNFW_XCP_EVENT_CONTROL, xcp_time(a));   /* same context, right after */
+    }
     v[0] = (int32_t)encoder_steer_angle(&d->enc);
     v[1] = (int32_t)(int16_t)(d->cmd & 0xFFFFu);
     v[2] = (int32_t)annfw_drive_state(d);
@@ -515,6 +543,20 @@ const annfw_link_app_t *sim_drive_app(void)
     cb.watchdog_expired = app_watchdog;
     cb.ctx = a;
     return &cb;
+}
+
+void sim_drive_attach_xcp(annfw_xcp_t *x, uint32_t (*now_us)(void *ctx))
+{
+    sim_app_t *a = app_now();
+    a->xcp = x;
+    a->xcp_now = now_us;
+    a->xcp_steps = 0;
+    a->xcp_comm = 0;
+}
+
+annfw_drive_t *sim_drive_drive(void)
+{
+    return &app_now()->drive;
 }
 
 void sim_drive_service(const annfw_link_t *l)
@@ -621,6 +663,12 @@ static uint64_t now_us(void)
     return (uint64_t)ts.tv_sec * 1000000u + (uint64_t)ts.tv_nsec / 1000u;
 }
 
+static uint32_t xcp_now_us(void *ctx)
+{
+    (void)ctx;
+    return (uint32_t)now_us();
+}
+
 static uint64_t now_ms(void)
 {
     struct timespec ts;
@@ -628,9 +676,15 @@ static uint64_t now_ms(void)
     return (uint64_t)ts.tv_sec * 1000u + (uint64_t)ts.tv_nsec / 1000000u;
 }
 
+/* sim_drive [can] [--xcp tcp:HOST:PORT|udp:HOST:PORT] */
 int main(int argc, char **argv)
 {
-    const int can = argc > 1 && strcmp(argv[1], "can") == 0;
+    int can = 0;
+    const char *xcp_spec = NULL;
+    static sim_xcp_t xs;
+    static annfw_xcp_t xcp;
+    struct pollfd pf[4];
+    int i;
     static char line[64];
     size_t line_len = 0;
     static annfw_link_t link;
@@ -639,17 +693,38 @@ int main(int argc, char **argv)
     uint64_t last;
     uint64_t next_period;
     uint32_t tick = 0;
+    for (i = 1; i < argc; i++) {
+        if (strcmp(argv[i], "can") == 0) {
+            can = 1;
+        } else if (strcmp(argv[i], "--xcp") == 0 && i + 1 < argc) {
+            xcp_spec = argv[++i];
+        } else {
+            fprintf(stderr, "sim_drive: unknown argument '%s' (usage: sim_drive [can] [--xcp tcp:HOST:PORT|udp:HOST:PORT])\n",
+                    argv[i]);
+            return 2;
+        }
+    }
     annfw_link_init(&link, &hal, sim_drive_app(), 0, can ? ANNFW_PORT_CAN : ANNFW_PORT_UART);
+    if (xcp_spec != NULL) {
+        if (sim_xcp_open(&xs, xcp_spec) != 0) return 2;
+        if (annfw_xcp_drive_init(&xcp, sim_drive_drive(), ANNFW_XCP_ETH_MAX_CTO, ANNFW_XCP_ETH_MAX_DTO, xcp_now_us,
+                                 NULL) != 0) {
+            fprintf(stderr, "sim_drive: the XCP slave refused its configuration\n");
+            return 2;
+        }
+        sim_drive_attach_xcp(&xcp, xcp_now_us);
+    }
     annfw_link_announce(&link);
     last = now_ms();
     next_period = now_us();
     for (;;) {
-        struct pollfd p;
         uint64_t t;
-        p.fd = 0;
-        p.events = POLLIN;
-        p.revents = 0;
-        if (poll(&p, 1, 1) > 0 && (p.revents & (POLLIN | POLLHUP | POLLERR))) {
+        int nfd = 1;
+        pf[0].fd = 0;
+        pf[0].events = POLLIN;
+        pf[0].revents = 0;
+        if (xcp_spec != NULL) nfd += sim_xcp_pollfds(&xs, pf + 1, 3);
+        if (poll(pf, (nfds_t)nfd, 1) > 0 && (pf[0].revents & (POLLIN | POLLHUP | POLLERR))) {
             ssize_t n = read(0, buf, sizeof buf);
             if (n <= 0) {
                 if (n < 0 && errno == EINTR) continue;
@@ -671,6 +746,7 @@ int main(int argc, char **argv)
             }
         }
         sim_drive_service(&link);
+        if (xcp_spec != NULL) sim_xcp_service(&xs, &xcp);
         t = now_ms();
         if (t != last) {
             annfw_link_tick(&link, (uint32_t)(t - last));
