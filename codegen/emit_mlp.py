@@ -91,33 +91,65 @@ def uses_looped(plan: MlpPlan) -> bool:
     return any(looped(lp) for lp in plan.layers)
 
 
-def _groups(lp: LayerPlan) -> int:
-    """Groups of four rows of a looped layer: int32 rows, then int64 rows."""
-    n64 = sum(1 for n in lp.neurons if n.acc64)
-    return (len(lp.neurons) - n64 + 3) // 4 + (n64 + 3) // 4
+def _split(lp: LayerPlan) -> tuple[list[int], list[int]]:
+    """(int32 rows, int64 rows) of a looped layer, each in the plan's order."""
+    return ([j for j, n in enumerate(lp.neurons) if not n.acc64], [j for j, n in enumerate(lp.neurons) if n.acc64])
 
 
-def _pad4(n: int) -> int:
-    return (n + 3) // 4 * 4
+def _group_counts(lp: LayerPlan) -> tuple[int, int]:
+    """Groups of a looped layer: int32 rows four at a time, int64 rows two at a time."""
+    r32, r64 = _split(lp)
+    return (len(r32) + 3) // 4, (len(r64) + 1) // 2
+
+
+def _words(n_vals: int) -> int:
+    """Packed words holding n_vals int16 values, even (the kernels step two input pairs at a time)."""
+    return max(2, (n_vals + 3) // 4 * 2)
+
+
+def _out_words(lp: LayerPlan) -> int:
+    g32, g64 = _group_counts(lp)
+    return _words(4 * g32 + 2 * g64)
+
+
+def _fused_tanh(lp: LayerPlan) -> bool:
+    """A hidden tanh layer whose every row's shifted, unclamped pre-activation provably lies in
+    [-2^29, 2^29]: the clamp is the identity and the kernel applies tanh itself."""
+    if lp.activation != "tanh" or lp.is_output:
+        return False
+    for n in lp.neurons:
+        raw = fixed.shift(np.array([n.acc_lo, n.acc_hi]), n.shift)
+        if raw[0] < -fixed.TANH_Z_LIM or raw[1] > fixed.TANH_Z_LIM:
+            return False
+    return True
+
+
+def looped_buffer_words(plan: MlpPlan) -> int:
+    """Words of the one activation buffer of the looped layers: a layer reads one end and writes
+    the other, so it holds the widest adjacent pair (docs/cortex-m.md, "Looped layers")."""
+    words = 0
+    for lp in plan.layers:
+        if looped(lp):
+            words = max(words, _words(len(lp.neurons[0].weights)) + _out_words(lp))
+    return words
 
 
 def _looped_layer(plan: MlpPlan, li: int, lp: LayerPlan, src_cols: list[int | None], nw_in: int,
-                xin: str, xout: str, tables: list[str], body: list[str]) -> tuple[list[int | None], int]:
-    """Statements of one looped layer reading the packed words ``xin`` (nw_in of them; value
-    position p holds the layer's input src_cols[p], None: a zero pad) and writing ``xout``.
-    Returns (the positions of this layer's neurons in xout, the padded word count of xout)."""
+                  xin: str, xout: str, tables: list[str], body: list[str]) -> tuple[list[int | None], int]:
+    """Statements of one looped layer reading the packed words at ``xin`` (nw_in of them; value
+    position p holds the layer's input src_cols[p], None: a zero pad) and writing those at ``xout``.
+    Returns (the positions of this layer's neurons in xout, the word count of xout)."""
     name = plan.name
-    order = [j for j, n in enumerate(lp.neurons) if not n.acc64] + [j for j, n in enumerate(lp.neurons) if n.acc64]
-    n32 = sum(1 for n in lp.neurons if not n.acc64)
-    g32, g64 = (n32 + 3) // 4, (len(lp.neurons) - n32 + 3) // 4
-    rows: list[int | None] = (order[:n32] + [None] * (4 * g32 - n32) + order[n32:]
-                              + [None] * (4 * g64 - (len(lp.neurons) - n32)))
-    ng = g32 + g64
+    r32, r64 = _split(lp)
+    g32, g64 = _group_counts(lp)
+    rows32: list[int | None] = r32 + [None] * (4 * g32 - len(r32))
+    rows64: list[int | None] = r64 + [None] * (2 * g64 - len(r64))
+    rows = rows32 + rows64
     pos: list[int | None] = [None] * len(lp.neurons)
     for p, j in enumerate(rows):
         if j is not None:
             pos[j] = p
-    nw_out = _pad4(2 * ng)
+    nw_out = _out_words(lp)
 
     def wrow(j: int | None) -> list[int]:
         vals = [0] * (2 * nw_in)
@@ -127,76 +159,96 @@ def _looped_layer(plan: MlpPlan, li: int, lp: LayerPlan, src_cols: list[int | No
                     vals[p] = lp.neurons[j].weights[c]
         return [int(fixed.pack16(vals[2 * k], vals[2 * k + 1])) for k in range(nw_in)]
 
-    packed = [wrow(j) for j in rows]
-    tw, tb, ts = f"{name}_w{li}", f"{name}_b{li}", f"{name}_s{li}"
-    lines = []
-    for g in range(ng):
-        for k in range(nw_in):
-            lines.append(", ".join(c_int32(packed[4 * g + r][k]) for r in range(4)))
-    tables.append(f"/* layer {li}: {len(lp.neurons)} x {lp.activation}, looped four rows at a time "
-                  f"({g32} int32 + {g64} int64 groups); per group and input pair the four rows' packed "
-                  f"weight pairs */\n"
-                  f"static const int32_t {tw}[{ng * nw_in * 4}] = {{\n"
-                  + "".join(f"    {ln},\n" for ln in lines) + "};")
-
-    def bias(j):
+    def bias(j: int | None) -> int:
+        if j is None:
+            return 0
         n = lp.neurons[j]
         return n.bias + ((1 << (n.shift - 1)) if n.shift > 0 else 0)
 
-    if g32:
-        tables.append(f"static const int32_t {tb}[{4 * g32}] = {{ "
-                      + ", ".join(c_int32(bias(j)) if j is not None else "0" for j in rows[:4 * g32]) + " };")
-    if g64:
-        tables.append(f"static const int64_t {tb}_64[{4 * g64}] = {{ "
-                      + ", ".join(f"INT64_C({bias(j)})" if j is not None else "0" for j in rows[4 * g32:]) + " };")
-    tables.append(f"static const uint8_t {ts}[{4 * ng}] = {{ "
-                  + ", ".join(str(lp.neurons[j].shift) if j is not None else "0" for j in rows) + " };")
+    def sh(j: int | None) -> int:
+        return 0 if j is None else lp.neurons[j].shift
+
+    stream: list[str] = []   # one line per group
+    for g in range(g32):
+        rs = rows32[4 * g:4 * g + 4]
+        pk = [wrow(j) for j in rs]
+        words = [bias(j) for j in rs] + [pk[r][k] for k in range(nw_in) for r in range(4)] + [sh(j) for j in rs]
+        stream.append(", ".join(c_int32(v) for v in words))
+    for g in range(g64):
+        rs = rows64[2 * g:2 * g + 2]
+        pk = [wrow(j) for j in rs]
+        words = []
+        for j in rs:
+            b = bias(j)
+            words += [int(np.int64(b & 0xFFFFFFFF).astype(np.uint32).astype(np.int32)), b >> 32]
+        for k in range(0, nw_in, 2):
+            words += [pk[0][k], pk[0][k + 1], pk[1][k], pk[1][k + 1]]
+        for j in rs:
+            words += [sh(j), 32 - sh(j)]
+        stream.append(", ".join(c_int32(v) for v in words))
+    gw32, gw64 = 8 + 4 * nw_in, 8 + 2 * nw_in
+    tw = f"{name}_w{li}"
+    tables.append(f"/* layer {li}: {len(lp.neurons)} x {lp.activation}, looped ({g32} int32 groups of four rows, "
+                  f"{g64} int64 groups of two; the stream of annfw_dot.h, one group per line) */\n"
+                  f"static const int32_t {tw}[{g32 * gw32 + g64 * gw64}] = {{\n"
+                  + "".join(f"    {ln},\n" for ln in stream) + "};")
     out = lp.is_output
-    if out:
-        tables.append(f"static const int16_t {name}_lo{li}[{4 * ng}] = {{ "
-                      + ", ".join(str(lp.neurons[j].out_lo) if j is not None else "0" for j in rows) + " };")
-        tables.append(f"static const int16_t {name}_hi{li}[{4 * ng}] = {{ "
-                      + ", ".join(str(lp.neurons[j].out_hi) if j is not None else "0" for j in rows) + " };")
-        lo, hi = f"{name}_lo{li}[i + r]", f"{name}_hi{li}[i + r]"
+    fused = _fused_tanh(lp)
+    body.append(f"/* layer {li}: {len(lp.neurons)} x {lp.activation}{' (output)' if out else ''}, looped"
+                f"{' (tanh in the kernel)' if fused else ''} */")
+    if fused:
+        if g32:
+            body.append(f"annfw_dot32_tanh({tw}, {xin}, {nw_in}, {g32}, {xout});")
+        if g64:
+            body.append(f"annfw_dot64_tanh({tw} + {g32 * gw32}, {xin}, {nw_in}, {g64}, {xout} + {2 * g32});")
     else:
-        n0 = lp.neurons[0]
-        lo, hi = str(n0.out_lo), str(n0.out_hi)
+        if out:
+            tables.append(f"static const int16_t {name}_lo{li}[{len(rows)}] = {{ "
+                          + ", ".join(str(lp.neurons[j].out_lo) if j is not None else "0" for j in rows) + " };")
+            tables.append(f"static const int16_t {name}_hi{li}[{len(rows)}] = {{ "
+                          + ", ".join(str(lp.neurons[j].out_hi) if j is not None else "0" for j in rows) + " };")
+            lo, hi = f"{name}_lo{li}[i + r]", f"{name}_hi{li}[i + r]"
+        else:
+            n0 = lp.neurons[0]
+            lo, hi = str(n0.out_lo), str(n0.out_hi)
 
-    def act(x: str) -> str:
-        if out or lp.activation in ("linear", "relu", "clip"):
-            return f"(int16_t){x}"
-        if lp.activation == "tanh":
-            return f"annfw_tanh_q16_q15({x})"
-        if lp.activation == "sigmoid":
-            return f"annfw_sigmoid_q15_q15({x})"
-        if lp.activation == "leaky_relu":
-            return f"annfw_leaky_q15((int16_t){x}, {lp.alpha_q})"
-        raise ValueError(lp.activation)
+        def act(x: str) -> str:
+            if out or lp.activation in ("linear", "relu", "clip"):
+                return f"(int16_t){x}"
+            if lp.activation == "tanh":
+                return f"annfw_tanh_q16_q15({x})"
+            if lp.activation == "sigmoid":
+                return f"annfw_sigmoid_q15_q15({x})"
+            if lp.activation == "leaky_relu":
+                return f"annfw_leaky_q15((int16_t){x}, {lp.alpha_q})"
+            raise ValueError(lp.activation)
 
-    body.append(f"/* layer {li}: {len(lp.neurons)} x {lp.activation}{' (output)' if out else ''}, looped */")
-    body.append("{")
-    body.append(f"    const int32_t *w = {tw};")
-    body.append("    int i, r;")
-    for kind, g0, g1 in (("32", 0, g32), ("64", g32, ng)):
-        if g1 == g0:
-            continue
-        btab = tb if kind == "32" else f"{tb}_64"
-        body.append(f"    for (i = {4 * g0}; i < {4 * g1}; i += 4, w += {4 * nw_in}) {{")
-        body.append("        int32_t a[4];")
-        body.append("        int16_t y[4];")
-        if kind == "32":
-            body.append(f"        annfw_dot4_32(w, {xin}, {nw_in}, &{btab}[i], a);")
-            pre = f"annfw_clamp32(a[r] >> {ts}[i + r], {lo}, {hi})"
-        else:   # the kernel shifts and saturates to int32
-            body.append(f"        annfw_dot4_64(w, {xin}, {nw_in}, &{btab}[i - {4 * g0}], &{ts}[i], a);")
-            pre = f"annfw_clamp32(a[r], {lo}, {hi})"
-        body.append(f"        for (r = 0; r < 4; r++) y[r] = {act(pre)};")
-        body.append(f"        {xout}[i / 2] = annfw_pack16(y[0], y[1]);")
-        body.append(f"        {xout}[i / 2 + 1] = annfw_pack16(y[2], y[3]);")
-        body.append("    }")
-    for k in range(2 * ng, nw_out):
-        body.append(f"    {xout}[{k}] = 0;")
-    body.append("}")
+        body.append("{")
+        body.append("    int i, r;")
+        body.append("    int32_t z[4];")
+        body.append("    int16_t y[4];")
+        # four rows per call (one int32 group or two int64 groups: z[4] on the stack), then a tail of two
+        for kind, p0, p1, gw, per in (("32", 0, 4 * g32, gw32, 4), ("64", 4 * g32, len(rows), gw64, 2)):
+            if p1 == p0:
+                continue
+            off = 0 if kind == "32" else g32 * gw32
+            full = p0 + (p1 - p0) // 4 * 4
+            if full > p0:
+                body.append(f"    for (i = {p0}; i < {full}; i += 4) {{")
+                body.append(f"        annfw_dot{kind}_z({tw} + {off} + (i - {p0}) / {per} * {gw}, {xin}, {nw_in}, "
+                            f"{4 // per}, z);")
+                body.append(f"        for (r = 0; r < 4; r++) y[r] = {act(f'annfw_clamp32(z[r], {lo}, {hi})')};")
+                body.append(f"        {xout}[i / 2] = annfw_pack16(y[0], y[1]);")
+                body.append(f"        {xout}[i / 2 + 1] = annfw_pack16(y[2], y[3]);")
+                body.append("    }")
+            if full < p1:   # two int64 rows left
+                body.append(f"    i = {full};")
+                body.append(f"    annfw_dot{kind}_z({tw} + {off + (full - p0) // per * gw}, {xin}, {nw_in}, 1, z);")
+                body.append(f"    for (r = 0; r < 2; r++) y[r] = {act(f'annfw_clamp32(z[r], {lo}, {hi})')};")
+                body.append(f"    {xout}[{full // 2}] = annfw_pack16(y[0], y[1]);")
+        body.append("}")
+    for k in range(len(rows) // 2, nw_out):
+        body.append(f"{xout}[{k}] = 0;")
     return pos, nw_out
 
 
@@ -249,20 +301,18 @@ def emit_step_outputs(plan: MlpPlan) -> tuple[list[str], list[str], list[str]]:
     body: list[str] = []
     if any(lp.widened and not lp.is_output for lp in plan.layers):
         tables.append('#include "annfw_tanh_q30.h"')
-    bufs = ("annfw_xa", "annfw_xb")
-    cur: tuple[str, list[int | None], int] | None = None   # packed words of vals: (buffer, positions, words)
-    nbuf = 0
-    if uses_looped(plan):
+    cur: tuple[str, list[int | None], int] | None = None   # packed words of vals: (region, positions, words)
+    nbuf = looped_buffer_words(plan)
+    if nbuf:
         tables.insert(0, '#include "annfw_dot.h"')
-        nbuf = max(max(_pad4((len(lp.neurons[0].weights) + 1) // 2), _pad4(2 * _groups(lp)))
-                   for lp in plan.layers if looped(lp))
-        body.append(f"int32_t {bufs[0]}[{nbuf}], {bufs[1]}[{nbuf}];   /* packed activations, ping-pong */")
+        body.append(f"int32_t annfw_x[{nbuf}];   /* packed activations of the looped layers: a layer reads one "
+                    "end, writes the other */")
     for li, lp in enumerate(plan.layers):
         if looped(lp):
             n_in = len(lp.neurons[0].weights)
-            if cur is None:   # pack the inputs into the free buffer
-                xin = bufs[0]
-                nw_in = _pad4((n_in + 1) // 2)
+            if cur is None:   # pack the inputs at the start of the buffer
+                xin = "annfw_x"
+                nw_in = _words(n_in)
                 for k in range(nw_in):
                     w = _pair(vals, 2 * k) if 2 * k < n_in else "0"
                     body.append(f"{xin}[{k}] = {w};")
@@ -273,11 +323,13 @@ def emit_step_outputs(plan: MlpPlan) -> tuple[list[str], list[str], list[str]]:
                 for c, p in enumerate(pos_in):
                     if p is not None:
                         src_cols[p] = c
-            xout = bufs[1] if xin == bufs[0] else bufs[0]
-            pos, nw_out = _looped_layer(plan, li, lp, src_cols, nw_in, xin, xout, tables, body)
+            nw_out = _out_words(lp)
+            xout = f"annfw_x + {nbuf - nw_out}" if xin == "annfw_x" else "annfw_x"
+            xo = f"(annfw_x + {nbuf - nw_out})" if xin == "annfw_x" else "annfw_x"
+            pos, nw_out = _looped_layer(plan, li, lp, src_cols, nw_in, xin, xo, tables, body)
             cur = (xout, pos, nw_out)
-            vals = [f"annfw_{'hi' if p % 2 else 'lo'}16({xout}[{p // 2}])" for p in pos]
-            words = ([f"{xout}[{k}]" for k in range((len(pos) + 1) // 2)]
+            vals = [f"annfw_{'hi' if p % 2 else 'lo'}16({xo}[{p // 2}])" for p in pos]
+            words = ([f"{xo}[{k}]" for k in range((len(pos) + 1) // 2)]
                      if pos == list(range(len(pos))) else None)
             continue
         cur = None

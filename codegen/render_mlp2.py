@@ -59,15 +59,18 @@ def uses_tanh_table(plan: MlpPlan) -> bool:
 
 
 def dot_files(plan: MlpPlan) -> dict[str, tuple[str, str]]:
-    """The looped kernels (annfw_dot.h, annfw_dot.c, annfw_dot_m4.S) where a layer uses them."""
+    """The looped kernels (annfw_dot.h, annfw_dot.c, annfw_dot_m4.S with the tanh table as int32 words)
+    where a layer uses them."""
     from annfw.firmware_templates import TEMPLATE_DIR
 
     from .emit_mlp import uses_looped
     if not uses_looped(plan):
         return {}
+    from .render import environment, tanh_context
+    m4 = environment().get_template("annfw_dot_m4.S.j2").render({"version": __version__, "tanh": tanh_context()})
     return {"annfw_dot.h": ("header", (TEMPLATE_DIR / "annfw_dot.h").read_text()),
             "annfw_dot.c": ("source", (TEMPLATE_DIR / "annfw_dot.c").read_text()),
-            "annfw_dot_m4.S": ("source", (TEMPLATE_DIR / "annfw_dot_m4.S").read_text())}
+            "annfw_dot_m4.S": ("source", m4)}
 
 
 def _macro_check(plan: MlpPlan) -> None:
