@@ -94,6 +94,42 @@ def _integer(lo: int, hi: int, what: str) -> Any:
     return parse
 
 
+def xcp_spec(text: str) -> tuple[str, str, int]:
+    """An argparse type for ``--xcp``: ``tcp:HOST:PORT`` or ``udp:HOST:PORT`` -> (protocol, host, port);
+    HOST an IPv4 address or ``localhost``, PORT 1..65535."""
+    import ipaddress
+
+    proto, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    want = "expected tcp:HOST:PORT or udp:HOST:PORT (HOST an IPv4 address or localhost, PORT 1..65535)"
+    if proto not in ("tcp", "udp") or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"{want}, got {text!r}")
+    if host != "localhost":
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{want}, got the host {host!r} in {text!r}") from None
+    return proto, "127.0.0.1" if host == "localhost" else host, int(port)
+
+
+def _check_xcp_port(spec: tuple[str, str, int]) -> None:
+    """Before any work: the --xcp address can be bound (exit 2 naming it otherwise)."""
+    import socket
+
+    from annfw.errors import InputError
+
+    proto, host, port = spec
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM if proto == "tcp" else socket.SOCK_DGRAM)
+    try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((host, port))
+    except OSError as exc:
+        raise InputError(None, "--xcp", f"expected an address the simulated target can serve XCP on, but "
+                                        f"{proto}:{host}:{port} cannot be bound: {exc.strerror or exc}") from None
+    finally:
+        s.close()
+
+
 def _check_output_file(path: str, field: str) -> None:
     """Before any work: ``path`` can be written as a file (its directory exists and is writable)."""
     from annfw.errors import InputError
@@ -147,6 +183,8 @@ def cmd_hil(args: argparse.Namespace) -> int:
         raise InputError(None, "link", "give exactly one of --serial URL, --can INTERFACE:CHANNEL, --sim")
     if args.sim and not args.target_cmd:
         return cmd_drive_sim(args)
+    if args.xcp:
+        raise InputError(None, "--xcp", "serves XCP from the simulated drive (--sim without --target-cmd)")
     if args.target != "host":
         raise InputError(None, "--target", "--target selects the simulated drive's build; not with --target-cmd")
     if getattr(args, "sanitize", False):
@@ -232,7 +270,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
                 r = run_pil(s, args.steps, RampPlant(len(ident.inputs)), ref, rec)
                 summary.update(r.as_dict())
             else:
-                r = run_stream(s, args.seconds, lambda t: [0], rec)
+                r = run_stream(s, 5.0 if args.seconds is None else args.seconds, lambda t: [0], rec)
                 summary.update(r.as_dict())
             if args.fault_rate:
                 io = transport.io
@@ -296,6 +334,11 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
         from annfw.codegen.build import host_cc
 
         host_cc(sanitize)   # $CC names an executable (exit 2 otherwise), before any work
+    if args.xcp and on_m4:
+        raise InputError(None, "--xcp", f"XCP on TCP/UDP is served by the host target (--target host), not "
+                                        f"{args.target}")
+    if args.xcp:
+        _check_xcp_port(args.xcp)
     if on_m4:
         from annfw.codegen.targets import qemu_m4
 
@@ -312,6 +355,8 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
         args.settle = default_settle_s(board)
     # the scenario within the rack's stops and the loop's Nyquist limit, settle + duration bounded
     ref, sc = scenario_reference(args.scenario, board.loop_hz, args.settle, args.duration, scenario_limits(board))
+    # stream mode: --seconds (if given) is the session's length, the reference held at its end after the scenario
+    stream_s = len(ref) / board.loop_hz if args.seconds is None else args.seconds
     _check_outputs(args)   # every output writable, before anything is generated or built
     if args.write_dbc:
         from .dbc import write_dbc
@@ -331,15 +376,19 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
                 exe = build_sim_drive_m4(board_path, d, args.model, core=args.target)
             else:
                 exe = build_sim_drive(board_path, d, args.model, sanitize=sanitize)
+            # --xcp: the target serves XCP on TCP/UDP for an external master (docs/xcp.md)
+            xcp = ["--xcp", "{}:{}:{}".format(*args.xcp)] if args.xcp else []
             if on_m4:
                 sim = QemuTarget(exe)    # the harness opens its socket:// URL like a board's
             elif not is_can:
-                sim = SimTarget([str(exe)], "pty")
+                sim = SimTarget([str(exe), *xcp], "pty")
             elif args.can_mode == "virtual":
-                sim = VirtualCanTarget([str(exe), "can"], channel="annfw-hil-drive")
+                sim = VirtualCanTarget([str(exe), "can", *xcp], channel="annfw-hil-drive")
             else:
-                sim = SimTarget([str(exe), "can"], args.can_mode)
+                sim = SimTarget([str(exe), "can", *xcp], args.can_mode)
             endpoint = sim.start()
+            if xcp:
+                print(f"annfw hil: XCP slave on {xcp[1]} (MAX_CTO 255, MAX_DTO 512; docs/xcp.md)", file=sys.stderr)
             try:
                 if not is_can:
                     bt: Any = SerialTransport(endpoint, args.baud)
@@ -371,7 +420,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
                             k = int(t * board.loop_hz)
                             return float(ref[min(k, len(ref) - 1)])
 
-                        sres, res = run_drive_stream(s, board_path, reference, len(ref) / board.loop_hz, rec)
+                        sres, res = run_drive_stream(s, board_path, reference, stream_s, rec)
                         stream_info = {k: v for k, v in sres.as_dict().items()
                                        if k in ("telemetry", "resyncs", "seconds")}
                 except LinkError as exc:
@@ -510,8 +559,15 @@ def register(sub: Any) -> None:
                    help=f"simulated drive: seconds at 0 deg before the scenario (alignment, homing), "
                         f"0..{MAX_SETTLE_S:g}")
     p.add_argument("--plot", metavar="FILE", help="simulated drive: plot reference and steering angle")
-    p.add_argument("--seconds", type=_real(0, MAX_DURATION_S, "a number of seconds", lo_open=True), default=5.0,
-                   metavar="S", help=f"stream duration (with --target-cmd), at most {MAX_DURATION_S:g}")
+    p.add_argument("--seconds", type=_real(0, MAX_DURATION_S, "a number of seconds", lo_open=True), default=None,
+                   metavar="S", help=f"stream duration, at most {MAX_DURATION_S:g} (with --target-cmd: default 5; "
+                                     f"the simulated drive: default the scenario's settle + duration, the "
+                                     f"reference held at its end after it)")
+    g.add_argument("--xcp", type=xcp_spec, default=None, metavar="tcp:HOST:PORT|udp:HOST:PORT",
+                   help="simulated drive on the host: also serve XCP there (ASAM MCD-1 XCP; TCP or UDP, loopback "
+                        "or any local IPv4 address) for an external master such as pyxcp, CANape or INCA, "
+                        "with --mode stream (real time, 400 Hz closed loop) or pil; the A2L is the generated "
+                        "NAME.a2l (docs/xcp.md)")
     p.add_argument("--signals", type=_integer(1, MAX_SIGNALS, "a number of signals"), default=4,
                    help=f"signals per step/telemetry (baud check, CSV columns), 1..{MAX_SIGNALS}")
     p.add_argument("--reference", metavar="MODULE:FACTORY", help="Python reference for PIL comparison")
