@@ -105,6 +105,7 @@ def daq_collector(names: list[str], sig: dict[str, Any], event: int = 0, timesta
         def __init__(self) -> None:
             super().__init__([DaqList(name="annfw", event_num=event, stim=False, enable_timestamps=timestamps,
                                       measurements=meas, priority=0, prescaler=1)], logger=LOG)
+            self.pid_off = False   # DaqProcessor reads it from the application's config unless given a logger
             self.rows: list[tuple[int, ...]] = []
             self.lock = threading.Lock()
 
