@@ -10,7 +10,7 @@ model name (ANN boards), ``control_step`` and ``commutation_step``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from fractions import Fraction
 
 import numpy as np
@@ -45,6 +45,7 @@ class Firmware:
     pid: PidPlan | None
     mlp: MlpPlan | None
     drive: DrivePlan
+    cal: "CalPlan | None" = None   # the calibration page ([calibration] table), None: the literal build
 
     @property
     def controller_name(self) -> str:
@@ -130,19 +131,30 @@ def plan_firmware(board: Board) -> Firmware:
         enc_input=board.encoder_input, fallback=c.kind == "ann" and pid is not None)
     if abs(home_pos) >= 2**30:
         raise InputError(board.path, "steering", "expected an end-stop position within 2^30 counts")
-    return Firmware(board, enc, six, hall, pid, mlp, drive)
+    from .calibration import plan_calibration
+    cal = plan_calibration(board, pid, drive)
+    if cal is not None and cal.field("soft_stop_band_deg") is not None:
+        band0 = cal.field("soft_stop_band_deg").raw_init   # the slope annfw_cal_write would compute for it
+        drive = replace(drive, band=band0, soft_k=cal.soft_k(band0))
+    if cal is not None and cal.field("current_limit_a") is not None:
+        drive = replace(drive, ilim_ma=cal.field("current_limit_a").raw_init)
+    return Firmware(board, enc, six, hall, pid, mlp, drive, cal)
 
 
 def drive_context(fw: Firmware) -> dict:
     b, p = fw.board, fw.drive
+    cal = fw.cal
     ctx = {"version": __version__, "b": b, "p": p, "board_sha256": b.sha256, "ann": None,
            "align_sectors": ALIGN_SECTORS, "soft_bits": SOFT_BITS, "cl_bits": CL_BITS,
-           "ctrl": fw.controller_name, "fallback": p.fallback}
+           "ctrl": fw.controller_name, "fallback": p.fallback, "cal": cal,
+           "cal_ilim": cal is not None and cal.field("current_limit_a") is not None,
+           "cal_band": cal is not None and cal.field("soft_stop_band_deg") is not None,
+           "cal_pid": cal is not None and bool(cal.pid_fields)}
     ctx["v2c32"] = p.v2c_k < 2**16 and 1 <= p.v2c_s <= 16
     # soft end stops and the current limit in 32 bits where the clamps make it exact (drive.c.j2)
     uabs = max(p.u_hi, -p.u_lo)
     ctx["soft32"] = None
-    if p.band > 0 and p.soft_k > 0:
+    if p.band > 0 and p.soft_k > 0 and not ctx["cal_band"]:   # a run-time slope: the 64-bit products
         dh, dl = -(-p.u_hi * 2**SOFT_BITS // p.soft_k), -(-(-p.u_lo) * 2**SOFT_BITS // p.soft_k)
         if max(dh, dl) * p.soft_k + 2**(SOFT_BITS - 1) < 2**32:
             ctx["soft32"] = {"dcap_hi": dh, "dcap_lo": dl}
@@ -241,7 +253,7 @@ def drive_reference(fw: Firmware):
     from .reference.six_step import SixStepReference
     ctrl = MlpReference(fw.mlp) if fw.mlp is not None else PidReference(fw.pid)
     fallback = PidReference(fw.pid) if fw.drive.fallback else None
-    d = DriveReference(fw.drive, EncoderReference(fw.enc), SixStepReference(fw.six), ctrl, fallback)
+    d = DriveReference(fw.drive, EncoderReference(fw.enc), SixStepReference(fw.six), ctrl, fallback, fw.cal)
     if fw.mlp is not None:
         d.roles = (fw.board.controller.roles.reference, fw.board.controller.roles.measured)
     return d, CommutationStepReference(d)

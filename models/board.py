@@ -135,6 +135,8 @@ class Board:
     hall_code_to_sector: tuple | None = None
     description: str = ""
     warnings: list[str] = field(default_factory=list)
+    # [calibration]: ((key, min, max), ...) in CAL_KEYS order, physical units; () for none (literal build)
+    calibration: tuple = ()
 
     @property
     def sample_time_s(self) -> float:
@@ -318,7 +320,61 @@ def _fallback_limit_warnings(c: Controller, path: str | None) -> list[str]:
 
 # ---------------------------------------------------------------------- parse
 TOP = ("format", "name", "description", "motor", "encoder", "alignment", "steering", "power", "timing",
-       "controller", "safety", "hall")
+       "controller", "safety", "hall", "calibration")
+
+# the calibratable values of [calibration] (docs/board-config.md), in the calibration page's order; the ANN's
+# weights are not among them: they are measurable, a change needs a new plan
+CAL_KEYS = ("pid_k1", "pid_k2", "pid_k3", "reference_rate_dps", "current_limit_a", "soft_stop_band_deg")
+
+
+def _parse_calibration(path: str | None, top: "_Reader", controller: Controller, ilim: float | None,
+                       band: float, band_max: float) -> tuple:
+    """The [calibration] table: ``key = {min = .., max = ..}`` per tunable, each range containing the board's
+    own value; returns ((key, min, max), ...) in CAL_KEYS order."""
+    if not top.has("calibration"):
+        return ()
+    ct = top.table("calibration", CAL_KEYS)
+    g = controller.pid
+    pid_tab = "controller" if controller.kind == "pid" else "controller.fallback_pid"
+    shipped = {"pid_k1": (g.k1 if g else None, f"{pid_tab}.k1"), "pid_k2": (g.k2 if g else None, f"{pid_tab}.k2"),
+               "pid_k3": (g.k3 if g else None, f"{pid_tab}.k3"),
+               "reference_rate_dps": (g.reference_rate_dps if g else None, f"{pid_tab}.reference_rate_dps"),
+               "current_limit_a": (ilim, "power.current_limit_a"),
+               "soft_stop_band_deg": (band, "steering.soft_stop_band_deg")}
+    out = []
+    for key in CAL_KEYS:
+        if not ct.has(key):
+            continue
+        f = ct.f(key)
+        value, src = shipped[key]
+        if key.startswith("pid_") and g is None:
+            raise InputError(path, f, "expected a PID on the board (kind = 'pid', or [controller.fallback_pid]): "
+                                      "an ANN's weights are not calibratable (a change needs a new plan)")
+        if value is None:
+            raise InputError(path, f, f"expected {src} on the board: there is no value to calibrate")
+        r = ct.table(key, ("min", "max"))
+        lo, hi = r.num("min"), r.num("max")
+        if key.startswith("pid_"):
+            if lo < 0:
+                raise InputError(path, f"{f}.min", f"expected a gain >= 0, got {lo:g}")
+            if hi <= 0:
+                raise InputError(path, f"{f}.max", f"expected a gain > 0, got {hi:g}")
+        elif key == "soft_stop_band_deg":
+            if lo <= 0:
+                raise InputError(path, f"{f}.min", f"expected a band > 0 deg (the soft end stops cannot be "
+                                                   f"calibrated away), got {lo:g}")
+            if hi > band_max:
+                raise InputError(path, f"{f}.max", f"expected at most {band_max:g} deg (a quarter of the steering "
+                                                   f"range, as steering.soft_stop_band_deg), got {hi:g}")
+        elif lo <= 0:
+            raise InputError(path, f"{f}.min", f"expected a value > 0, got {lo:g}")
+        if not lo <= hi:
+            raise InputError(path, f, f"expected min <= max, got min = {lo:g}, max = {hi:g}")
+        if not lo <= value <= hi:
+            raise InputError(path, f, f"expected a range containing the board's {src} = {value:g}, "
+                                      f"got [{lo:g}, {hi:g}]")
+        out.append((key, lo, hi))
+    return tuple(out)
 
 
 def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
@@ -474,10 +530,11 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
         controller = Controller("ann", lo, hi, roles, fb, model, str(mpath), omin, omax)
         warnings += _fallback_limit_warnings(controller, path)
 
+    calibration = _parse_calibration(path, top, controller, ilim, band, (smax - smin) / 4)
     return Board(name, path, sha256, pole_pairs, cpr, enc_input, modulus, index_present, index_count, index_window,
                  index_bad_limit, align, direction, gear, smin, smax, band, homing, home_v, home_off,
                  supply, period, dead, mode, hpol, lpol, dmin, dmax, ilim, loop_hz, trig, comm_hz, capture_hz,
-                 watchdog_steps, align_v, align_steps, controller, hall_map, description, warnings)
+                 watchdog_steps, align_v, align_steps, controller, hall_map, description, warnings, calibration)
 
 
 def load_board(path: str | Path) -> Board:

@@ -82,6 +82,7 @@ def ann_board(tmp: Path, model_value: str) -> Path:
     text, n = re.subn(r'kind = "pid"\n(?:.*\n)*?anti_windup = "clamping"\n',
                       f'kind = "ann"\noutput_min = -12.0\noutput_max = 12.0\nmodel = "{model_value}"\n', text)
     assert n == 1
+    text = re.sub(r"^pid_k\d = .*\n", "", text, flags=re.M)   # no PID left to calibrate
     p = tmp / "ann_board.toml"
     p.write_text(text)
     return p

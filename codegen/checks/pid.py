@@ -10,7 +10,7 @@ import numpy as np
 
 from annfw import __version__
 from annfw.errors import BuildError
-from ..reference.pid import FILT_BITS, Y_LIM, PidPlan, run_pid
+from ..reference.pid import C_FIELD, FILT_BITS, Y_LIM, PidPlan, run_pid
 from ..render import environment
 from ..verify import BlockResult
 
@@ -18,7 +18,7 @@ NAME = "pid"
 
 
 def context(plan: PidPlan, board_name: str = "", board_sha256: str = "") -> dict:
-    return {"version": __version__, "p": plan, "filt_bits": FILT_BITS, "y_lim": Y_LIM,
+    return {"version": __version__, "p": plan, "filt_bits": FILT_BITS, "y_lim": Y_LIM, "cf": C_FIELD,
             "board_name": board_name or "-", "board_sha256": board_sha256}
 
 
@@ -39,6 +39,7 @@ class PidVectors:
     hi: np.ndarray
     reset: np.ndarray      # bool: pid_bumpless(r, y, u_now) before the step
     u_now: np.ndarray
+    gains: dict | None = None   # calibration build: the run-time fields of pid_cal_t per sequence (n_seq,)
 
     @property
     def shape(self):
@@ -49,7 +50,22 @@ class PidVectors:
         return int(np.prod(self.r.shape))
 
 
-def _plant_closed_loop(plan: PidPlan, r: np.ndarray, rng, lo, hi, reset, u_now) -> np.ndarray:
+def draw_gains(plan: PidPlan, n: int, rng) -> dict | None:
+    """Run-time gains for n sequences (calibration build): every field at its raw maximum in a quarter of
+    them (the bounds' worst case), at its minimum in a tenth, at the board's value in a tenth, else uniform in
+    its range."""
+    if not plan.cal:
+        return None
+    u = rng.random(n)
+    out = {}
+    for f in plan.cal:
+        v = rng.integers(f.raw_min, f.raw_max + 1, n)
+        v = np.where(u < 0.25, f.raw_max, np.where(u < 0.35, f.raw_min, np.where(u < 0.45, f.init, v)))
+        out[f.c_field] = v.astype(np.int64)
+    return out
+
+
+def _plant_closed_loop(plan: PidPlan, r: np.ndarray, rng, lo, hi, reset, u_now, gains=None) -> np.ndarray:
     """Close the loop through a simple DC-motor rack (first-order speed, integrating angle),
     quantised to the angle LSB: returns the y the PID saw."""
     n, steps = r.shape
@@ -69,8 +85,8 @@ def _plant_closed_loop(plan: PidPlan, r: np.ndarray, rng, lo, hi, reset, u_now) 
     for k in range(steps):
         y[:, k] = np.floor(th * af)
         if reset[:, k].any():
-            ref.bumpless(st, r[:, k], y[:, k], u_now[:, k], reset[:, k])
-        u = ref.step(st, r[:, k], y[:, k], lo[:, k], hi[:, k]) * uf
+            ref.bumpless(st, r[:, k], y[:, k], u_now[:, k], reset[:, k], gains)
+        u = ref.step(st, r[:, k], y[:, k], lo[:, k], hi[:, k], gains) * uf
         drive = np.sign(u) * np.maximum(np.abs(u) - fric, 0.0)
         w = a * w + (1 - a) * gain * drive
         th = th + ts * w
@@ -105,6 +121,7 @@ def _one_set(plan: PidPlan, kind: str, n: int, st: int, rng, af: int) -> PidVect
     reset = np.zeros((n, st), dtype=bool)
     u_now = np.zeros((n, st), dtype=np.int64)
     y = None
+    gains = draw_gains(plan, n, rng)
     if kind == "saturation":
         # steps of +-(5..90) deg held; measurement fixed or slowly moving
         amp = rng.uniform(5, 90, (n, 1)) * rng.choice([-1, 1], (n, 1))
@@ -157,19 +174,24 @@ def _one_set(plan: PidPlan, kind: str, n: int, st: int, rng, af: int) -> PidVect
         r = np.round(amp * base * af).astype(np.int64)
         reset = rng.random((n, st)) < 0.002
         u_now = rng.integers(plan.u_lo, plan.u_hi + 1, (n, st))
-        y = _plant_closed_loop(plan, r, rng, lo, hi, reset, u_now)
-    return PidVectors(kind, np.asarray(r, dtype=np.int64), np.asarray(y, dtype=np.int64), lo, hi, reset, u_now)
+        y = _plant_closed_loop(plan, r, rng, lo, hi, reset, u_now, gains)
+    return PidVectors(kind, np.asarray(r, dtype=np.int64), np.asarray(y, dtype=np.int64), lo, hi, reset, u_now, gains)
 
 
-def encode_pid(sets: list[PidVectors]) -> bytes:
-    parts = [b"PID1", np.array([sum(v.shape[0] for v in sets)], dtype="<i4").tobytes()]
+def encode_pid(sets: list[PidVectors], plan: PidPlan | None = None) -> bytes:
+    """PID1; PID2 (calibration build): each sequence's step count is followed by its pid_cal_t (int32 fields)."""
+    cal = plan is not None and bool(plan.cal)
+    parts = [b"PID2" if cal else b"PID1", np.array([sum(v.shape[0] for v in sets)], dtype="<i4").tobytes()]
     for v in sets:
         n, steps = v.shape
         rec = np.zeros((n, steps), dtype=[("f", "<i2"), ("u", "<i2"), ("r", "<i4"), ("y", "<i4"),
                                           ("lo", "<i2"), ("hi", "<i2")])
         rec["f"], rec["u"], rec["r"], rec["y"], rec["lo"], rec["hi"] = v.reset, v.u_now, v.r, v.y, v.lo, v.hi
-        count = np.full((n, 1), steps, dtype="<i4").view(np.uint8).reshape(n, 4)
-        parts.append(np.concatenate([count, rec.view(np.uint8).reshape(n, -1)], axis=1).tobytes())
+        head = [np.full((n, 1), steps, dtype="<i4")]
+        if cal:
+            head.append(np.stack([v.gains[f.c_field] for f in plan.cal], axis=1).astype("<i4"))
+        head = np.concatenate(head, axis=1).view(np.uint8).reshape(n, -1)
+        parts.append(np.concatenate([head, rec.view(np.uint8).reshape(n, -1)], axis=1).tobytes())
     return b"".join(parts)
 
 
@@ -183,7 +205,8 @@ class PidCheck:
         self.error_lsb: np.ndarray | None = None   # |fixed - float64| per step (LSB), of the last check
 
     def runner_source(self, work: Path) -> Path:
-        text = environment().get_template("runners/pid_runner.c.j2").render({"version": __version__})
+        text = environment().get_template("runners/pid_runner.c.j2").render({"version": __version__,
+                                                                              "p": self.plan})
         p = work / "pid_runner.c"
         p.write_text(text)
         return p
@@ -194,7 +217,7 @@ class PidCheck:
         exe = target.build_runner([self.runner_source(work), *manifest.sources()], [manifest.dir, work], work,
                                   "pid_runner")
         sets = pid_vectors(self.plan, n, seed)
-        raw = target.run(exe, encode_pid(sets))
+        raw = target.run(exe, encode_pid(sets, self.plan))
         total = sum(v.steps for v in sets)
         if len(raw) != 26 * total:
             raise BuildError(f"pid runner returned {len(raw)} bytes, expected {26 * total}")
@@ -204,7 +227,8 @@ class PidCheck:
         errs = []
         for v in sets:
             tr: dict = {}
-            us, uf = run_pid(self.plan, v.r, v.y, v.lo, v.hi, v.reset, v.u_now, want_float=True, trace=tr)
+            us, uf = run_pid(self.plan, v.r, v.y, v.lo, v.hi, v.reset, v.u_now, want_float=True, trace=tr,
+                             gains=v.gains)
             n_seq, steps = v.shape
             g = rec[pos:pos + v.steps].reshape(n_seq, steps)
             got = g["u"].astype(np.int64)
@@ -219,6 +243,7 @@ class PidCheck:
                     "inputs": {"r": int(v.r[q, kk]), "y": int(v.y[q, kk]), "u_lo": int(v.lo[q, kk]),
                                "u_hi": int(v.hi[q, kk]), "bumpless": bool(v.reset[q, kk]), "u_now": int(v.u_now[q, kk])},
                     "expected": int(us[q, kk]), "got": int(got[q, kk]),
+                    "gains": {k: int(a[q]) for k, a in (v.gains or {}).items()},
                     "expected_state": {"i_acc": int(tr["i"][q, kk]), "d_acc": int(tr["d"][q, kk]),
                                        "u_acc": int(tr["u_acc"][q, kk])},
                     "got_state": {"i_acc": int(g["i"][q, kk]), "d_acc": int(g["d"][q, kk]), "u_acc": int(g["a"][q, kk])},

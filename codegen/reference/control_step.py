@@ -114,8 +114,9 @@ class DriveReference:
     ``enc``, ``six``, ``ctrl`` are the block references (EncoderReference,
     SixStepReference, PidReference or MlpReference)."""
 
-    def __init__(self, plan: DrivePlan, enc, six, ctrl, fallback=None):
+    def __init__(self, plan: DrivePlan, enc, six, ctrl, fallback=None, cal=None):
         self.plan, self.enc, self.six, self.ctrl, self.fallback = plan, enc, six, ctrl, fallback
+        self.cal = cal   # annfw.codegen.calibration.CalPlan of a board with a [calibration] table, else None
 
     # --- state ----------------------------------------------------------------
     def init_state(self, batch: int) -> dict:
@@ -130,7 +131,65 @@ class DriveReference:
         st["ctrl"] = self._ctrl_init(batch)
         if self.fallback is not None:
             st["pid"] = self.fallback.init_state(batch)
+        if self.cal is not None:
+            init = np.array([f.raw_init for f in self.cal.fields], dtype=np.int64)
+            st["cal"] = np.tile(init, (batch, 1))          # the page in force (d->cal)
+            st["cal_stage"] = st["cal"].copy()              # d->cal_stage
+            st["cal_pend"] = np.zeros(batch, dtype=bool)    # cal_seq != cal_done
+            st["cal_rc"] = np.zeros(batch, dtype=np.int64)  # the last annfw_cal_write's return (the runner's)
+            st["soft_k"] = np.full(batch, self.plan.soft_k, dtype=np.int64)
+            st["soft_k_stage"] = st["soft_k"].copy()
         return st
+
+    # --- calibration (C: annfw_cal_write, and the hand-over at the start of annfw_control_step) ---
+    def cal_write(self, st, q: int, off: int, data: bytes) -> int:
+        """annfw_cal_write(d, off, data, len(data)) on drive ``q`` of the batch: whole aligned int32 fields only,
+        each in its [raw_min, raw_max], else E_RANGE (0x22) and nothing changes; a valid write is staged and
+        takes effect at the start of the next control step (several writes before it: together).  Zero bytes:
+        0, nothing staged."""
+        from ..calibration import E_RANGE
+        cal = self.cal
+        n = len(data)
+        rc = 0
+        if n:
+            if off % 4 or n % 4 or off > cal.size or n > cal.size - off:
+                rc = E_RANGE
+            else:
+                vals = np.frombuffer(bytes(data), dtype="<i4").astype(np.int64)
+                a = off // 4
+                fs = cal.fields[a:a + len(vals)]
+                if any(not f.raw_min <= int(v) <= f.raw_max for f, v in zip(fs, vals)):
+                    rc = E_RANGE
+                else:
+                    st["cal_stage"][q, a:a + len(vals)] = vals
+                    if cal.field("soft_stop_band_deg") is not None:
+                        st["soft_k_stage"][q] = cal.soft_k(int(st["cal_stage"][q, cal.index("soft_stop_band_deg")]))
+                    st["cal_pend"][q] = True
+        st["cal_rc"][q] = rc
+        return rc
+
+    def apply_calibration(self, st, q: int, values: dict, step: int | None = None) -> None:
+        """Model a calibration change of drive ``q``: ``values`` {field name: raw} as one annfw_cal_write per
+        contiguous run of fields (they take effect together at the next control step; ``step``, when given, is
+        checked to be that step's control_step_count + 1, i.e. the write happens before control step ``step``).
+        Raises ValueError for a value the C would refuse."""
+        if step is not None and int(st["count"][q]) + 1 != step:
+            raise ValueError(f"the next control step is {int(st['count'][q]) + 1}, not {step}")
+        for name, v in values.items():
+            i = self.cal.index(name)
+            if self.cal_write(st, q, 4 * i, np.array([v], dtype="<i4").tobytes()) != 0:
+                raise ValueError(f"{name} = {v}: outside [{self.cal.fields[i].raw_min}, {self.cal.fields[i].raw_max}]")
+
+    def _cal_col(self, st, name: str):
+        """A field of the page in force (per batch element), None when it is not calibrated."""
+        if self.cal is None or self.cal.field(name) is None:
+            return None
+        return st["cal"][:, self.cal.index(name)]
+
+    def _pid_gains(self, st) -> dict | None:
+        if self.cal is None or not self.cal.pid_fields:
+            return None
+        return {f.c_field[4:]: st["cal"][:, i] for i, f in enumerate(self.cal.fields) if f.c_field.startswith("pid.")}
 
     def _ctrl_init(self, batch):
         if self.plan.controller == "pid":
@@ -168,7 +227,7 @@ class DriveReference:
         p = self.plan
         u_now = np.zeros_like(r) if u_now is None else u_now
         if p.controller == "pid":
-            self.ctrl.bumpless(st["ctrl"], r, y, u_now, m)
+            self.ctrl.bumpless(st["ctrl"], r, y, u_now, m, self._pid_gains(st))
             return
         mp = self.ctrl.plan
         vals = {}
@@ -189,7 +248,7 @@ class DriveReference:
         p = self.plan
         if p.controller == "pid":
             old = {k: v.copy() for k, v in st["ctrl"].items()}
-            u = self.ctrl.step(st["ctrl"], r, y, lo, hi)
+            u = self.ctrl.step(st["ctrl"], r, y, lo, hi, self._pid_gains(st))
             for k in st["ctrl"]:
                 st["ctrl"][k] = np.where(m, st["ctrl"][k], old[k])
             return u
@@ -220,6 +279,13 @@ class DriveReference:
         es = st["enc"]
         counter = p.enc_input != "levels"
         w("count", (st["count"] + 1) & 0xFFFFFFFF)   # first thing
+        if self.cal is not None:
+            # the staged page takes effect at the start of the step, all fields together
+            ap = m & st["cal_pend"]
+            st["cal"] = np.where(ap[:, None], st["cal_stage"], st["cal"])
+            w("soft_k", np.where(ap, st["soft_k_stage"], st["soft_k"]))
+            w("cal_applied", np.where(ap, st["count"], st["cal_applied"]))
+            st["cal_pend"] = st["cal_pend"] & ~ap
         if counter:
             self._encoder_in(st, hal, m)
         faults = (np.asarray(hal["faults"], dtype=np.int64) | st["fast_faults"]) != 0
@@ -256,7 +322,9 @@ class DriveReference:
         uabs = max(p.u_hi, -p.u_lo)
         if p.ilim_ma > 0:
             cur = np.asarray(hal["cur_ma"], dtype=np.int64)
-            excess = fixed.clamp(np.abs(fixed.clamp(cur, -2**30, 2**30)) - p.ilim_ma, -EXCESS_LIM, EXCESS_LIM)
+            ilim = self._cal_col(st, "current_limit_a")
+            ilim = p.ilim_ma if ilim is None else ilim
+            excess = fixed.clamp(np.abs(fixed.clamp(cur, -2**30, 2**30)) - ilim, -EXCESS_LIM, EXCESS_LIM)
             cl = fixed.clamp(st["cl"] + fixed.rshift_round(excess * p.cl_k, CL_BITS), 0, uabs)
             valid = np.asarray(hal["cur_valid"]) != 0
             w("meas_cur", np.where(valid, cur, 0))
@@ -331,7 +399,7 @@ class DriveReference:
             switch = ru & (enter | (st["sel"] != st["active"]))
             to_pid = switch & (st["sel"] != 0)
             to_ann = switch & (st["sel"] == 0)
-            self.fallback.bumpless(st["pid"], r, steer, st["u_applied"], m & to_pid)
+            self.fallback.bumpless(st["pid"], r, steer, st["u_applied"], m & to_pid, self._pid_gains(st))
             self._ctrl_enter(st, r, steer, m & to_ann, st["u_applied"])
             w("active", np.where(switch, st["sel"], st["active"]))
         else:
@@ -339,8 +407,9 @@ class DriveReference:
         lo = np.full(n, p.u_lo, dtype=np.int64)
         hi = np.full(n, p.u_hi, dtype=np.int64)
         if p.band > 0:
-            hi = np.minimum(hi, fixed.clamp(fixed.rshift_round((p.lim_hi - steer) * p.soft_k, SOFT_BITS), 0, p.u_hi))
-            lo = np.maximum(lo, -fixed.clamp(fixed.rshift_round((steer - p.lim_lo) * p.soft_k, SOFT_BITS), 0, -p.u_lo))
+            sk = st["soft_k"] if self.cal is not None and self.cal.field("soft_stop_band_deg") else p.soft_k
+            hi = np.minimum(hi, fixed.clamp(fixed.rshift_round((p.lim_hi - steer) * sk, SOFT_BITS), 0, p.u_hi))
+            lo = np.maximum(lo, -fixed.clamp(fixed.rshift_round((steer - p.lim_lo) * sk, SOFT_BITS), 0, -p.u_lo))
         else:
             hi = np.where(steer >= p.lim_hi, 0, hi)
             lo = np.where(steer <= p.lim_lo, 0, lo)
@@ -351,7 +420,7 @@ class DriveReference:
         if self.fallback is not None:
             use_pid = m & ru & (st["active"] != 0)
             old = {k: v.copy() for k, v in st["pid"].items()}
-            up = self.fallback.step(st["pid"], r, steer, lo, hi)
+            up = self.fallback.step(st["pid"], r, steer, lo, hi, self._pid_gains(st))
             for k in st["pid"]:
                 st["pid"][k] = np.where(use_pid, st["pid"][k], old[k])
             uc = np.where(st["active"] != 0, up, uc)
@@ -438,9 +507,13 @@ class DriveReference:
     def control_extras(self, st) -> dict:
         """The measurement fields the drive runner reports after a control step besides control_outputs:
         control_step_count, cal_applied_step, meas_angle, meas_current_ma, meas_speed."""
-        return {"count": st["count"].copy(), "cal_applied": st["cal_applied"].copy(),
-                "meas_angle": st["meas_angle"].copy(), "meas_cur": st["meas_cur"].copy(),
-                "meas_speed": st["meas_speed"].copy()}
+        out = {"count": st["count"].copy(), "cal_applied": st["cal_applied"].copy(),
+               "meas_angle": st["meas_angle"].copy(), "meas_cur": st["meas_cur"].copy(),
+               "meas_speed": st["meas_speed"].copy()}
+        if self.cal is not None:   # and the runner's: the last annfw_cal_write's return, the page in force
+            out["cal_rc"] = st["cal_rc"].copy()
+            out["cal"] = st["cal"].copy()
+        return out
 
     def control_outputs(self, st) -> dict:
         """What the runner reports after a control step."""

@@ -62,8 +62,28 @@ FILT_BITS = 24          # derivative filter / back-calculation coefficient scale
 class Gain:
     name: str
     real: float          # the real coefficient it represents
-    mant: int            # int32 mantissa
+    mant: int            # int32 mantissa (calibration build: the initial value of the page's field)
     shift: int           # rshift_round of mant * x by this many bits lands in the accumulator scale (>= 0)
+    cal: bool = False    # calibration build: the mantissa is read at run time from pid_cal_t (C_FIELD[name])
+
+
+# the pid_cal_t field (pid.h) of each calibratable gain, and the calibration key of the board file
+C_FIELD = {"kp": "k1", "ki": "k2", "kd": "k3", "r_step": "r_step"}
+CAL_KEY = {"kp": "pid_k1", "ki": "pid_k2", "kd": "pid_k3", "r_step": "reference_rate_dps"}
+
+
+@dataclass(frozen=True)
+class PidCalField:
+    """One run-time field of pid_cal_t (calibration build): the raw integer range the plan is proven over."""
+
+    name: str            # "kp", "ki", "kd" (a gain's mantissa at its fixed exponent) or "r_step"
+    raw_min: int
+    raw_max: int
+    init: int            # the board's value, quantised (clamped into [raw_min, raw_max])
+
+    @property
+    def c_field(self) -> str:
+        return C_FIELD[self.name]
 
 
 @dataclass(frozen=True)
@@ -90,6 +110,14 @@ class PidPlan:
     bounds: tuple = ()   # ((name, proven max |value| in accumulator LSB), ...) of the 32-bit proof
     r_step: int = 0      # reference rate limit, angle LSB per sample (0: off)
     r_rate_dps: float | None = None  # the board's reference_rate_dps it was planned from
+    cal: tuple = ()      # calibration build: the PidCalField of each run-time field of pid_cal_t, in its order
+
+    def cal_field(self, name: str) -> PidCalField | None:
+        return next((f for f in self.cal if f.name == name), None)
+
+    def gain_exponent(self, g: Gain) -> int:
+        """E with the coefficient = mantissa * 2^-E (units of eq. (1) per sample)."""
+        return g.shift + self.acc_frac - self.angle_frac
 
     @property
     def acc_shift(self) -> int:
@@ -142,6 +170,24 @@ def _tmax(g: Gain, xmax: int) -> int:
     return ((g.mant * xmax) >> g.shift) + 1 if g.mant else 0
 
 
+def _cal_gain(name: str, real: float, rng: tuple[float, float], angle_frac: int, acc_frac: int, path,
+              field: str) -> tuple[Gain, Gain, PidCalField]:
+    """A calibratable gain: the exponent fixed by the range's top (its mantissa in [2^29, 2^30)), the raw
+    range the physical one quantised inward, the board's value rounded and clamped into it.  Returns (the
+    gain with the initial mantissa, the gain at the raw maximum (for the bounds), the field)."""
+    lo, hi = rng
+    top = _gain(name, hi, angle_frac, acc_frac, path, field)
+    e = top.shift + acc_frac - angle_frac
+    raw_max = math.floor(hi * 2.0**e)
+    raw_min = math.ceil(lo * 2.0**e)
+    if raw_min > raw_max:
+        raise InputError(path, field, f"expected a range at least one step wide (2^-{e} in the units of eq. (1) "
+                                      f"per sample), got [{lo:g}, {hi:g}]")
+    init = min(max(int(round(real * 2.0**e)), raw_min), raw_max)
+    return (Gain(name, real, init, top.shift, True), Gain(name, hi, raw_max, top.shift, True),
+            PidCalField(name, raw_min, raw_max, init))
+
+
 def int32_bounds(kp: Gain, ki: Gain, kd: Gain, acc_abs: int, anti_windup: str) -> dict[str, int]:
     """Interval analysis of every intermediate of pid_step / pid_bumpless (accumulator LSB).
 
@@ -163,12 +209,16 @@ def int32_bounds(kp: Gain, ki: Gain, kd: Gain, acc_abs: int, anti_windup: str) -
 def plan_pid(k1: float, k2: float, k3: float, fs: float, u_min: float, u_max: float, angle_frac: int,
              tau_d_s: float = 0.005, anti_windup: str = "clamping", kb: float = 0.0,
              u_frac: int | None = None, path: str | None = None, table: str = "controller",
-             r_rate_dps: float | None = None) -> PidPlan:
+             r_rate_dps: float | None = None, ranges: dict | None = None) -> PidPlan:
     """The fixed-point plan of eq. (1) with these gains at fs Hz.
 
     ``table`` is the board table errors name (``controller`` or ``controller.fallback_pid``).
     ``r_rate_dps``: the reference slew-rate limit (deg/s), None for none.
+    ``ranges``: the calibration build, {"k1" | "k2" | "k3" | "rate": (min, max)} in the units of eq. (1)
+    (deg/s for the rate): those gains are read at run time from pid_cal_t, and the form and every bound
+    are proven for every value of the range (the bounds take each gain's raw maximum).
     """
+    ranges = ranges or {}
     if u_frac is None:
         u_frac = signal_frac(max(abs(u_min), abs(u_max)))
     ts = 1.0 / fs
@@ -176,19 +226,46 @@ def plan_pid(k1: float, k2: float, k3: float, fs: float, u_min: float, u_max: fl
     # the 32-bit form when every intermediate provably fits int32, else the 64-bit one
     for acc_bits, extra in ((32, ACC_EXTRA32), (64, ACC_EXTRA)):
         acc_frac = u_frac + extra
+        gains, tops, cal = [], [], []
         try:
-            kp = _gain("kp", k1, angle_frac, acc_frac, path, f"{table}.k1")
-            ki = _gain("ki", k2 * ts, angle_frac, acc_frac, path, f"{table}.k2")
-            kd = _gain("kd", k3 * fs, angle_frac, acc_frac, path, f"{table}.k3")
+            for name, key, real, scale in (("kp", "k1", k1, 1.0), ("ki", "k2", k2, ts), ("kd", "k3", k3, fs)):
+                field = f"{table}.{key}"
+                if key in ranges:
+                    lo, hi = ranges[key]
+                    g, top, f = _cal_gain(name, real * scale, (lo * scale, hi * scale), angle_frac, acc_frac,
+                                          path, f"calibration.pid_{key}")
+                    cal.append(f)
+                else:
+                    g = top = _gain(name, real * scale, angle_frac, acc_frac, path, field)
+                gains.append(g)
+                tops.append(top)
         except InputError:
             if acc_bits == 64:
                 raise
             continue
+        kp, ki, kd = gains
         acc_abs = max(-u_lo, u_hi, 0) << extra
-        bounds = int32_bounds(kp, ki, kd, acc_abs, anti_windup)
+        bounds = int32_bounds(*tops, acc_abs, anti_windup)
         if acc_bits == 64 or max(bounds.values()) < 2**31 - INT32_MARGIN:
             break
-    dt_clamp = _tmax(kd, Y_LIM) > acc_abs
+    dt_clamp = _tmax(tops[2], Y_LIM) > acc_abs
+    r_step = plan_r_step(r_rate_dps, fs, angle_frac, path, table)
+    if "rate" in ranges:
+        if r_rate_dps is None:
+            raise InputError(path, "calibration.reference_rate_dps",
+                             f"expected {table}.reference_rate_dps on the board (this PID has no rate limit)")
+        lo, hi = ranges["rate"]
+        scale = 2.0**angle_frac / fs                # deg/s -> angle LSB per sample
+        one = fs * 2.0**-angle_frac
+        if lo < one:
+            raise InputError(path, "calibration.reference_rate_dps.min",
+                             f"expected at least {one:g} deg/s, one angle LSB per sample, got {lo:g}")
+        raw_min, raw_max = math.ceil(lo * scale), min(math.floor(hi * scale), 2 * Y_LIM)
+        if raw_min > raw_max:
+            raise InputError(path, "calibration.reference_rate_dps",
+                             f"expected a range at least one step ({one:g} deg/s) wide, got [{lo:g}, {hi:g}]")
+        r_step = min(max(r_step, raw_min), raw_max)
+        cal.append(PidCalField("r_step", raw_min, raw_max, r_step))
     b = ts / (tau_d_s + ts)
     filt_b = int(round(b * 2**FILT_BITS))
     kbq = int(round(min(kb * ts, 1.0) * 2**FILT_BITS)) if anti_windup == "back_calculation" else 0
@@ -196,8 +273,7 @@ def plan_pid(k1: float, k2: float, k3: float, fs: float, u_min: float, u_max: fl
         raise InputError(path, table, f"expected output limits around 0 that fit int16 at 2^-{u_frac}")
     return PidPlan(angle_frac, u_frac, acc_frac, fs, kp, ki, kd, filt_b, kbq, anti_windup, u_lo, u_hi,
                    (k1, k2, k3), tau_d_s, kb, acc_bits, dt_clamp,
-                   tuple(bounds.items()) if acc_bits == 32 else (),
-                   plan_r_step(r_rate_dps, fs, angle_frac, path, table), r_rate_dps)
+                   tuple(bounds.items()) if acc_bits == 32 else (), r_step, r_rate_dps, tuple(cal))
 
 
 def plan_r_step(rate: float | None, fs: float, angle_frac: int, path=None, table: str = "controller") -> int:
@@ -223,16 +299,29 @@ def plan_pid_for_board(board, angle_frac: int) -> PidPlan:
     g = board.controller.pid
     c = board.controller
     lo, hi = c.pid_limits
+    cal = dict((k, (a, b)) for k, a, b in getattr(board, "calibration", ()))
+    ranges = {k[4:]: cal[k] for k in ("pid_k1", "pid_k2", "pid_k3") if k in cal}
+    if "reference_rate_dps" in cal:
+        ranges["rate"] = cal["reference_rate_dps"]
     return plan_pid(g.k1, g.k2, g.k3, board.loop_hz, lo, hi, angle_frac, g.tau_d_s,
                     g.anti_windup, g.kb, u_frac=signal_frac(max(-c.output_min, c.output_max)), path=board.path,
                     table="controller" if c.kind == "pid" else "controller.fallback_pid",
-                    r_rate_dps=g.reference_rate_dps)
+                    r_rate_dps=g.reference_rate_dps, ranges=ranges)
 
 
-def _term(g: Gain, x):
-    """rshift_round(mant * x, shift) (exact when shift is 0)."""
-    p = np.int64(g.mant) * np.asarray(x, dtype=np.int64)
+def _term(g: Gain, x, mant=None):
+    """rshift_round(mant * x, shift) (exact when shift is 0).  ``mant``: the run-time mantissa (per batch
+    element) of a calibratable gain, else the plan's."""
+    m = np.int64(g.mant) if mant is None else np.asarray(mant, dtype=np.int64)
+    p = m * np.asarray(x, dtype=np.int64)
     return fixed.rshift_round(p, g.shift) if g.shift > 0 else p
+
+
+def default_gains(plan: PidPlan, batch: int) -> dict | None:
+    """The run-time fields of pid_cal_t at their initial values ({"k1": array, ...}), None without."""
+    if not plan.cal:
+        return None
+    return {f.c_field: np.full(batch, f.init, dtype=np.int64) for f in plan.cal}
 
 
 class PidReference:
@@ -248,23 +337,28 @@ class PidReference:
             st["r_lim"] = z.copy()
         return st
 
-    def ramp(self, r_lim, r):
+    @staticmethod
+    def _g(gains, key):
+        return None if gains is None else gains.get(key)
+
+    def ramp(self, r_lim, r, gains=None):
         """r_lim moved toward the clamped r by at most r_step."""
-        s = self.plan.r_step
+        s = self._g(gains, "r_step")
+        s = self.plan.r_step if s is None else s
         return r_lim + fixed.clamp(fixed.clamp(r, -Y_LIM, Y_LIM) - r_lim, -s, s)
 
-    def p_term(self, r, y):
+    def p_term(self, r, y, gains=None):
         e = fixed.clamp(fixed.clamp(r, -Y_LIM, Y_LIM) - fixed.clamp(y, -Y_LIM, Y_LIM), -Y_LIM, Y_LIM)
-        return e, _term(self.plan.kp, e)
+        return e, _term(self.plan.kp, e, self._g(gains, "k1"))
 
-    def bumpless(self, st, r, y, u_now, mask=None):
+    def bumpless(self, st, r, y, u_now, mask=None, gains=None):
         """pid_bumpless: D = 0, y_prev = y, I = u_now - P(r - y), clamped to the limits (with the rate limit
-        r_lim = y, so P = 0)."""
+        r_lim = y, so P = 0).  ``gains``: the run-time fields of pid_cal_t (calibration build)."""
         p = self.plan
         y = fixed.clamp(y, -Y_LIM, Y_LIM)
         if p.r_step > 0:   # the ramp restarts at y: e = r_lim - y = 0
             r = y
-        _, pt = self.p_term(r, y)
+        _, pt = self.p_term(r, y, gains)
         u_acc = fixed.clamp(u_now, p.u_lo, p.u_hi) << p.acc_shift
         i_new = fixed.clamp(u_acc - pt, p.acc_lo, p.acc_hi)
         m = np.ones(np.shape(i_new), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
@@ -275,22 +369,25 @@ class PidReference:
         st["y_prev"] = np.where(m, y, st["y_prev"])
         st["primed"] = np.where(m, 1, st["primed"])
 
-    def step(self, st, r, y, lo, hi):
-        """One sample.  ``lo``/``hi``: this step's output limits (output LSB), clamped into the static ones."""
+    def step(self, st, r, y, lo, hi, gains=None):
+        """One sample.  ``lo``/``hi``: this step's output limits (output LSB), clamped into the static ones.
+        ``gains``: the run-time fields of pid_cal_t (calibration build), per batch element."""
         p = self.plan
         lo = fixed.clamp(lo, p.u_lo, 0)
         hi = fixed.clamp(hi, 0, p.u_hi)
         a_lo, a_hi = lo << p.acc_shift, hi << p.acc_shift
         y = fixed.clamp(y, -Y_LIM, Y_LIM)
         if p.r_step > 0:   # the rate-limited reference: from y on the first step
-            r = np.where(st["primed"] != 0, self.ramp(st["r_lim"], r), y)
+            r = np.where(st["primed"] != 0, self.ramp(st["r_lim"], r, gains), y)
             st["r_lim"] = r
-        e, pt = self.p_term(r, y)
+        e, pt = self.p_term(r, y, gains)
         y_prev = np.where(st["primed"] != 0, st["y_prev"], y)
         dy = fixed.clamp(y - y_prev, -Y_LIM, Y_LIM)
-        dt = fixed.clamp(-_term(p.kd, dy), -p.acc_abs, p.acc_abs)
+        dt = fixed.clamp(-_term(p.kd, dy, self._g(gains, "k3")), -p.acc_abs, p.acc_abs)
         d = st["d"] + fixed.rshift_round((dt - st["d"]) * p.filt_b, FILT_BITS)
-        i_new = st["i"] + _term(p.ki, e)
+        # the integrator stores I = sum of K2 Ts e (K2-weighted, accumulator LSB of volts): a change of K2
+        # changes only the later increments, the integral term's contribution is continuous (bumpless)
+        i_new = st["i"] + _term(p.ki, e, self._g(gains, "k2"))
         u_try = pt + i_new + d
         if p.anti_windup == "clamping":
             up = (u_try > a_hi) & (e > 0)
@@ -312,8 +409,18 @@ class PidFloat64:
     With ``anti_windup = "clamping"`` and fixed limits it is annfw.models.pid_float.PidFloat
     (tests/codegen/test_pid.py checks that)."""
 
-    def __init__(self, plan: PidPlan, batch: int):
+    def __init__(self, plan: PidPlan, batch: int, gains: dict | None = None):
         self.p = plan
+        # the real gains (per batch element with run-time gains: raw * 2^-E, as the fixed point uses them)
+        k = [np.full(batch, v, dtype=np.float64) for v in plan.k]
+        self.r_step = np.full(batch, plan.r_step, dtype=np.float64)
+        if gains is not None:
+            for j, (g, scale) in enumerate(((plan.kp, 1.0), (plan.ki, plan.fs), (plan.kd, 1.0 / plan.fs))):
+                if g.cal:
+                    k[j] = np.asarray(gains[C_FIELD[g.name]], dtype=np.float64) * 2.0**-plan.gain_exponent(g) * scale
+            if "r_step" in gains:
+                self.r_step = np.asarray(gains["r_step"], dtype=np.float64)
+        self.k = k
         self.i = np.zeros(batch)
         self.d = np.zeros(batch)
         self.y_prev = np.zeros(batch)
@@ -328,7 +435,7 @@ class PidFloat64:
         if ramp == "reset":
             r = y
         elif ramp == "step":
-            s = self.p.r_step * af
+            s = self.r_step * af
             r = np.where(self.primed, self.r_lim + np.clip(r - self.r_lim, -s, s), y)
             self.r_lim = r
         e = np.clip(r - y, -Y_LIM * af, Y_LIM * af)
@@ -338,7 +445,7 @@ class PidFloat64:
         p = self.p
         uf = 2.0 ** -p.u_frac
         e, yv = self._ry(r, y, "reset" if p.r_step > 0 else None)
-        i_new = np.clip(np.clip(u_now, p.u_lo, p.u_hi) * uf - p.k[0] * e, p.u_lo * uf, p.u_hi * uf)
+        i_new = np.clip(np.clip(u_now, p.u_lo, p.u_hi) * uf - self.k[0] * e, p.u_lo * uf, p.u_hi * uf)
         m = np.ones(np.shape(i_new), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         if p.r_step > 0:
             self.r_lim = np.where(m, yv, self.r_lim)
@@ -357,9 +464,9 @@ class PidFloat64:
         y_prev = np.where(self.primed, self.y_prev, y)
         a = p.tau_d_s / (p.tau_d_s + ts)
         dmax = max(-p.u_lo, p.u_hi) * uf
-        self.d = a * self.d + (1.0 - a) * np.clip(-p.k[2] * (y - y_prev) / ts, -dmax, dmax)
-        pt = p.k[0] * e
-        i_new = self.i + p.k[1] * ts * e
+        self.d = a * self.d + (1.0 - a) * np.clip(-self.k[2] * (y - y_prev) / ts, -dmax, dmax)
+        pt = self.k[0] * e
+        i_new = self.i + self.k[1] * ts * e
         u_try = pt + i_new + self.d
         if p.anti_windup == "clamping":
             up = (u_try > hi) & (e > 0)
@@ -374,15 +481,20 @@ class PidFloat64:
         return np.clip(pt + self.i + self.d, lo, hi)
 
 
-def run_pid(plan: PidPlan, r, y, lo, hi, reset_mask=None, reset_u=None, want_float=False, trace=None):
+def run_pid(plan: PidPlan, r, y, lo, hi, reset_mask=None, reset_u=None, want_float=False, trace=None,
+            gains: dict | None = None, gain_change=None):
     """Run (batch, steps) sequences; a reset before step k where reset_mask[:, k] (bumpless to reset_u).
 
     ``trace``: a dict that receives (batch, steps) arrays of the state after each step
-    ("i", "d", "u_acc", what the runner reports besides u; and "r_lim" with a reference rate limit)."""
+    ("i", "d", "u_acc", what the runner reports besides u; and "r_lim" with a reference rate limit).
+    ``gains``: the run-time fields of pid_cal_t per sequence (calibration build; default: their initial
+    values); ``gain_change``: (step, gains) -- those take effect from that step on (a calibration write)."""
     ref = PidReference(plan)
     batch, steps = r.shape
     st = ref.init_state(batch)
-    fl = PidFloat64(plan, batch) if want_float else None
+    if gains is None:
+        gains = default_gains(plan, batch)
+    fl = PidFloat64(plan, batch, gains) if want_float else None
     us = np.empty((batch, steps), dtype=np.int64)
     uf = np.empty((batch, steps)) if want_float else None
     keys = ("i", "d", "u_acc") + (("r_lim",) if plan.r_step > 0 else ())
@@ -390,11 +502,16 @@ def run_pid(plan: PidPlan, r, y, lo, hi, reset_mask=None, reset_u=None, want_flo
         for key in keys:
             trace[key] = np.empty((batch, steps), dtype=np.int64)
     for k in range(steps):
+        if gain_change is not None and k == gain_change[0]:
+            gains = gain_change[1]
+            if fl is not None:
+                new = PidFloat64(plan, batch, gains)
+                fl.k, fl.r_step = new.k, new.r_step
         if reset_mask is not None and reset_mask[:, k].any():
-            ref.bumpless(st, r[:, k], y[:, k], reset_u[:, k], reset_mask[:, k])
+            ref.bumpless(st, r[:, k], y[:, k], reset_u[:, k], reset_mask[:, k], gains)
             if fl is not None:
                 fl.bumpless(r[:, k], y[:, k], reset_u[:, k], reset_mask[:, k])
-        us[:, k] = ref.step(st, r[:, k], y[:, k], lo[:, k], hi[:, k])
+        us[:, k] = ref.step(st, r[:, k], y[:, k], lo[:, k], hi[:, k], gains)
         if trace is not None:
             for key in keys:
                 trace[key][:, k] = st[key]

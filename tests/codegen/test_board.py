@@ -50,7 +50,8 @@ def write_board(tmp_path: Path, text: str, name="b.toml") -> Path:
 
 def ann_board(tmp_path: Path, doc: dict | None = None, extra: str = "") -> Path:
     (tmp_path / "ctrl.json").write_text(json.dumps(doc or controller_doc()))
-    text = board_text(kind='kind = "ann"\nmodel = "ctrl.json"', k1="", k2="", k3="", tau_d_s="", anti_windup="")
+    text = board_text(kind='kind = "ann"\nmodel = "ctrl.json"', k1="", k2="", k3="", tau_d_s="", anti_windup="",
+                      pid_k1="", pid_k2="", pid_k3="")   # no PID left to calibrate
     return write_board(tmp_path, text + extra)
 
 
@@ -173,7 +174,8 @@ def test_model_roles_from_the_board(tmp_path):
     # rename signals: reference "ref", measured "ang", command "v"
     txt = json.dumps(doc).replace('"r"', '"ref"').replace('"y"', '"ang"').replace('"u"', '"v"')
     (tmp_path / "ctrl.json").write_text(txt)
-    base = board_text(kind='kind = "ann"\nmodel = "ctrl.json"', k1="", k2="", k3="", tau_d_s="", anti_windup="")
+    base = board_text(kind='kind = "ann"\nmodel = "ctrl.json"', k1="", k2="", k3="", tau_d_s="", anti_windup="",
+                      pid_k1="", pid_k2="", pid_k3="")
     with pytest.raises(InputError, match="expected a signal 'r'|has no role|command signal"):
         load_board(write_board(tmp_path, base))
     roles = base.replace('reference = "r"', 'reference = "ref"').replace('measured = "y"', 'measured = "ang"') \

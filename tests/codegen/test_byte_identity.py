@@ -7,7 +7,9 @@ normalised; every other byte must match.  Cases:
 
 * every ``models/*.json`` that is an annfw-mlp model: ``annfw generate MODEL``;
 * the shipped board ``models/eps_rack.toml`` (PID): ``annfw generate --board``;
-* the board with each shipped controller model: ``annfw generate MODEL --board``.
+* the board with each shipped controller model: ``annfw generate MODEL --board``;
+* the shipped board without its ``[calibration]`` table (``eps_rack_literal``): the literal build, whose C
+  differs from the pre-issue-14 board's only by the drive's new measurement fields (step 1 of issue 14).
 
 Every case is checked through the SHA-256 of its normalised files in ``golden/hashes.json``;
 the shipped identifier and the board alone are also kept as full copies, so that a change
@@ -33,7 +35,7 @@ from tests.conftest import ROOT
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 BOARD = ROOT / "models" / "eps_rack.toml"
-COPIED = ("eps_identifier_5-5-1", "eps_rack")   # cases also kept as full copies
+COPIED = ("eps_identifier_5-5-1", "eps_rack", "eps_rack_literal")   # cases also kept as full copies
 _VERSION = re.compile(r"(annfw )\d+(?:\.\d+)+(?:[-+][0-9A-Za-z]+(?:\.[0-9A-Za-z]+)*)?")
 
 
@@ -52,7 +54,24 @@ def _model_files() -> list[Path]:
 MODELS = _model_files()
 CONTROLLERS = [p for p in MODELS if p.stem.startswith("eps_controller")]
 CASES = ([("model", p.stem, p) for p in MODELS] + [("board", BOARD.stem, None)]
-         + [("board", f"{BOARD.stem}+{p.stem}", p) for p in CONTROLLERS])
+         + [("board", f"{BOARD.stem}+{p.stem}", p) for p in CONTROLLERS]
+         + [("literal", f"{BOARD.stem}_literal", None)])
+
+
+def literal_board(dest: Path) -> Path:
+    """The shipped board without its [calibration] table (the gains literals in the C, as before issue 14):
+    the table's lines are left out, everything else is the shipped file byte for byte."""
+    out, skip = [], False
+    for line in BOARD.read_text(encoding="utf-8").splitlines(keepends=True):
+        if line.strip() == "[calibration]":
+            skip = True
+            continue
+        if skip and (line.startswith("[") or not line.strip()):
+            skip = False
+        if not skip:
+            out.append(line)
+    dest.write_text("".join(out), encoding="utf-8")
+    return dest
 
 
 _EPK = re.compile(r'(EPK[ "]+)[0-9a-f]{32}')
@@ -82,6 +101,9 @@ def _generate(kind: str, model: Path | None, out: Path) -> dict[str, str]:
     with contextlib.redirect_stderr(io.StringIO()):  # the board's warnings
         if kind == "model":
             manifest = generate_model(str(model), str(out))
+        elif kind == "literal":
+            board = literal_board(out.parent / f"{BOARD.stem}.toml")
+            manifest = generate_board(str(board), str(out), None)
         else:
             manifest = generate_board(str(BOARD), str(out), str(model) if model else None)
     doc = json.loads(manifest.read_text())
@@ -98,8 +120,9 @@ def _hashes() -> dict:
 
 @pytest.mark.parametrize("kind,case,model", CASES, ids=[c[1] for c in CASES])
 def test_generated_c_is_byte_identical(kind, case, model, tmp_path):
-    roles = _generate(kind, model, tmp_path)
-    got = {n: normalise(n, (tmp_path / n).read_text(encoding="utf-8")) for n in roles}
+    out = tmp_path / "out"
+    roles = _generate(kind, model, out)
+    got = {n: normalise(n, (out / n).read_text(encoding="utf-8")) for n in roles}
     if os.environ.get("ANNFW_REGEN_GOLDEN") == "1":
         _regen(case, kind, roles, got)
     want = _hashes()[case]

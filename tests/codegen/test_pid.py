@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,9 @@ BOARD = ROOT / "models" / "eps_rack.toml"
 
 
 def shipped_plan(**kw):
-    b = load_board(BOARD)
+    """The shipped board's PID in the literal build (its [calibration] table left out; the calibration build
+    is tests/codegen/test_calibration.py's)."""
+    b = replace(load_board(BOARD), calibration=())
     if not kw:
         return plan_pid_for_board(b, 9)
     g = b.controller.pid

@@ -39,11 +39,12 @@ static int32_t pid_error(int32_t r, int32_t y)
     return annfw_clamp32(annfw_clamp32(r, -PID_Y_LIM, PID_Y_LIM) - y, -PID_Y_LIM, PID_Y_LIM);
 }
 
-void pid_bumpless(pid_state_t *s, int32_t r, int32_t y, int16_t u_now)
+void pid_bumpless(pid_state_t *s, const pid_cal_t *g, int32_t r, int32_t y, int16_t u_now)
 {
+    (void)g;
     const int32_t yc = annfw_clamp32(y, -PID_Y_LIM, PID_Y_LIM);
     const int32_t e = pid_error(r, yc);
-    const int32_t p = (int32_t)annfw_rshift_rnd64(pid_smull(970662609, e), 20);
+    const int32_t p = (int32_t)annfw_rshift_rnd64(pid_smull(g->k1, e), 19);
     const int32_t u_acc = annfw_clamp32(u_now, PID_U_MIN_Q, PID_U_MAX_Q) * ((int32_t)1 << PID_ACC_SHIFT);
     s->i_acc = annfw_clamp32(u_acc - p, PID_ACC_LO, PID_ACC_HI);
     s->d_acc = 0;
@@ -52,9 +53,9 @@ void pid_bumpless(pid_state_t *s, int32_t r, int32_t y, int16_t u_now)
 }
 
 /* the step from the integrator on (P, D and the limits given) */
-static inline int16_t pid_update(pid_state_t *s, int32_t e, int32_t p, int32_t yc, int32_t d, int32_t a_lo, int32_t a_hi)
+static inline int16_t pid_update(pid_state_t *s, const pid_cal_t *g, int32_t e, int32_t p, int32_t yc, int32_t d, int32_t a_lo, int32_t a_hi)
 {
-    int32_t i_new = s->i_acc + (int32_t)annfw_rshift_rnd64(pid_smull(692692325, e), 24);
+    int32_t i_new = s->i_acc + (int32_t)annfw_rshift_rnd64(pid_smull(g->k2, e), 23);
     const int32_t u_try = p + i_new + d;
     int32_t u_acc;
     /* conditional integration: when this step would drive the output past a limit, I only
@@ -75,30 +76,32 @@ static inline int16_t pid_update(pid_state_t *s, int32_t e, int32_t p, int32_t y
     return (int16_t)annfw_rshift_rnd32(u_acc, PID_ACC_SHIFT);
 }
 
-int16_t pid_step(pid_state_t *s, int32_t r, int32_t y, int16_t u_lo, int16_t u_hi)
+int16_t pid_step(pid_state_t *s, const pid_cal_t *g, int32_t r, int32_t y, int16_t u_lo, int16_t u_hi)
 {
+    (void)g;
     const int32_t a_lo = annfw_clamp32(u_lo, PID_U_MIN_Q, 0) * ((int32_t)1 << PID_ACC_SHIFT);
     const int32_t a_hi = annfw_clamp32(u_hi, 0, PID_U_MAX_Q) * ((int32_t)1 << PID_ACC_SHIFT);
     const int32_t yc = annfw_clamp32(y, -PID_Y_LIM, PID_Y_LIM);
     const int32_t e = pid_error(r, yc);
     const int32_t dy = annfw_clamp32(yc - (s->primed ? s->y_prev : yc), -PID_Y_LIM, PID_Y_LIM);
-    const int32_t p = (int32_t)annfw_rshift_rnd64(pid_smull(970662609, e), 20);
-    /* |K3 fs dy| <= 8589935 <= PID_ACC_ABS (proven by the plan): the clamp of dt to +-PID_ACC_ABS never acts */
-    const int32_t dt = -(int32_t)annfw_rshift_rnd64(pid_smull(549755814, dy), 26);
+    const int32_t p = (int32_t)annfw_rshift_rnd64(pid_smull(g->k1, e), 19);
+    /* |K3 fs dy| <= 17179870 <= PID_ACC_ABS (proven by the plan): the clamp of dt to +-PID_ACC_ABS never acts */
+    const int32_t dt = -(int32_t)annfw_rshift_rnd64(pid_smull(g->k3, dy), 25);
     const int32_t d = s->d_acc + (int32_t)annfw_rshift_rnd64(pid_smull(5592405, dt - s->d_acc), PID_FILT_BITS);
-    return pid_update(s, e, p, yc, d, a_lo, a_hi);
+    return pid_update(s, g, e, p, yc, d, a_lo, a_hi);
 }
 
 /* pid_bumpless(s, r, y, u_now) then pid_step(s, r, y, u_lo, u_hi), in one: after the transfer
  * y_prev = y and D = 0, so dy = 0 and the step's D is 0 (the derivative and filter terms are skipped) */
-int16_t pid_enter_step(pid_state_t *s, int32_t r, int32_t y, int16_t u_now, int16_t u_lo, int16_t u_hi)
+int16_t pid_enter_step(pid_state_t *s, const pid_cal_t *g, int32_t r, int32_t y, int16_t u_now, int16_t u_lo, int16_t u_hi)
 {
+    (void)g;
     const int32_t a_lo = annfw_clamp32(u_lo, PID_U_MIN_Q, 0) * ((int32_t)1 << PID_ACC_SHIFT);
     const int32_t a_hi = annfw_clamp32(u_hi, 0, PID_U_MAX_Q) * ((int32_t)1 << PID_ACC_SHIFT);
     const int32_t yc = annfw_clamp32(y, -PID_Y_LIM, PID_Y_LIM);
     const int32_t e = pid_error(r, yc);
-    const int32_t p = (int32_t)annfw_rshift_rnd64(pid_smull(970662609, e), 20);
+    const int32_t p = (int32_t)annfw_rshift_rnd64(pid_smull(g->k1, e), 19);
     const int32_t u_acc = annfw_clamp32(u_now, PID_U_MIN_Q, PID_U_MAX_Q) * ((int32_t)1 << PID_ACC_SHIFT);
     s->i_acc = annfw_clamp32(u_acc - p, PID_ACC_LO, PID_ACC_HI);
-    return pid_update(s, e, p, yc, 0, a_lo, a_hi);
+    return pid_update(s, g, e, p, yc, 0, a_lo, a_hi);
 }
