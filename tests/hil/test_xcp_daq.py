@@ -49,23 +49,22 @@ def test_daq_on_event_0_for_5_s_has_every_sample() -> None:
             time.sleep(0.2)
             status = x.getStatus()
             assert not status.sessionStatus.daqRunning
-        rows = list(daq.rows)
+        rows = daq.named()
     finally:
         cli.send_signal(signal.SIGINT)
         out, err = cli.communicate(timeout=60)
     assert len(rows) >= DAQ_S * 400 * 0.9, (len(rows), err[-2000:])
-    counts = [r[1] for r in rows]
+    counts = [r["control_step_count"] for r in rows]
     assert gaps(counts) == 0, "control_step_count is not consecutive"
     assert all(b > a for a, b in zip(counts, counts[1:]))
-    ts = np.array([r[0] for r in rows], dtype=np.int64)
+    ts = np.array([r["ts_ns"] for r in rows], dtype=np.int64)
     dt = np.diff(ts) / 1e6                  # ms (pyxcp gives the slave's timestamp in ns)
     assert (dt > 0).all(), "timestamps not monotone"
     assert 2.4 <= float(np.median(dt)) <= 2.6, np.median(dt)
     assert abs(float(dt.mean()) - 2.5) < 0.25, dt.mean()   # real time: periods late on a loaded host catch up
     # the values are the drive's: reference_angle is what the harness streams (step:+10: 0, then 10 deg)
-    if "reference_angle" in names:
-        refs = {r[1 + names.index("reference_angle")] for r in rows}
-        assert refs <= {0, 10 * 2 ** 9}, refs
+    refs = {r["reference_angle"] for r in rows}
+    assert refs <= {0, 10 * 2 ** 9} and refs, refs
     assert cli.returncode in (0, 130), err[-2000:]
 
 

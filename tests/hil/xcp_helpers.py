@@ -96,7 +96,7 @@ _PY_TYPE = {"int8_t": "I8", "uint8_t": "U8", "int16_t": "I16", "uint16_t": "U16"
 
 def daq_collector(names: list[str], sig: dict[str, Any], event: int = 0, timestamps: bool = True) -> Any:
     """A pyxcp DAQ policy with one DAQ list on ``event`` of the signals ``names`` (A2L MEASUREMENTs);
-    its ``rows`` get (slave timestamp ns, values...) per sample."""
+    its ``rows`` get (slave timestamp ns, values in ``columns()`` order) per sample, ``named()`` dicts."""
     from pyxcp.daq_stim import DaqList, DaqOnlinePolicy
 
     meas = [(n, sig[n].address, sig[n].ext, _PY_TYPE[sig[n].ctype]) for n in names]
@@ -114,6 +114,16 @@ def daq_collector(names: list[str], sig: dict[str, Any], event: int = 0, timesta
 
         def finalize(self) -> None:
             pass
+
+        def columns(self) -> list[str]:
+            """The payload's order (pyxcp packs the signals by address into ODT entries)."""
+            return [h[0] for h in self.daq_lists[0].headers]
+
+        def named(self) -> list[dict[str, int]]:
+            """Every sample as {"ts_ns": ..., signal: value, ...}."""
+            cols = ["ts_ns", *self.columns()]
+            with self.lock:
+                return [dict(zip(cols, r)) for r in self.rows]
 
         def on_daq_list(self, daq_list: int, ts0: int, ts1: int, payload: list) -> None:
             with self.lock:
