@@ -135,9 +135,11 @@ def looped_buffer_words(plan: MlpPlan) -> int:
 
 
 def _looped_layer(plan: MlpPlan, li: int, lp: LayerPlan, src_cols: list[int | None], nw_in: int,
-                  xin: str, xout: str, tables: list[str], body: list[str]) -> tuple[list[int | None], int]:
+                  xin: str, xout: str, tables: list[str], body: list[str],
+                  zbuf: str | None = None) -> tuple[list[int | None], int]:
     """Statements of one looped layer reading the packed words at ``xin`` (nw_in of them; value
     position p holds the layer's input src_cols[p], None: a zero pad) and writing those at ``xout``.
+    ``zbuf``: four free words for the z of the *_z kernels (None: a local array).
     Returns (the positions of this layer's neurons in xout, the word count of xout)."""
     name = plan.name
     r32, r64 = _split(lp)
@@ -224,28 +226,30 @@ def _looped_layer(plan: MlpPlan, li: int, lp: LayerPlan, src_cols: list[int | No
             raise ValueError(lp.activation)
 
         body.append("{")
-        body.append("    int i, r;")
-        body.append("    int32_t z[4];")
-        body.append("    int16_t y[4];")
-        # four rows per call (one int32 group or two int64 groups: z[4] on the stack), then a tail of two
+        body.append("    int i;")
+        if zbuf is None:
+            body.append("    int32_t zb[4];")
+        z = zbuf or "zb"
+        # four rows per call (one int32 group or two int64 groups), then a tail of two int64 rows;
+        # z in the buffer's gap between this layer's input and output where there is room
         for kind, p0, p1, gw, per in (("32", 0, 4 * g32, gw32, 4), ("64", 4 * g32, len(rows), gw64, 2)):
             if p1 == p0:
                 continue
             off = 0 if kind == "32" else g32 * gw32
             full = p0 + (p1 - p0) // 4 * 4
+            y = [act(f"annfw_clamp32({z}[{r}], {lo.replace('i + r', f'i + {r}')}, {hi.replace('i + r', f'i + {r}')})")
+                 for r in range(4)]
             if full > p0:
                 body.append(f"    for (i = {p0}; i < {full}; i += 4) {{")
                 body.append(f"        annfw_dot{kind}_z({tw} + {off} + (i - {p0}) / {per} * {gw}, {xin}, {nw_in}, "
-                            f"{4 // per}, z);")
-                body.append(f"        for (r = 0; r < 4; r++) y[r] = {act(f'annfw_clamp32(z[r], {lo}, {hi})')};")
-                body.append(f"        {xout}[i / 2] = annfw_pack16(y[0], y[1]);")
-                body.append(f"        {xout}[i / 2 + 1] = annfw_pack16(y[2], y[3]);")
+                            f"{4 // per}, {z});")
+                body.append(f"        {xout}[i / 2] = annfw_pack16({y[0]}, {y[1]});")
+                body.append(f"        {xout}[i / 2 + 1] = annfw_pack16({y[2]}, {y[3]});")
                 body.append("    }")
             if full < p1:   # two int64 rows left
                 body.append(f"    i = {full};")
-                body.append(f"    annfw_dot{kind}_z({tw} + {off + (full - p0) // per * gw}, {xin}, {nw_in}, 1, z);")
-                body.append(f"    for (r = 0; r < 2; r++) y[r] = {act(f'annfw_clamp32(z[r], {lo}, {hi})')};")
-                body.append(f"    {xout}[{full // 2}] = annfw_pack16(y[0], y[1]);")
+                body.append(f"    annfw_dot{kind}_z({tw} + {off + (full - p0) // per * gw}, {xin}, {nw_in}, 1, {z});")
+                body.append(f"    {xout}[{full // 2}] = annfw_pack16({y[0]}, {y[1]});")
         body.append("}")
     for k in range(len(rows) // 2, nw_out):
         body.append(f"{xout}[{k}] = 0;")
@@ -291,8 +295,11 @@ def emit_step(plan: MlpPlan) -> tuple[list[str], list[str], str]:
     return tables, body, results[0]
 
 
-def emit_step_outputs(plan: MlpPlan) -> tuple[list[str], list[str], list[str]]:
-    """(const tables, statements of the step body, C expressions of the centred outputs, in order)."""
+def emit_step_outputs(plan: MlpPlan, in_exprs: dict[str, str] | None = None) -> tuple[list[str], list[str], list[str]]:
+    """(const tables, statements of the step body, C expressions of the centred outputs, in order).
+    ``in_exprs``: C expressions of the centred inputs ``d_NAME`` (annfw-mlp/2: from in[]), which the
+    packing of a looped first layer uses in place of the names, so that the compiler computes each
+    just before its store instead of keeping them all live (spills on the stack)."""
     m = plan.model
     name = m.name
     vals = [f"d_{i.signal}" if i.lag == 0 else f"s->{i.signal}_hist[{i.lag - 1}]" for i in m.inputs]
@@ -313,8 +320,9 @@ def emit_step_outputs(plan: MlpPlan) -> tuple[list[str], list[str], list[str]]:
             if cur is None:   # pack the inputs at the start of the buffer
                 xin = "annfw_x"
                 nw_in = _words(n_in)
+                pv = [(in_exprs or {}).get(v, v) for v in vals]
                 for k in range(nw_in):
-                    w = _pair(vals, 2 * k) if 2 * k < n_in else "0"
+                    w = _pair(pv, 2 * k) if 2 * k < n_in else "0"
                     body.append(f"{xin}[{k}] = {w};")
                 src_cols: list[int | None] = [c if c < n_in else None for c in range(2 * nw_in)]
             else:
@@ -326,7 +334,9 @@ def emit_step_outputs(plan: MlpPlan) -> tuple[list[str], list[str], list[str]]:
             nw_out = _out_words(lp)
             xout = f"annfw_x + {nbuf - nw_out}" if xin == "annfw_x" else "annfw_x"
             xo = f"(annfw_x + {nbuf - nw_out})" if xin == "annfw_x" else "annfw_x"
-            pos, nw_out = _looped_layer(plan, li, lp, src_cols, nw_in, xin, xo, tables, body)
+            gap = (nw_in, nbuf - nw_out) if xin == "annfw_x" else (nw_out, nbuf - nw_in)
+            zbuf = f"(annfw_x + {gap[0]})" if gap[1] - gap[0] >= 4 else None
+            pos, nw_out = _looped_layer(plan, li, lp, src_cols, nw_in, xin, xo, tables, body, zbuf)
             cur = (xout, pos, nw_out)
             vals = [f"annfw_{'hi' if p % 2 else 'lo'}16({xo}[{p // 2}])" for p in pos]
             words = ([f"{xo}[{k}]" for k in range((len(pos) + 1) // 2)]

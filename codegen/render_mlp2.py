@@ -93,7 +93,9 @@ def mlp2_context(plan: MlpPlan) -> dict:
     from .emit_mlp import emit_step_outputs
     m = plan.model
     _macro_check(plan)
-    tables, body, results = emit_step_outputs(plan)
+    in_exprs = {f"d_{f.name}": f"(int16_t)(annfw_clamp32(in[{k}], {f.lo}, {f.hi}) - ({f.centre}))"
+                for k, f in enumerate(plan.in_signals)}
+    tables, body, results = emit_step_outputs(plan, in_exprs)
     sigs = [plan.signals[s] for s in m.signals]
     in_idx = {s: k for k, s in enumerate(m.input_signals)}
     out_idx = {s: k for k, s in enumerate(m.output_signals)}

@@ -105,10 +105,12 @@ class UnicornM4Target:
     def run(self, exe, stdin):
         block = self._exe_block.get(str(exe), self.block)
         info = self.builds.get(block, {"functions": []})
-        res = icount.run_program(exe, stdin, info["functions"], core=self.core)
+        res = icount.run_program(exe, stdin, info["functions"], core=self.core, profile=True)
         if res.exit_code != 0:
             raise BuildError(f"{Path(exe).name} exited with status {res.exit_code} in unicorn: "
                              f"{res.stderr.decode(errors='replace').strip()}")
+        # modelled cycles and the MAC-loop split of every counted function, while the ELF exists
+        res.profile = {k: profile_split(Path(exe), v, self.core) for k, v in res.calls.items() if v.counts}
         self.runs[block] = res
         return res.stdout
 
@@ -155,6 +157,58 @@ def _cost_function(name: str, calls: dict, preferred: str | None) -> str | None:
     if tail:
         return min(tail, key=len)
     return max(calls, key=lambda k: sum(calls[k].counts), default=None)
+
+
+def mac_ranges(elf: Path) -> list[tuple[int, int]]:
+    """Address ranges [lo, hi) of the looped layers' MAC loops in ``elf``: between the local symbols
+    annfw_mac_begin_X and annfw_mac_end_X of annfw_dot_m4.S, and the whole of the C kernels'
+    functions annfw_dot_mac_* (annfw_dot.c)."""
+    syms = icount.read_elf(elf).symbols
+    out = []
+    for name, (val, size, _info) in syms.items():
+        if name.startswith("annfw_mac_begin_"):
+            end = syms.get("annfw_mac_end_" + name[len("annfw_mac_begin_"):])
+            if end is not None:
+                out.append((val & ~1, end[0] & ~1))
+        elif name.startswith("annfw_dot_mac_") and size:
+            out.append((val & ~1, (val & ~1) + size))
+    return sorted(out)
+
+
+def profile_split(elf: Path, st: icount.CallStats, core) -> dict:
+    """Mean instructions and modelled cycles (annfw.codegen.targets.cycles) per call of ``st``, in
+    total and inside the MAC loops (:func:`mac_ranges`)."""
+    from .cycles import P_REFILL, BlockCycles
+
+    bc = BlockCycles(elf, qemu_m4._tool("objdump"))
+    ranges = mac_ranges(elf)
+
+    def in_mac(a: int) -> bool:
+        return any(lo <= a < hi for lo, hi in ranges)
+
+    tot_i = tot_c = mac_i = mac_c = 0
+    for key, k in (st.blocks or {}).items():
+        n, cyc = bc.block(key)
+        cyc_all = cyc * k + P_REFILL * (st.taken or {}).get(key, 0)
+        tot_i += n * k
+        tot_c += cyc_all
+        if ranges and in_mac(key[0]):
+            mac_i += n * k
+            mac_c += cyc_all
+    calls = max(len(st.counts), 1)
+    return {"cycles_mean": round(tot_c / calls, 1), "mac_loop_instructions": round(mac_i / calls, 1),
+            "mac_loop_cycles": round(mac_c / calls, 1), "other_instructions": round((tot_i - mac_i) / calls, 1),
+            "other_cycles": round((tot_c - mac_c) / calls, 1)}
+
+
+def _mlp_counts(check) -> tuple[int, int] | None:
+    """(MACs, hidden activations) of an MLP check's model, from its plan."""
+    plan = getattr(check, "plan", None)
+    if plan is None or not hasattr(plan, "layers"):
+        return None
+    macs = sum(len(n.weights) for lp in plan.layers for n in lp.neurons)
+    acts = sum(len(lp.neurons) for lp in plan.layers if not lp.is_output and lp.activation != "linear")
+    return macs, acts
 
 
 def bench_checks(checks: list, src_dir: str | Path, n: int = 2000, seed: int = 1, *,
@@ -226,6 +280,20 @@ def bench_checks(checks: list, src_dir: str | Path, n: int = 2000, seed: int = 1
                               "calls": len(v.counts), "stack_bytes": v.stack_max}
                           for k, v in sorted(calls.items())},
         }
+        prof = getattr(run, "profile", {}).get(main_fn) if run is not None else None
+        if prof:
+            blocks[name].update(prof)
+            counts = _mlp_counts(check)
+            if counts:
+                macs, acts = counts
+                b = blocks[name]
+                b.update({"macs": macs, "hidden_activations": acts,
+                          "instructions_per_mac": round(b["instructions_mean"] / macs, 3),
+                          "cycles_per_mac": round(b["cycles_mean"] / macs, 3),
+                          "mac_loop_instructions_per_mac": round(b["mac_loop_instructions"] / macs, 3),
+                          "mac_loop_cycles_per_mac": round(b["mac_loop_cycles"] / macs, 3),
+                          "other_instructions_per_activation": round(b["other_instructions"] / acts, 1) if acts else None,
+                          "other_cycles_per_activation": round(b["other_cycles"] / acts, 1) if acts else None})
         for f in info["own_files"]:  # blocks that share their objects (control/commutation step) count once
             if f not in seen_own:
                 seen_own.add(f)
@@ -255,13 +323,28 @@ def print_bench(summary: dict, out) -> None:
         bad = f"  {b['mismatches']} MISMATCHES" if b.get("mismatches") else ""
         stack = f" + stack {b['stack_bytes']} B" if b.get("stack_bytes") is not None else ""
         print(f"  {name:<20} flash {b['flash_bytes']:>6} B  ram {b['ram_bytes']:>5} B{stack}  {ins}{bad}", file=out)
+        if b.get("cycles_mean") is not None:
+            cyc = f"  modelled cycles: {b['cycles_mean']:.0f}"
+            if b.get("macs"):
+                cyc += f" ({b['cycles_per_mac']:.3f}/MAC); {b['macs']} MACs, {b['instructions_per_mac']:.3f} instructions/MAC"
+            print(f"  {'':<20}{cyc}", file=out)
+            if b.get("mac_loop_instructions"):
+                per = (f" ({b['mac_loop_instructions_per_mac']:.3f}/MAC, {b['mac_loop_cycles_per_mac']:.3f} cycles/MAC)"
+                       if b.get("macs") else "")
+                rest = (f" ({b['other_instructions_per_activation']:.1f} instructions, "
+                        f"{b['other_cycles_per_activation']:.1f} cycles per activation of {b['hidden_activations']})"
+                        if b.get("other_instructions_per_activation") else "")
+                print(f"  {'':<20}  MAC loops {b['mac_loop_instructions']:.0f} instructions, {b['mac_loop_cycles']:.0f} "
+                      f"cycles{per}; the rest (activations, requantisation, packing, calls) "
+                      f"{b['other_instructions']:.0f} instructions, {b['other_cycles']:.0f} cycles{rest}", file=out)
         if b.get("note"):
             print(f"  {'':<20} {b['function']}: {b['note']}", file=out)
     sh = summary["shared"]
     if sh["files"]:
         print(f"  shared ({', '.join(sh['files'])}): flash {sh['flash_bytes']} B, included in every block above, "
               f"counted once in the total {summary['total_blocks_flash_bytes']} B", file=out)
-    print("  (instructions, not cycles: see docs/cortex-m.md)", file=out)
+    print("  (instructions counted exactly; cycles from the per-instruction M4 model of "
+          "annfw.codegen.targets.cycles, zero-wait memory: an estimate, see docs/cortex-m.md)", file=out)
 
 
 def dumps_last_line(summary: dict) -> str:

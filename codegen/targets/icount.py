@@ -123,6 +123,8 @@ class CallStats:
     symbol: str
     counts: list[int] = field(default_factory=list)
     stack_max: int | None = None  # deepest stack use of a call in bytes (run_program only)
+    blocks: dict | None = None    # run_program(profile=True): {(address, size): executions} over every call
+    taken: dict | None = None     # ... and {(address, size): exits other than by falling through}
 
     @property
     def mean(self) -> float:
@@ -369,10 +371,15 @@ class ProgramRun:
 class _CallCounter:
     """Counts instructions per call of a set of functions while a whole program runs."""
 
-    def __init__(self, machine: "M4Machine", functions: dict[int, str]):
+    def __init__(self, machine: "M4Machine", functions: dict[int, str], profile: bool = False):
         self.m = machine
+        self.profile = profile
+        self.prev: tuple[int, int] | None = None
         self.entries = functions  # address (no Thumb bit) -> name
         self.stats = {name: CallStats(name) for name in functions.values()}
+        if profile:
+            for st in self.stats.values():
+                st.blocks, st.taken = {}, {}
         self.total = 0
         self.active: str | None = None
         self.ret = 0
@@ -391,13 +398,18 @@ class _CallCounter:
         if self.total > m.max_instructions:
             uc.emu_stop()
         if self.active is not None:
+            st = self.stats[self.active]
+            if self.profile and address != self.prev[0] + self.prev[1]:
+                st.taken[self.prev] = st.taken.get(self.prev, 0) + 1
             if address == self.ret and uc.reg_read(m._A.UC_ARM_REG_SP) == self.sp:
-                st = self.stats[self.active]
                 st.counts.append(self.count)
                 st.stack_max = max(st.stack_max or 0, self.sp - self.low)
                 self.active = None
             else:
                 self.count += n
+                if self.profile:
+                    st.blocks[key] = st.blocks.get(key, 0) + 1
+                    self.prev = key
                 return
         name = self.entries.get(address)
         if name is not None:
@@ -407,6 +419,10 @@ class _CallCounter:
             self.sp = uc.reg_read(A.UC_ARM_REG_SP)
             self.low = self.sp
             self.count = n
+            if self.profile:
+                st = self.stats[name]
+                st.blocks[key] = st.blocks.get(key, 0) + 1
+                self.prev = key
 
     def on_stack_write(self, uc, access, address, size, value, _user):
         if self.active is not None and address < self.low:
@@ -420,13 +436,15 @@ def run_program(
     *,
     max_instructions: int = 2_000_000_000,
     core=None,
+    profile: bool = False,
 ) -> ProgramRun:
     """Run an ELF built with the Cortex-M port from reset in unicorn, with semihosting stdio.
 
     The program's stdin is ``stdin_bytes``; what it writes to stdout and stderr
     is returned.  Every call of each function in ``count_functions`` is counted
     (instructions from entry to the return to its caller, callees included,
-    and the deepest stack use, from the writes below the entry stack pointer),
+    and the deepest stack use, from the writes below the entry stack pointer; with ``profile``
+    also every executed block and taken exit, for a cycle model: annfw.codegen.targets.cycles),
     so a verify runner or a closed-loop run gives the exact per-call cost of a
     block on all its recorded inputs.  Raises BuildError on a fault or a
     non-zero exit is reported in ``exit_code``.
@@ -439,7 +457,7 @@ def run_program(
     funcs = {}
     for name in count_functions:
         funcs[m.symbol(name) & ~1] = name
-    counter = _CallCounter(m, funcs)
+    counter = _CallCounter(m, funcs, profile)
     uc.hook_add(uc_mod.UC_HOOK_BLOCK, counter.on_block)
     syms = m.image.symbols
     if "__stack_limit__" in syms and "_estack" in syms:  # stack depth per call: writes to the stack
