@@ -8,53 +8,74 @@
 
 #if !(defined(__ARM_FEATURE_DSP) && defined(__thumb2__) && !defined(ANNFW_PORTABLE))
 
-static inline int32_t dot_lo(int32_t v) { return ((v & 0xFFFF) ^ 0x8000) - 0x8000; }
+/* lo: one SXTH (ARMv6-M has it; gcc does not see it in the portable xor form of annfw_lo16); the
+ * conversion to int16_t is modular on every compiler annfw supports, checked here */
+typedef char annfw_dot_requires_modular_int16[(int16_t)(uint16_t)0x8001u == -32767 ? 1 : -1];
+static inline int32_t dot_lo(int32_t v) { return (int16_t)v; }
 static inline int32_t dot_hi(int32_t v) { return v >> 16; }
 
-/* the four accumulators of an int32 group; returns the group's shifts */
-static const int32_t *dot32_group(const int32_t *w, const int32_t *x, int nw, int32_t acc[4])
-{
-    const int32_t *const end = x + nw;
-    int r;
-    for (r = 0; r < 4; r += 2) {
-        const int32_t *p = w + 4 + r;
-        const int32_t *q = x;
-        int32_t a0 = w[r], a1 = w[r + 1];
-        do {
-            const int32_t v = *q++;
-            const int32_t xl = dot_lo(v), xh = dot_hi(v);
-            const int32_t w0 = p[0], w1 = p[1];
-            a0 += dot_lo(w0) * xl + dot_hi(w0) * xh;
-            a1 += dot_lo(w1) * xl + dot_hi(w1) * xh;
-            p += 4;
-        } while (q != end);
-        acc[r] = a0;
-        acc[r + 1] = a1;
-    }
-    return w + 4 + 4 * nw;
-}
-
-static int64_t dot_w64(const int32_t *p) { return (int64_t)p[1] * 4294967296 + (int64_t)(uint32_t)p[0]; }
-
-/* the two accumulators of an int64 group, shifted: (hi:lo) >> s as the low word and the high word */
-static const int32_t *dot64_group(const int32_t *w, const int32_t *x, int nw, int64_t acc[2])
+/* the four accumulators of an int32 group (the MAC loop; a function of its own so that `annfw bench`
+ * counts it apart); returns the group's shifts.  Four rows share each activation pair: on ARMv6-M
+ * the accumulators live in high registers (ADD), the products in the low ones (MULS). */
+#if defined(__GNUC__)
+__attribute__((noinline))
+#endif
+static const int32_t *annfw_dot_mac_32(const int32_t *w, const int32_t *x, int nw, int32_t acc[4])
 {
     const int32_t *const end = x + nw;
     const int32_t *p = w + 4;
     const int32_t *q = x;
-    int64_t a0 = dot_w64(w), a1 = dot_w64(w + 2);
+    int32_t a0 = w[0], a1 = w[1], a2 = w[2], a3 = w[3];
     do {
-        const int32_t v0 = q[0], v1 = q[1];
-        const int32_t xl0 = dot_lo(v0), xh0 = dot_hi(v0), xl1 = dot_lo(v1), xh1 = dot_hi(v1);
-        a0 += dot_lo(p[0]) * xl0 + dot_hi(p[0]) * xh0;
-        a0 += dot_lo(p[1]) * xl1 + dot_hi(p[1]) * xh1;
-        a1 += dot_lo(p[2]) * xl0 + dot_hi(p[2]) * xh0;
-        a1 += dot_lo(p[3]) * xl1 + dot_hi(p[3]) * xh1;
+        const int32_t v = *q++;
+        const int32_t xl = dot_lo(v), xh = dot_hi(v);
+        a0 += dot_lo(p[0]) * xl + dot_hi(p[0]) * xh;
+        a1 += dot_lo(p[1]) * xl + dot_hi(p[1]) * xh;
+        a2 += dot_lo(p[2]) * xl + dot_hi(p[2]) * xh;
+        a3 += dot_lo(p[3]) * xl + dot_hi(p[3]) * xh;
         p += 4;
-        q += 2;
     } while (q != end);
     acc[0] = a0;
     acc[1] = a1;
+    acc[2] = a2;
+    acc[3] = a3;
+    return p;
+}
+
+/* the two accumulators of an int64 group (the MAC loop); returns the group's shifts.  Each pair of
+ * products is an exact int32 s (|lo*lo + hi*hi| < 2^31); its high half s >> 16 and its low half
+ * s & 0xFFFF go to two int32 sums that cannot overflow (at most nw terms of 2^15 and of 2^16), put
+ * together once per row: four instructions per pair on ARMv6-M (ASRS, UXTH, two ADD), no carries. */
+#if defined(__GNUC__)
+__attribute__((noinline))
+#endif
+static const int32_t *annfw_dot_mac_64(const int32_t *w, const int32_t *x, int nw, int64_t acc[2])
+{
+    const int32_t *const end = x + nw;
+    const int32_t *p = w + 4;
+    const int32_t *q = x;
+    int32_t h0 = 0, h1 = 0, l0 = 0, l1 = 0;
+    do {
+        const int32_t v0 = q[0], v1 = q[1];
+        const int32_t xl0 = dot_lo(v0), xh0 = dot_hi(v0), xl1 = dot_lo(v1), xh1 = dot_hi(v1);
+        int32_t s;
+        s = dot_lo(p[0]) * xl0 + dot_hi(p[0]) * xh0;
+        h0 += s >> 16;
+        l0 += s & 0xFFFF;
+        s = dot_lo(p[1]) * xl1 + dot_hi(p[1]) * xh1;
+        h0 += s >> 16;
+        l0 += s & 0xFFFF;
+        s = dot_lo(p[2]) * xl0 + dot_hi(p[2]) * xh0;
+        h1 += s >> 16;
+        l1 += s & 0xFFFF;
+        s = dot_lo(p[3]) * xl1 + dot_hi(p[3]) * xh1;
+        h1 += s >> 16;
+        l1 += s & 0xFFFF;
+        p += 4;
+        q += 2;
+    } while (q != end);
+    acc[0] = (int64_t)w[1] * 4294967296 + (int64_t)(uint32_t)w[0] + (int64_t)h0 * 65536 + l0;
+    acc[1] = (int64_t)w[3] * 4294967296 + (int64_t)(uint32_t)w[2] + (int64_t)h1 * 65536 + l1;
     return p;
 }
 
@@ -68,7 +89,7 @@ void annfw_dot32_z(const int32_t *w, const int32_t *x, int nw, int ng, int32_t *
     int g;
     for (g = 0; g < ng; g++, z += 4) {
         int32_t a[4];
-        w = dot32_group(w, x, nw, a);
+        w = annfw_dot_mac_32(w, x, nw, a);
         z[0] = a[0] >> w[0];
         z[1] = a[1] >> w[1];
         z[2] = a[2] >> w[2];
@@ -82,7 +103,7 @@ void annfw_dot64_z(const int32_t *w, const int32_t *x, int nw, int ng, int32_t *
     int g;
     for (g = 0; g < ng; g++, z += 2) {
         int64_t a[2];
-        w = dot64_group(w, x, nw, a);
+        w = annfw_dot_mac_64(w, x, nw, a);
         z[0] = dot_sat32(a[0] >> w[0]);
         z[1] = dot_sat32(a[1] >> w[2]);
         w += 4;
@@ -94,7 +115,7 @@ void annfw_dot32_tanh(const int32_t *w, const int32_t *x, int nw, int ng, int32_
     int g;
     for (g = 0; g < ng; g++, out += 2) {
         int32_t a[4];
-        w = dot32_group(w, x, nw, a);
+        w = annfw_dot_mac_32(w, x, nw, a);
         out[0] = annfw_pack16(annfw_tanh_q16_q15(a[0] >> w[0]), annfw_tanh_q16_q15(a[1] >> w[1]));
         out[1] = annfw_pack16(annfw_tanh_q16_q15(a[2] >> w[2]), annfw_tanh_q16_q15(a[3] >> w[3]));
         w += 4;
@@ -106,7 +127,7 @@ void annfw_dot64_tanh(const int32_t *w, const int32_t *x, int nw, int ng, int32_
     int g;
     for (g = 0; g < ng; g++, out++) {
         int64_t a[2];
-        w = dot64_group(w, x, nw, a);
+        w = annfw_dot_mac_64(w, x, nw, a);
         /* the plan proves |acc >> s| <= 2^29: the int32 conversion is exact */
         *out = annfw_pack16(annfw_tanh_q16_q15((int32_t)(a[0] >> w[0])), annfw_tanh_q16_q15((int32_t)(a[1] >> w[2])));
         w += 4;
