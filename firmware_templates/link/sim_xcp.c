@@ -122,6 +122,7 @@ static int tcp_flush(sim_xcp_t *s, annfw_xcp_t *x)
 void sim_xcp_service(sim_xcp_t *s, annfw_xcp_t *x)
 {
     uint8_t buf[2048];
+    unsigned spins = 0;   /* checksum chunks run here without a packet to send (at most 64: 16 KiB) */
     if (s->lfd < 0) return;
     if (!s->udp) {
         int fd = accept(s->lfd, NULL, NULL);
@@ -148,6 +149,7 @@ void sim_xcp_service(sim_xcp_t *s, annfw_xcp_t *x)
             if (s->tx_len == 0u) {
                 s->tx_len = annfw_xcp_eth_tx(&s->eth, x, s->tx, (uint16_t)sizeof s->tx);
                 s->tx_off = 0;
+                if (s->tx_len == 0u && annfw_xcp_pending(x) && ++spins < 64) continue;   /* a checksum */
                 if (s->tx_len == 0u) break;
             }
             if (!tcp_flush(s, x)) break;
@@ -171,6 +173,7 @@ void sim_xcp_service(sim_xcp_t *s, annfw_xcp_t *x)
     while (s->have_peer) {
         if (s->tx_len == 0u) {
             s->tx_len = annfw_xcp_eth_tx(&s->eth, x, s->tx, (uint16_t)sizeof s->tx);
+            if (s->tx_len == 0u && annfw_xcp_pending(x) && ++spins < 64) continue;
             if (s->tx_len == 0u) break;
         }
         if (sendto(s->lfd, s->tx, s->tx_len, 0, (const struct sockaddr *)s->peer, (socklen_t)s->peer_len) < 0) {

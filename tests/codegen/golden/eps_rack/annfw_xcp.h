@@ -263,6 +263,10 @@ void annfw_xcp_event(annfw_xcp_t *x, uint8_t ev, uint32_t t_us);
  * BUILD_CHECKSUM in progress by ANNFW_XCP_CHECKSUM_CHUNK bytes.  Main loop. */
 uint16_t annfw_xcp_next_packet(annfw_xcp_t *x, uint8_t *dst, uint16_t cap);
 
+/* Nonzero while work is under way that annfw_xcp_next_packet advances without a packet to show yet
+ * (a BUILD_CHECKSUM): call it again soon rather than waiting for input. */
+int annfw_xcp_pending(const annfw_xcp_t *x);
+
 /* Counters for the port and the tests. */
 uint32_t annfw_xcp_overloads(const annfw_xcp_t *x, uint8_t ev);
 int annfw_xcp_connected(const annfw_xcp_t *x);

@@ -1063,6 +1063,11 @@ uint32_t annfw_xcp_overloads(const annfw_xcp_t *x, uint8_t ev)
     return ev < ANNFW_XCP_N_EVENTS ? x->q[ev].overloads : 0u;
 }
 
+int annfw_xcp_pending(const annfw_xcp_t *x)
+{
+    return x->ck_active != 0u;
+}
+
 int annfw_xcp_connected(const annfw_xcp_t *x)
 {
     return x->connected != 0u;
