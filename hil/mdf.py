@@ -36,7 +36,7 @@ import io
 import os
 import re
 from pathlib import Path
-from typing import Any, BinaryIO, Iterator, Sequence
+from typing import Any, BinaryIO, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -64,9 +64,25 @@ def split_header(cell: str) -> tuple[str, str]:
     return (m.group(1), m.group(2)) if m else (cell, "")
 
 
-def _rows(text: str) -> Iterator[list[list[str]]]:
-    """The data rows of a recording's CSV text (header skipped), CHUNK_ROWS at a time."""
-    reader = csv.reader(io.StringIO(text, newline=""))
+def csv_lines(path: str | Path, n_bytes: int) -> Iterator[str]:
+    """The lines of the first ``n_bytes`` bytes of the file ``path`` (a recording's full rows),
+    read as they are needed."""
+    with open(path, "rb") as f:
+        left = n_bytes
+        for line in f:
+            if left <= 0:
+                break
+            line = line[:left]
+            left -= len(line)
+            yield line.decode("utf-8")
+
+
+Lines = Callable[[], Iterable[str]]
+
+
+def _rows(lines: Lines) -> Iterator[list[list[str]]]:
+    """The data rows of a recording's CSV (header skipped), CHUNK_ROWS at a time."""
+    reader = csv.reader(lines())
     next(reader, None)
     chunk: list[list[str]] = []
     for r in reader:
@@ -78,9 +94,9 @@ def _rows(text: str) -> Iterator[list[list[str]]]:
         yield chunk
 
 
-def _columns(text: str, n_cols: int) -> Iterator[list[tuple[str, ...]]]:
+def _columns(lines: Lines, n_cols: int) -> Iterator[list[tuple[str, ...]]]:
     """The cells of each column, chunk by chunk."""
-    for chunk in _rows(text):
+    for chunk in _rows(lines):
         for r in chunk:
             if len(r) != n_cols:
                 raise ValueError(f"a row of {len(r)} fields for {n_cols} columns")
@@ -98,12 +114,12 @@ def _kind_of(cells: Sequence[str]) -> str:
     return "float"
 
 
-def scan_columns(text: str, n_cols: int) -> tuple[list[str], list[int], int]:
+def scan_columns(lines: Lines, n_cols: int) -> tuple[list[str], list[int], int]:
     """First pass: each column's kind (``int`` if every cell is an integer that fits int64,
     ``float`` if every cell is a number, else ``text``), the widest cell in UTF-8 bytes (for
     a text column's fixed width), and the number of rows."""
     kinds, widths, rows = ["int"] * n_cols, [1] * n_cols, 0
-    for cols in _columns(text, n_cols):
+    for cols in _columns(lines, n_cols):
         rows += len(cols[0])
         for j, cells in enumerate(cols):
             w = max(map(len, cells))
@@ -129,9 +145,9 @@ def _convert(cells: Sequence[str], kind: str, width: int) -> np.ndarray:
     return np.array([c.encode("utf-8") for c in cells], dtype=f"S{width}")
 
 
-def convert_chunks(text: str, kinds: list[str], widths: list[int]) -> Iterator[list[np.ndarray]]:
+def convert_chunks(lines: Lines, kinds: list[str], widths: list[int]) -> Iterator[list[np.ndarray]]:
     """Second pass: each chunk of rows as one array per column."""
-    for cols in _columns(text, len(kinds)):
+    for cols in _columns(lines, len(kinds)):
         yield [_convert(cells, k, w) for cells, k, w in zip(cols, kinds, widths)]
 
 
@@ -153,18 +169,18 @@ def _master(named: list[tuple[str, str]], kinds: list[str], meta: dict[str, Any]
             SYNC_INDEX, "index", "the row number (the recording has no time column)")
 
 
-def build_mf4(csv_text: str, meta: dict[str, Any], out: BinaryIO) -> dict[str, Any]:
-    """Write the MF4 of a recording's CSV text (full rows only) into ``out``; returns what it
+def build_mf4(lines: Lines, meta: dict[str, Any], out: BinaryIO) -> dict[str, Any]:
+    """Write the MF4 of a recording's CSV (``lines()``: its full rows, read again for each of
+    the two passes) into ``out``; returns what it
     holds (``rows``, ``channels``, ``master`` ...) for the sidecar.  ``meta`` is the sidecar's
     (``columns``, ``loop_hz``, ``mode``, ``started`` ...).  The rows go to asammdf a chunk at a
     time (``MDF.extend``: its own temporary file), so memory stays bounded."""
     from asammdf import MDF, Signal
 
-    header_line = csv_text.split("\n", 1)[0]
-    header = next(csv.reader([header_line])) if header_line else []
+    header = next(csv.reader(lines()), [])
     units = {c["name"]: c.get("unit", "") for c in meta.get("columns", [])}
     named = [(n, "" if n == "event" else units.get(n, u)) for n, u in map(split_header, header)]
-    kinds, widths, n_rows = scan_columns(csv_text, len(named)) if named else ([], [], 0)
+    kinds, widths, n_rows = scan_columns(lines, len(named)) if named else ([], [], 0)
     kinds = [k if n_rows else "float" for k in kinds]
     mcol, times, mname, msync, munit, mcomment = _master(named, kinds, meta)
     csv_name = meta.get("csv", "session.csv")
@@ -174,7 +190,7 @@ def build_mf4(csv_text: str, meta: dict[str, Any], out: BinaryIO) -> dict[str, A
         started = _started(meta)
         if started is not None:
             mdf.header.start_time = started
-        chunks = convert_chunks(csv_text, kinds, widths) if n_rows else iter(
+        chunks = convert_chunks(lines, kinds, widths) if n_rows else iter(
             [[np.zeros(0, np.float64) for _ in named]])
         row0 = 0
         for arrays in chunks if named else ():
@@ -233,13 +249,11 @@ def write_mf4(csv_path: Path, csv_bytes: int, mf4_path: Path, meta: dict[str, An
     rows): into a temporary file beside it (``.NAME.mf4.XXXXXXXX.tmp``), then ``os.replace``.
     Returns what it holds; an OSError (or asammdf's error) is raised as it is, and then
     ``mf4_path`` is unchanged and the temporary file removed."""
-    with open(csv_path, "rb") as f:
-        text = f.read(csv_bytes).decode("utf-8")
     tmp = mf4_path.with_name(f".{mf4_path.name}.{os.urandom(4).hex()}.tmp")
     out = _create(tmp)
     try:
         with out:
-            info = build_mf4(text, meta, out)
+            info = build_mf4(lambda: csv_lines(csv_path, csv_bytes), meta, out)
             out.flush()
             info["bytes"] = os.fstat(out.fileno()).st_size
         os.replace(tmp, mf4_path)

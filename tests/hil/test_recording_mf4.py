@@ -232,7 +232,7 @@ def test_failing_mf4_write_of_an_interrupted_session_stays_interrupted(tmp_path,
 
 
 def test_a_converter_error_is_reported_too(tmp_path, monkeypatch) -> None:
-    def broken(text, meta, out):
+    def broken(lines, meta, out):
         raise ValueError("unsupported data type\nmore")
 
     monkeypatch.setattr(mdf, "build_mf4", broken)
