@@ -1,0 +1,162 @@
+"""The looped layer kernels (annfw_dot.h: annfw_dot_m4.S on DSP cores, annfw_dot.c elsewhere).
+
+Three random tanh networks: the issue's 32-64-64-8 (int32 rows, then int64 rows, tanh in the
+kernels, an int64 output through the z kernel); an odd 33-45-23-13 (odd inputs, rows % 4 != 0, a
+layer of 22 int32 rows and one int64 row, a looped int32 output of 13 rows); and 16-64-6, whose
+output has one int32 row and five int64 rows (a padded group of each, a tail of two z rows).  Each is verified bit-exact on the host, on qemu-m4 (the assembly) and on qemu-m0 (the
+portable C on ARMv6-M), few vectors under QEMU; a one-LSB change of the output or of one weight in
+the looped stream is caught; `annfw bench` on the M4 reports the MAC-loop split and cycles and
+keeps the stack within 2 B x (the two widest adjacent layers) + 128 B.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from annfw.codegen.targets import qemu_m4
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def random_model(arch: list[int], seed: int, name: str) -> dict:
+    """benchmarks/wide_layers.py's networks: Glorot-uniform weights, hidden tanh, linear outputs."""
+    rng = np.random.default_rng(seed)
+    n_in, *widths = arch
+    signals = {f"x{i}": {"min": -1.0, "max": 1.0} for i in range(n_in)}
+    signals.update({f"y{j}": {"min": -8.0, "max": 8.0} for j in range(widths[-1])})
+    layers, prev = [], n_in
+    for li, w in enumerate(widths):
+        lim = math.sqrt(6.0 / (prev + w))
+        layers.append({"activation": "linear" if li == len(widths) - 1 else "tanh",
+                       "weights": np.round(rng.uniform(-lim, lim, (w, prev)), 6).tolist(),
+                       "bias": np.round(rng.uniform(-0.1, 0.1, w), 6).tolist()})
+        prev = w
+    return {"format": "annfw-mlp/2", "name": name, "signals": signals,
+            "inputs": [{"signal": f"x{i}", "lag": 0} for i in range(n_in)],
+            "outputs": [f"y{j}" for j in range(widths[-1])], "layers": layers, "clamp_outputs": True}
+
+
+NETS = {"wide": [32, 64, 64, 8], "odd": [33, 45, 23, 13], "tail": [16, 64, 6]}
+
+
+@pytest.fixture(scope="module")
+def nets(tmp_path_factory):
+    from annfw.cli import main
+
+    out = {}
+    for key, arch in NETS.items():
+        d = tmp_path_factory.mktemp(key)
+        mp = d / f"{key}.json"
+        mp.write_text(json.dumps(random_model(arch, 13, f"{key}_net")))
+        assert main(["generate", str(mp), "-o", str(d / "c")]) == 0
+        out[key] = (mp, d / "c")
+    return out
+
+
+def _verify(mp, src, *extra) -> dict:
+    from annfw.cli import main
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(["verify", str(mp), "--source", str(src), "--json", *extra])
+    doc = json.loads(buf.getvalue().strip().splitlines()[-1])
+    return {"rc": rc, **doc}
+
+
+def test_plans_exercise_every_kernel(nets):
+    from annfw.codegen.emit_mlp import _fused_tanh, _group_counts, looped
+    from annfw.codegen.plan import plan_model
+    from annfw.models.model_file import load_model
+
+    wide = plan_model(load_model(nets["wide"][0]))
+    assert [looped(lp) for lp in wide.layers] == [True, True, True]
+    assert [_group_counts(lp) for lp in wide.layers] == [(16, 0), (0, 32), (0, 4)]
+    assert [_fused_tanh(lp) for lp in wide.layers] == [True, True, False]
+    odd = plan_model(load_model(nets["odd"][0]))
+    assert [looped(lp) for lp in odd.layers] == [True, True, True]
+    assert [sum(n.acc64 for n in lp.neurons) for lp in odd.layers] == [0, 1, 0]
+    assert [_group_counts(lp) for lp in odd.layers] == [(12, 0), (6, 1), (4, 0)]
+    tail = plan_model(load_model(nets["tail"][0]))
+    assert [_group_counts(lp) for lp in tail.layers] == [(16, 0), (1, 3)]
+    src = (nets["odd"][1] / "odd_net.c").read_text()
+    assert "annfw_dot32_tanh(" in src and "annfw_dot64_tanh(" in src and "annfw_dot32_z(" in src
+    src = (nets["tail"][1] / "tail_net.c").read_text()
+    assert "annfw_dot32_z(" in src and re.search(r"annfw_dot64_z\([^;]*, 1, \w+\);", src)
+
+
+@pytest.mark.parametrize("key", list(NETS))
+def test_host_bit_exact(nets, key):
+    mp, src = nets[key]
+    doc = _verify(mp, src, "--vectors", "3000")
+    assert doc["rc"] == 0 and doc["mismatches"] == 0, doc
+
+
+def _perturbed(src: Path, tmp: Path, edit) -> Path:
+    dst = tmp / "perturbed"
+    shutil.copytree(src, dst)
+    c = next(dst.glob("*_net.c"))
+    text = c.read_text()
+    new = edit(text)
+    assert new != text
+    c.write_text(new)
+    return dst
+
+
+def test_one_lsb_is_caught(nets, tmp_path):
+    mp, src = nets["odd"]
+    # one LSB of an output
+    out1 = _perturbed(src, tmp_path / "a", lambda t: t.replace("out[0] = (int16_t)(", "out[0] = (int16_t)(1 + ", 1))
+    doc = _verify(mp, out1, "--vectors", "500")
+    assert doc["rc"] == 1 and doc["mismatches"] > 0
+    # one LSB of one weight of the first looped layer (the lo half of its first packed word)
+    def bump(t):
+        m = re.search(r"(_w0\[\d+\] = \{\n    )(-?\d+), (-?\d+), (-?\d+), (-?\d+), (-?\d+)", t)
+        return t[:m.start(6)] + str(int(m.group(6)) + 1) + t[m.end(6):]
+    out2 = _perturbed(src, tmp_path / "b", bump)
+    doc = _verify(mp, out2, "--vectors", "500")
+    assert doc["rc"] == 1 and doc["mismatches"] > 0
+
+
+needs_arm = pytest.mark.skipif(bool(qemu_m4.missing_tools()), reason="needs arm-none-eabi-gcc and qemu-system-arm")
+
+
+@needs_arm
+@pytest.mark.parametrize("core", ["qemu-m4", "qemu-m0"])
+@pytest.mark.parametrize("key", list(NETS))
+def test_qemu_bit_exact(nets, key, core):
+    mp, src = nets[key]
+    doc = _verify(mp, src, "--vectors", "300", "--target", core)
+    assert doc["rc"] == 0 and doc["mismatches"] == 0, doc
+
+
+@needs_arm
+def test_bench_m4_split_and_stack(nets):
+    from annfw.cli import main
+    import contextlib
+    import io
+
+    mp, src = nets["wide"]
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["bench", str(mp), "--source", str(src), "--target", "qemu-m4", "--calls", "10", "--json"]) == 0
+    summary = json.loads(buf.getvalue().strip().splitlines()[-1])
+    b = summary["blocks"]["wide_net"]
+    assert b["mismatches"] == 0 and b["macs"] == 32 * 64 + 64 * 64 + 64 * 8 and b["hidden_activations"] == 128
+    assert b["stack_bytes"] <= 2 * (64 + 64) + 128
+    assert b["instructions_per_mac"] <= 1.3
+    assert 0 < b["mac_loop_instructions"] < b["instructions_mean"]
+    assert b["mac_loop_instructions"] + b["other_instructions"] == pytest.approx(b["instructions_mean"], abs=0.2)
+    assert b["mac_loop_cycles"] > b["mac_loop_instructions"] and b["cycles_mean"] > b["instructions_mean"]
+    from annfw.codegen.targets.bench import print_bench
+    text = io.StringIO()
+    print_bench(summary, text)
+    assert "MAC loops" in text.getvalue() and "modelled cycles" in text.getvalue()
