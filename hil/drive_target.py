@@ -210,6 +210,9 @@ def run_drive_stream(session: Any, board_path: str | Path, reference: Callable[[
         trace.state.append(f.values[2])
         last_tick.append(f.step)
 
+    if recording is not None:   # the telemetry's raw integers in physical units (the MF4's conversions)
+        deg, volt = {"unit": "deg", "factor": 1.0 / af}, {"unit": "V", "factor": 2.0 ** -fw.drive.u_frac}
+        recording.meta["physical"] = {"steer_encoder": deg, "u": volt, "steer_rack": deg, "reference": deg}
     res = run_stream(session, seconds, lambda t: [int(round(reference(t) * af))], recording,
                      watchdog_ms=200, on_telemetry=on_tlm, columns=STREAM_COLUMNS)
     trace.control_steps = len(trace.steer_deg)

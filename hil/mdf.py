@@ -5,7 +5,10 @@ the live, kill-safe record (docs/hil-protocol.md, section 9); the MF4 is made fr
 it when the recording is closed, whatever the ending, from the CSV's full rows:
 
 * one channel group, one channel per CSV column with the column's unit, the
-  ``event`` column as a UTF-8 string channel;
+  ``event`` column as a UTF-8 string channel; a ``raw`` integer column that the
+  sidecar's ``physical`` names (``{"u": {"unit": "V", "factor": 2**-u_frac}}``:
+  the simulated drive's stream telemetry) keeps its raw integers, with a linear
+  conversion to its physical unit, which CANape and INCA display;
 * each channel's type is read off its text: integers (every cell an integer)
   as int64, numbers as float64 (parsed as Python's ``float`` parses them, so each
   sample is the CSV's value bit for bit), anything else as a string;
@@ -184,6 +187,7 @@ def build_mf4(lines: Lines, meta: dict[str, Any], out: BinaryIO) -> dict[str, An
     kinds = [k if n_rows else "float" for k in kinds]
     mcol, times, mname, msync, munit, mcomment = _master(named, kinds, meta)
     csv_name = meta.get("csv", "session.csv")
+    physical = meta.get("physical") or {}
     mdf = MDF(version=MDF_VERSION)
     try:
         mdf.header.comment = _header_comment(meta)
@@ -200,8 +204,14 @@ def build_mf4(lines: Lines, meta: dict[str, Any], out: BinaryIO) -> dict[str, An
                 signals = []
                 for j, a in rest:
                     name, unit = named[j]
-                    extra = {"encoding": "utf-8"} if kinds[j] == "text" else {}
-                    sig = Signal(a, t, name=name, unit=unit, comment=f"the {name} column of {csv_name}", **extra)
+                    extra: dict[str, Any] = {"encoding": "utf-8"} if kinds[j] == "text" else {}
+                    comment = f"the {name} column of {csv_name}"
+                    phys = physical.get(name)
+                    if phys and kinds[j] == "int":   # raw integers as recorded, shown in physical units
+                        extra["conversion"] = {"a": float(phys["factor"]), "b": float(phys.get("offset", 0.0))}
+                        unit = str(phys["unit"])
+                        comment += f" (raw {named[j][1]}); {unit} = raw * {float(phys['factor']):.17g}"
+                    sig = Signal(a, t, name=name, unit=unit, comment=comment, **extra)
                     sig.master_metadata = (mname, msync)
                     signals.append(sig)
                 mdf.append(signals, acq_name=f"annfw hil {meta.get('mode') or ''}".strip(),
@@ -267,14 +277,22 @@ def write_mf4(csv_path: Path, csv_bytes: int, mf4_path: Path, meta: dict[str, An
 
 
 # ------------------------------------------------------------------ checking a copy
-def compare_mf4(csv_path: str | Path, mf4_path: str | Path) -> list[str]:
+def compare_mf4(csv_path: str | Path, mf4_path: str | Path, meta: dict[str, Any] | None = None) -> list[str]:
     """Every difference between a recording's CSV and its MF4, sample by sample and bit
-    for bit (integers equal, floats' 64 bits equal, strings' bytes equal), units, the
-    number of samples, and a master of the group; [] when the MF4 is a true copy."""
+    for bit (integers equal, floats' 64 bits equal, strings' bytes equal; raw values where a
+    channel has a conversion), units (a converted channel's: the physical one of ``meta``,
+    default the sidecar beside the CSV), the number of samples, and a master of the group;
+    [] when the MF4 is a true copy."""
+    import json
+
     from asammdf import MDF
 
     from .recording import read_csv
 
+    if meta is None:
+        side = Path(csv_path).with_suffix(".json")
+        meta = json.loads(side.read_text()) if side.exists() else {}
+    physical = meta.get("physical") or {}
     header, rows = read_csv(csv_path)
     problems: list[str] = []
     with MDF(str(mf4_path)) as mdf:
@@ -293,6 +311,13 @@ def compare_mf4(csv_path: str | Path, mf4_path: str | Path) -> list[str]:
                 continue
             sig = mdf.get(name, group=0, raw=True)
             want_unit = "" if name == "event" else unit
+            conv = sig.conversion
+            if name in physical:
+                if conv is None or conv.conversion_type != 1 or conv.a != float(physical[name]["factor"]):
+                    problems.append(f"{name}: expected the linear conversion of factor {physical[name]['factor']}")
+                want_unit = str(physical[name]["unit"])
+            elif conv is not None:
+                problems.append(f"{name}: a conversion the sidecar does not name")
             if (sig.unit or "") != want_unit and not (name == master.name and sig.unit in ("s", "index")):
                 problems.append(f"{name}: unit {sig.unit!r}, expected {want_unit!r}")
             vals = sig.timestamps if name == master.name else sig.samples

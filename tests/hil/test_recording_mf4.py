@@ -260,6 +260,31 @@ def test_stream_time_column_is_the_master(tmp_path) -> None:
     assert ts.tobytes() == np.array([float(r[1]) for r in rows]).tobytes()
 
 
+def test_drive_stream_raw_telemetry_gets_physical_units(tmp_path, capsys) -> None:
+    """The drive's stream telemetry is raw fixed point in the CSV; in the MF4 the same integers carry
+    a linear conversion to deg and V (the sidecar's physical), and t [s] is the master."""
+    rc = main(["hil", "--sim", "--mode", "stream", *PIL_200, "--record", str(tmp_path), "--format", "mf4"])
+    assert rc == 0
+    m = _sidecar(tmp_path)
+    assert m["mf4"]["status"] == "written" and m["mf4"]["master"] == "t" and m["rows"] > 50
+    phys = m["physical"]
+    assert {k: v["unit"] for k, v in phys.items()} == {"steer_encoder": "deg", "u": "V", "steer_rack": "deg",
+                                                         "reference": "deg"}
+    assert compare_mf4(tmp_path / "session.csv", tmp_path / "session.mf4") == []
+    header, rows = read_csv(tmp_path / "session.csv")
+    vals, units, (mname, munit, msync, ts) = _read_back(tmp_path / "session.mf4")
+    assert (mname, munit, msync) == ("t", "s", 1) and units["reference"] == "deg" and units["u"] == "V"
+    j = header.index("reference [raw]")
+    assert vals["reference"].tolist() == [int(r[j]) for r in rows]   # raw: as recorded
+    with asammdf.MDF(str(tmp_path / "session.mf4")) as f:
+        deg = f.get("reference").samples   # physical: raw * 2^-angle_frac
+    assert deg.tobytes() == (vals["reference"] * phys["reference"]["factor"]).tobytes() and deg.max() == 10.0
+    # a sidecar naming another factor is caught
+    wrong = dict(m, physical=dict(phys, u={"unit": "V", "factor": phys["u"]["factor"] * 2}))
+    assert compare_mf4(tmp_path / "session.csv", tmp_path / "session.mf4", wrong) == [
+        f"u: expected the linear conversion of factor {phys['u']['factor'] * 2}"]
+
+
 def test_target_cmd_pil_has_an_index_master(c_target, tmp_path, capsys) -> None:
     """A --target-cmd PIL session has no loop rate: the step number is the master (sync_type index)."""
     assert main(["hil", "--sim", "--target-cmd", f"{c_target} serve", "--force", "--mode", "pil", "--steps", "60",
