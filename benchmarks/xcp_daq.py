@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = daq.named()
     finally:
         cli.send_signal(signal.SIGINT)
-        out_text, err = cli.communicate(timeout=120)
+        _, err = cli.communicate(timeout=120)
     counts = [r["control_step_count"] for r in rows]
     ts = np.array([r["ts_ns"] for r in rows], dtype=np.int64)
     dt = np.diff(ts) / 1e6 if len(ts) > 1 else np.zeros(1)
@@ -69,14 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     # link's watchdog tripped on a starved host): counted apart; lost = the gaps between consecutive samples
     resets = sum(1 for a, b in zip(counts, counts[1:]) if b <= a)
     lost = sum(b - a - 1 for a, b in zip(counts, counts[1:]) if b > a)
-    summary: dict = {}
-    for line in reversed(out_text.splitlines()):
-        if line.startswith("{"):
-            summary = json.loads(line)
-            break
     out = {"seconds": round(wall, 2), "signals": len(names), "samples": len(rows), "lost": lost,
-           "drive_restarts": resets, "stream_resyncs": summary.get("resyncs"),
-           "link_watchdog_trips": summary.get("watchdog_trips", summary.get("watchdog")),
+           "drive_restarts": resets,
            "rate_hz": round(len(rows) / wall, 2) if wall else 0.0,
            "dt_ms_median": round(float(np.median(dt)), 4), "dt_ms_p99": round(float(np.percentile(dt, 99)), 3),
            "dt_ms_max": round(float(dt.max()), 3), "non_monotone": int((dt <= 0).sum()),

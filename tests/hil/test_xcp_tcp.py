@@ -45,13 +45,13 @@ def sig() -> dict:
 class Target:
     """The simulated drive with --xcp tcp on a free port, handshaken over its pty link."""
 
-    def __init__(self, exe: Path) -> None:
+    def __init__(self, exe: Path, board: Path = BOARD) -> None:
         self.port = free_port()
         self.st = SimTarget([str(exe), "--xcp", f"tcp:127.0.0.1:{self.port}"], "pty")
         self.st.start()
         wait_listening(self.port, proc=self.st.proc)
         self.s = LinkSession(SerialMessageTransport(SerialTransport(self.st.endpoint)))
-        self.s.handshake(ExpectedIdentity(bytes(32), board_identity(BOARD)))
+        self.s.handshake(ExpectedIdentity(bytes(32), board_identity(board)), force=True)
 
     def close(self) -> None:
         self.s.close()
@@ -180,10 +180,83 @@ def test_checksum_and_access_errors(target, sig) -> None:
             assert error_code(e.value) == ERR_CMD_UNKNOWN, cmd
 
 
-def test_download_refusals(target, sig) -> None:
-    """ext 0 (the drive's state) is never written; ext 1 is empty on a board without [calibration]."""
-    has_cal = "ANNFW_CAL_PAGE 1" in (Path(target.st.cmd[0]).parent / "src" / "annfw_drive.h").read_text()
+def _characteristics(board: Path) -> dict:
+    from annfw.codegen import a2l
+    from annfw.codegen.cli_codegen import load_board_and_model
+    from annfw.codegen.firmware import plan_firmware, render_firmware
+
+    fw = plan_firmware(load_board_and_model(str(board), warn=False))
+    return {s.name: s for s in a2l.characteristics(fw, render_firmware(fw))}
+
+
+def test_calibration_download_takes_effect_at_the_next_step(target, sig) -> None:
+    """Two gains in one DOWNLOAD at A2L addresses: refused outside their range or partial (unchanged),
+    else in force from the next control step on, which cal_applied_step names."""
+    ch = _characteristics(BOARD)
+    if not ch:
+        pytest.skip("the shipped board has no [calibration] table")
+    k1, k2 = ch["pid_k1"], ch["pid_k2"]
+    assert (k1.ext, k2.ext, k2.address - k1.address) == (1, 1, 4)
+    raw = {n: (round(s.lo / s.factor), round(s.hi / s.factor)) for n, s in ch.items()}
+    at = 12
+    seen: dict[str, object] = {}
+    with master(target.port) as x:
+        def hook(k: int) -> None:
+            if k == at:
+                before = x.shortUpload(8, k1.address, 1)
+                seen["before"] = before
+                x.setMta(k1.address, 1)
+                for bad in (raw["pid_k1"][1] + 1, raw["pid_k1"][0] - 1):
+                    with pytest.raises(Exception) as e:
+                        x.download(bad.to_bytes(4, "little", signed=True) + before[4:])
+                    seen.setdefault("codes", []).append(error_code(e.value))
+                with pytest.raises(Exception) as e:
+                    x.download(before[:2])                     # half a field
+                seen["codes"].append(error_code(e.value))
+                seen["after_refusals"] = x.shortUpload(8, k1.address, 1)
+                new = (raw["pid_k1"][1]).to_bytes(4, "little", signed=True) + \
+                    (raw["pid_k2"][0]).to_bytes(4, "little", signed=True)
+                x.setMta(k1.address, 1)
+                x.download(new)
+                seen["new"] = new
+                seen["same_step"] = x.shortUpload(8, k1.address, 1)   # staged, not yet in force
+            elif k == at + 1:
+                seen["next_step"] = x.shortUpload(8, k1.address, 1)
+                seen["applied"] = _u32(x.shortUpload(4, sig["cal_applied_step"].address, 0))
+
+        res = run_drive_pil(target.s, BOARD, np.zeros(at + 3), hook=hook)
+    assert seen["codes"] == [ERR_OUT_OF_RANGE] * 3
+    assert seen["after_refusals"] == seen["before"] == seen["same_step"]
+    assert seen["next_step"] == seen["new"]
+    assert seen["applied"] == at + 1                 # the first step after the write
+    # the reference does not know of the write: the trajectory may differ from the step it took effect
+    assert res.first_mismatch is None or res.first_mismatch["step"] >= at
+
+
+@pytest.fixture(scope="module")
+def literal(tmp_path_factory) -> Path:
+    from tests.codegen.test_byte_identity import literal_board
+
+    d = tmp_path_factory.mktemp("xcp_literal")
+    return build_sim_drive(literal_board(d / "eps_rack.toml"), d / "build")
+
+
+def test_download_refusals(target, sig, literal) -> None:
+    """ext 0 (the drive's state) and the ROM are never written; ext 1 is empty without [calibration]."""
     a = sig["reference_angle"].address
+    lit = Target(literal, BOARD)
+    try:
+        assert "ANNFW_CAL_PAGE 0" in (literal.parent / "src" / "annfw_drive.h").read_text()
+        with master(lit.port) as x:
+            x.setMta(0, 1)
+            with pytest.raises(Exception) as e:
+                x.download(b"\x01\x00\x00\x00")
+            assert error_code(e.value) == ERR_ACCESS_DENIED
+            with pytest.raises(Exception) as e:
+                x.shortUpload(1, 0, 1)
+            assert error_code(e.value) == ERR_ACCESS_DENIED
+    finally:
+        lit.close()
     with master(target.port) as x:
         before = x.shortUpload(4, a, 0)
         x.setMta(a, 0)
@@ -192,14 +265,6 @@ def test_download_refusals(target, sig) -> None:
         assert error_code(e.value) == ERR_ACCESS_DENIED
         assert x.shortUpload(4, a, 0) == before
         assert target.s.param_get(2).value == _s32(before)
-        if not has_cal:
-            x.setMta(0, 1)
-            with pytest.raises(Exception) as e:
-                x.download(b"\x01\x00\x00\x00")
-            assert error_code(e.value) == ERR_ACCESS_DENIED
-            with pytest.raises(Exception) as e:
-                x.shortUpload(1, 0, 1)
-            assert error_code(e.value) == ERR_ACCESS_DENIED
         # the ROM is read-only too
         x.setMta(0, 2)
         with pytest.raises(Exception) as e:
