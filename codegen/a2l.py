@@ -21,29 +21,27 @@ from annfw import __version__
 
 from . import c_layout
 
-ROM_EPK_LEN = 32
-ROM_NAME_OFF, ROM_NAME_LEN = 32, 32
-ROM_A2LNAME_OFF, ROM_A2LNAME_LEN = 64, 64
-ROM_A2L_OFF = 128
+from .render_xcp import CAN_ID_CMD, CAN_ID_RES, MAX_CTO, MAX_DAQ, MAX_DTO, ROM_A2L_OFF, ROM_A2LNAME_OFF
+from .render_xcp import ETH_PORT as TCP_PORT
+from .render_xcp import MAX_ENTRY_SIZE as MAX_ODT_ENTRY_SIZE
+from .render_xcp import ROM_EPK_LEN, ROM_NAME_OFF, comm_prescaler
+from .render_xcp import time_unit as _xcp_time_unit
+
+ROM_NAME_LEN = ROM_A2LNAME_OFF - ROM_NAME_OFF
+ROM_A2LNAME_LEN = ROM_A2L_OFF - ROM_A2LNAME_OFF
 
 EXT_DRIVE, EXT_CAL, EXT_ROM = 0, 1, 2
 
-# XCP parameters shared with the slave (firmware_templates/xcp, docs/xcp.md)
+# XCP parameters of the slave (codegen/render_xcp.py, firmware_templates/xcp, docs/xcp.md)
 XCP_VERSION = 0x0100
-TCP_PORT = 5555
-MAX_CTO = {"tcp": 255, "udp": 255, "sxi": 64, "can": 8}
-MAX_DTO = {"tcp": 512, "udp": 512, "sxi": 64, "can": 8}
-CAN_ID_CMD = 0x18FFA000
-CAN_ID_RES = 0x18FFA001
 CAN_EXT_FLAG = 0x80000000      # XCP on CAN: bit 31 of an A2L CAN id marks a 29-bit identifier
 SXI_BAUD = 921600
-MAX_DAQ = 4
-MAX_ODT_ENTRY_SIZE = 8
-COMM_EVENT_HZ = 2000.0         # event 1, the commutation step, is prescaled to about this rate
+# every optional command the slave (firmware_templates/xcp/annfw_xcp.c) answers
 OPTIONAL_CMDS = ("GET_COMM_MODE_INFO", "GET_ID", "SET_MTA", "UPLOAD", "SHORT_UPLOAD", "BUILD_CHECKSUM",
-                 "DOWNLOAD", "DOWNLOAD_NEXT", "SET_DAQ_PTR", "WRITE_DAQ", "SET_DAQ_LIST_MODE",
-                 "START_STOP_DAQ_LIST", "START_STOP_SYNCH", "GET_DAQ_PROCESSOR_INFO", "GET_DAQ_RESOLUTION_INFO",
-                 "GET_DAQ_EVENT_INFO", "FREE_DAQ", "ALLOC_DAQ", "ALLOC_ODT", "ALLOC_ODT_ENTRY")
+                 "DOWNLOAD", "DOWNLOAD_NEXT", "DOWNLOAD_MAX", "SHORT_DOWNLOAD", "CLEAR_DAQ_LIST", "SET_DAQ_PTR",
+                 "WRITE_DAQ", "SET_DAQ_LIST_MODE", "GET_DAQ_LIST_MODE", "START_STOP_DAQ_LIST", "START_STOP_SYNCH",
+                 "GET_DAQ_CLOCK", "GET_DAQ_PROCESSOR_INFO", "GET_DAQ_RESOLUTION_INFO", "GET_DAQ_EVENT_INFO",
+                 "FREE_DAQ", "ALLOC_DAQ", "ALLOC_ODT", "ALLOC_ODT_ENTRY")
 
 _A2L_TYPE = {"int8_t": "SBYTE", "uint8_t": "UBYTE", "int16_t": "SWORD", "uint16_t": "UWORD",
              "int32_t": "SLONG", "uint32_t": "ULONG", "int64_t": "A_INT64", "uint64_t": "A_UINT64"}
@@ -98,6 +96,8 @@ def _cm_name(s: Signal) -> str:
         return f"CM_{s.name}"
     f = s.factor
     key = f"{f.numerator}_{f.denominator}" + (f"_o{s.offset}".replace("-", "m") if s.offset else "")
+    if len(key) > 24:   # an unwieldy scale: named after its signal
+        return f"CM_{s.name}"
     return f"CM_{key}_{re.sub(r'[^A-Za-z0-9]', '', s.unit) or 'none'}"
 
 
@@ -198,7 +198,8 @@ def characteristics(fw, files: dict[str, tuple[str, str]]) -> list[Signal]:
         if off != f.offset or ctype != f.ctype:
             raise c_layout.LayoutError(f"annfw_cal_t.{f.c_field}: the calibration plan says offset {f.offset} "
                                        f"{f.ctype}, the rendered header {off} {ctype}")
-        fac = Fraction(f.factor)
+        # the exact scale (a power of two over the loop rate at most): the float's nearest small fraction
+        fac = f.factor if isinstance(f.factor, Fraction) else Fraction(f.factor).limit_denominator(10**15)
         out.append(Signal(f.name, f.text if hasattr(f, "text") else f.name, EXT_CAL, f.c_field, ctype, off, fac,
                           f.unit, lo=float(f.raw_min * fac), hi=float(f.raw_max * fac)))
     return out
@@ -336,24 +337,6 @@ A2ML = """\
 """
 
 
-def _time_unit(period_s: float) -> tuple[int, int]:
-    """(cycle, XCP time unit code) of an event period: the coarsest unit (code 0 = 1 ns .. 9 = 1 s) in
-    which the period is a whole number of at most 255 units (2.5 ms: 25 x 100 us), else the nearest."""
-    for code in range(9, -1, -1):
-        cyc = period_s / 10.0 ** (code - 9)
-        if 1 <= round(cyc) <= 255 and abs(cyc - round(cyc)) < 1e-6 * cyc:
-            return int(round(cyc)), code
-    for code in range(9, -1, -1):
-        if period_s / 10.0 ** (code - 9) >= 25:
-            return min(255, int(round(period_s / 10.0 ** (code - 9)))), code
-    return 1, 0
-
-
-def comm_prescaler(commutation_hz: float) -> int:
-    """Event 1 fires every this many commutation steps (about COMM_EVENT_HZ)."""
-    return max(1, int(round(commutation_hz / COMM_EVENT_HZ)))
-
-
 def _protocol_layer(t: str, indent: str) -> str:
     opt = "".join(f"{indent}  OPTIONAL_CMD {c}\n" for c in OPTIONAL_CMDS)
     return (f"{indent}/begin PROTOCOL_LAYER\n"
@@ -378,9 +361,9 @@ def render_a2l(fw, files: dict[str, tuple[str, str]], a2l_name: str | None = Non
     d = _Drive(files)
     drive_size = d.size("annfw_drive_t")
     cal_size = d.size("annfw_cal_t") if chars else 0
-    ctl_cyc, ctl_unit = _time_unit(1.0 / b.loop_hz)
+    ctl_cyc, ctl_unit = _xcp_time_unit(1 / Fraction(b.loop_hz))
     presc = comm_prescaler(b.commutation_hz) if b.commutation_hz else 1
-    comm_cyc, comm_unit = _time_unit(presc / b.commutation_hz) if b.commutation_hz else (0, 6)
+    comm_cyc, comm_unit = _xcp_time_unit(presc / Fraction(b.commutation_hz)) if b.commutation_hz else (0, 6)
     L: list[str] = []
     w = L.append
     w(f"/* {a2l_name or name + '.a2l'} - ASAM MCD-2 MC 1.7 description of board \"{b.name}\", "
@@ -430,7 +413,7 @@ def render_a2l(fw, files: dict[str, tuple[str, str]], a2l_name: str | None = Non
       f"        IDENTIFICATION_FIELD_TYPE_ABSOLUTE\n"
       f"        GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE\n"
       f"        {MAX_ODT_ENTRY_SIZE} /* MAX_ODT_ENTRY_SIZE_DAQ */\n"
-      f"        NO_OVERLOAD_INDICATION\n"
+      f"        OVERLOAD_INDICATION_EVENT\n"
       f"        /begin TIMESTAMP_SUPPORTED\n          0x1\n          SIZE_DWORD\n          UNIT_1US\n"
       f"        /end TIMESTAMP_SUPPORTED\n"
       f"        /begin EVENT\n          \"control step {b.loop_hz:g} Hz\"\n          \"control\"\n          0\n"

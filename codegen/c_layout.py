@@ -66,37 +66,78 @@ _TYPEDEF = re.compile(r"typedef\s+(struct|union)\s*\w*\s*\{(?P<body>[^{}]*)\}\s*
 _DECL = re.compile(r"^(?P<stars>[\s*]*(?:(?:const|volatile)\s*[\s*]*)*)(?P<name>\w+)(?P<dims>(?:\s*\[\s*\w+\s*\])*)\s*$")
 
 
-def parse_typedefs(*texts: str) -> dict[str, tuple[str, list[tuple[str, str, bool, tuple[int, ...]]]]]:
-    """``{typedef name: (kind, [(member, base type, is_pointer, dims), ...])}`` of every struct/union typedef."""
-    out: dict[str, tuple[str, list[tuple[str, str, bool, tuple[int, ...]]]]] = {}
-    for text in texts:
-        for m in _TYPEDEF.finditer(_strip(text)):
-            members = []
-            for decl in m.group("body").split(";"):
-                decl = " ".join(decl.split())
-                if not decl:
-                    continue
-                words = decl.replace("*", " * ").split()
-                base = []
-                i = 0
-                while i < len(words) and words[i] != "*" and (words[i] in _QUALIFIERS or not base
-                                                              or " ".join(base + [words[i]]) in _SCALARS):
-                    if words[i] not in _QUALIFIERS:
-                        base.append(words[i])
-                    i += 1
-                btype = " ".join(base)
-                rest = " ".join(words[i:])
-                for d in rest.split(","):
-                    dm = _DECL.match(d.strip())
-                    if dm is None:
-                        raise LayoutError(f"typedef {m.group('name')}: cannot read the member {decl!r}")
-                    dims = tuple(int(x, 0) for x in re.findall(r"\[\s*(\w+)\s*\]", dm.group("dims")))
-                    members.append((dm.group("name"), btype, "*" in dm.group("stars"), dims))
-            out[m.group("name")] = (m.group(1), members)
+_DEFINE = re.compile(r"^\s*#\s*define\s+(\w+)\s+\(?\s*(0[xX][0-9a-fA-F]+|\d+)[uUlL]*\s*\)?\s*(?:/[*/].*)?$", re.M)
+
+
+def _defines(texts: tuple[str, ...]) -> dict[str, int]:
+    """The integer ``#define``s of the headers (array sizes given by a macro, ``#define N 16u``)."""
+    out: dict[str, int] = {}
+    for t in texts:
+        for m in _DEFINE.finditer(t):
+            out.setdefault(m.group(1), int(m.group(2), 0))
     return out
 
 
-def layouts(texts: list[str], abi: str) -> dict[str, Layout]:
+def _dim(text: str, macros: dict[str, int], where: str) -> int:
+    try:
+        return int(text.rstrip("uUlL"), 0)
+    except ValueError:
+        if text in macros:
+            return macros[text]
+        raise LayoutError(f"{where}: the array size {text!r} is not an integer or an integer #define") from None
+
+
+def parse_typedefs(*texts: str) -> dict[str, tuple[str, list[tuple[str, str, bool, tuple[int, ...]]]] | LayoutError]:
+    """``{typedef name: (kind, [(member, base type, is_pointer, dims), ...])}`` of every struct/union
+    typedef; a typedef this module cannot read maps to its :class:`LayoutError`, raised only when a
+    layout needs it (the XCP slave's own headers, say, are not addressed by the A2L)."""
+    macros = _defines(texts)
+    out: dict[str, tuple[str, list[tuple[str, str, bool, tuple[int, ...]]]] | LayoutError] = {}
+    for text in texts:
+        for m in _TYPEDEF.finditer(_strip(text)):
+            try:
+                out[m.group("name")] = _members(m, macros)
+            except LayoutError as exc:
+                out[m.group("name")] = exc
+    return out
+
+
+def _members(m: re.Match, macros: dict[str, int]) -> tuple[str, list[tuple[str, str, bool, tuple[int, ...]]]]:
+    """One typedef's members: (kind, [(member, base type, is_pointer, dims), ...])."""
+    members = []
+    for decl in m.group("body").split(";"):
+        decl = " ".join(decl.split())
+        if not decl:
+            continue
+        words = decl.replace("*", " * ").split()
+        base = []
+        i = 0
+        while i < len(words) and words[i] != "*" and (words[i] in _QUALIFIERS or not base
+                                                      or " ".join(base + [words[i]]) in _SCALARS):
+            if words[i] not in _QUALIFIERS:
+                base.append(words[i])
+            i += 1
+        btype = " ".join(base)
+        rest = " ".join(words[i:])
+        for d in rest.split(","):
+            dm = _DECL.match(d.strip())
+            if dm is None:
+                raise LayoutError(f"typedef {m.group('name')}: cannot read the member {decl!r}")
+            dims = tuple(_dim(x, macros, f"typedef {m.group('name')}")
+                         for x in re.findall(r"\[\s*(\w+)\s*\]", dm.group("dims")))
+            members.append((dm.group("name"), btype, "*" in dm.group("stars"), dims))
+    return m.group(1), members
+
+
+class Layouts(dict):
+    """``{typedef name: Layout}``; ``errors`` holds why the others could not be laid out."""
+
+    def __init__(self):
+        super().__init__()
+        self.errors: dict[str, LayoutError] = {}
+
+
+def layouts(texts: list[str], abi: str) -> Layouts:
     """Every struct/union typedef of ``texts`` laid out for ``abi`` (``ilp32`` or ``lp64``)."""
     if abi not in ABIS:
         raise ValueError(f"abi: expected one of {ABIS}, got {abi!r}")
@@ -117,6 +158,8 @@ def layouts(texts: list[str], abi: str) -> dict[str, Layout]:
             return done[name]
         if name in stack:
             raise LayoutError(f"recursive type {name!r}")
+        if isinstance(decls[name], LayoutError):
+            raise decls[name]
         kind, decl = decls[name]
         off = 0
         align = 1
@@ -139,13 +182,20 @@ def layouts(texts: list[str], abi: str) -> dict[str, Layout]:
         done[name] = lay
         return lay
 
+    res = Layouts()
     for name in decls:
-        build(name)
-    return done
+        try:
+            res[name] = build(name)
+        except LayoutError as exc:   # unreadable, or built on an unreadable one: absent, its error kept
+            res.errors[name] = exc
+    return res
 
 
 def resolve(lays: dict[str, Layout], struct: str, path: str) -> tuple[int, str]:
     """(byte offset, scalar C type) of ``path`` (``a.b[3].c``) in ``struct``."""
+    if struct not in lays:
+        err = getattr(lays, "errors", {}).get(struct)
+        raise LayoutError(f"{struct}: {err}" if err else f"no typedef {struct} in the rendered headers")
     off = 0
     cur = lays[struct]
     ctype = struct

@@ -82,3 +82,16 @@ def test_paths_through_nested_structs_and_arrays():
                      ("tab[0][0]", "not a scalar")):
         with pytest.raises(c_layout.LayoutError, match=msg):
             c_layout.resolve(lays, "out_t", bad)
+
+
+def test_macro_array_sizes_and_unreadable_typedefs_fail_only_when_used():
+    text = ("#define N_Q 16u\n#define ANNFW_W (4)\n"
+            "typedef struct { uint8_t q[N_Q]; uint32_t w[ANNFW_W]; } m_t;\n"
+            "typedef struct { uint8_t z[UNKNOWN_N]; } bad_t;\n"
+            "typedef struct { bad_t b; } uses_bad_t;\n"
+            "typedef struct { int16_t k; } ok_t;")
+    lays = c_layout.layouts([text], "ilp32")
+    assert lays["m_t"].size == 32 and lays["m_t"].member("w").offset == 16
+    assert "bad_t" not in lays and "uses_bad_t" not in lays and lays["ok_t"].size == 2
+    with pytest.raises(c_layout.LayoutError, match="UNKNOWN_N"):
+        c_layout.field_offset([text], "uses_bad_t", "b")
