@@ -73,12 +73,10 @@ def board_inputs(board: Board) -> dict:
 
 def generate_board(board_path: str, out_dir: str, model_path: str | None = None, board: Board | None = None) -> Path:
     """The whole firmware source set of a board (docs/board-config.md, docs/porting.md)."""
-    from .a2l import xcp_files
     from .firmware import manifest_blocks, plan_firmware, render_firmware
     board = board or load_board_and_model(board_path, model_path)
     fw = plan_firmware(board)
     files = render_firmware(fw)
-    files.update(xcp_files(fw, files))
     files.update(integration_files(board.name, files, fw=fw))
     return write_sources(Path(out_dir), files, board_inputs(board), manifest_blocks(fw))
 
@@ -108,12 +106,10 @@ def generate_set(model_paths: list[str], out_dir: str, board_path: str | None = 
     owner: dict[str, str] = {}
     plans, fw = [], None
     if board_path:
-        from .a2l import xcp_files
         from .firmware import manifest_blocks, plan_firmware, render_firmware
         board = load_board_and_model(board_path, ctrl)
         fw = plan_firmware(board)
         files.update(render_firmware(fw))
-        files.update(xcp_files(fw, files))
         owner.update({n: f"the board {Path(board_path).name}" for n in files})
         blocks += manifest_blocks(fw)
         inputs.update(board_inputs(board))
