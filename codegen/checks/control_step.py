@@ -388,7 +388,7 @@ def cal_schedule(fw, rng, n: int, steps: int, ev_per: int, kind) -> dict:
     out: dict = {}
     for q in range(n):
         for _ in range(int(rng.integers(2, 9))):
-            kc = int(rng.integers(lead, steps)) if rng.random() < 0.85 or steps <= lead else int(rng.integers(0, steps))
+            kc = int(rng.integers(lead, steps)) if steps > lead and rng.random() < 0.85 else int(rng.integers(0, steps))
             e = kc * ev_per + int(rng.integers(0, ev_per))
             a = int(rng.integers(0, words))
             b = int(rng.integers(a + 1, words + 1))

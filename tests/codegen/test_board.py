@@ -32,9 +32,12 @@ def controller_doc(rng=None, name="ann_ctrl", ts=0.0025, u=(-12.0, 12.0), ry=(-4
                                       {"activation": "linear", "weights": w2, "bias": [0.1]}]}
 
 
-def board_text(**replace: str) -> str:
-    """The shipped board text with `key = value` lines replaced (key -> new line, or '' to delete)."""
+def board_text(calibration: bool = False, **replace: str) -> str:
+    """The shipped board text with `key = value` lines replaced (key -> new line, or '' to delete); without
+    its [calibration] table (the literal build) unless ``calibration``."""
     text = SHIPPED_BOARD.read_text()
+    if not calibration:
+        text = re.sub(r"^\[calibration\]\n(?:[^\n\[].*\n)*", "", text, flags=re.M)
     for key, line in replace.items():
         pat = re.compile(rf"^{re.escape(key)}\s*=.*$", re.M)
         assert pat.search(text), key
@@ -50,8 +53,7 @@ def write_board(tmp_path: Path, text: str, name="b.toml") -> Path:
 
 def ann_board(tmp_path: Path, doc: dict | None = None, extra: str = "") -> Path:
     (tmp_path / "ctrl.json").write_text(json.dumps(doc or controller_doc()))
-    text = board_text(kind='kind = "ann"\nmodel = "ctrl.json"', k1="", k2="", k3="", tau_d_s="", anti_windup="",
-                      pid_k1="", pid_k2="", pid_k3="")   # no PID left to calibrate
+    text = board_text(kind='kind = "ann"\nmodel = "ctrl.json"', k1="", k2="", k3="", tau_d_s="", anti_windup="")
     return write_board(tmp_path, text + extra)
 
 
@@ -174,8 +176,7 @@ def test_model_roles_from_the_board(tmp_path):
     # rename signals: reference "ref", measured "ang", command "v"
     txt = json.dumps(doc).replace('"r"', '"ref"').replace('"y"', '"ang"').replace('"u"', '"v"')
     (tmp_path / "ctrl.json").write_text(txt)
-    base = board_text(kind='kind = "ann"\nmodel = "ctrl.json"', k1="", k2="", k3="", tau_d_s="", anti_windup="",
-                      pid_k1="", pid_k2="", pid_k3="")
+    base = board_text(kind='kind = "ann"\nmodel = "ctrl.json"', k1="", k2="", k3="", tau_d_s="", anti_windup="")
     with pytest.raises(InputError, match="expected a signal 'r'|has no role|command signal"):
         load_board(write_board(tmp_path, base))
     roles = base.replace('reference = "r"', 'reference = "ref"').replace('measured = "y"', 'measured = "ang"') \

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from annfw.codegen.checks.commutation_step import CommutationStepCheck
-from annfw.codegen.checks.control_step import CTRL_FIELDS, OUT_CTRL, OUT_FAST, ControlStepCheck, drive_vectors, run_lead
+from annfw.codegen.checks.control_step import (CTRL_FIELDS, OUT_CTRL, OUT_FAST, ControlStepCheck, drive_vectors,
+                                                out_ctrl_x, run_lead)
 from annfw.codegen.cli_codegen import generate_board
 from annfw.codegen.firmware import drive_reference, plan_firmware
 from annfw.codegen.reference.control_step import ALIGN, DISARMED, F_WATCHDOG, FAULT, M_COAST, RUN
@@ -151,8 +152,14 @@ def test_closed_loop_bit_exact_and_right(shipped, loop):
     p = fw.drive
     run = out["state"] == RUN
     steer = out["steer"].astype(np.int64)
-    cap_hi = np.clip((p.lim_hi - steer) * p.soft_k / 2**16, 0, p.u_hi) + 1
-    cap_lo = -np.clip((steer - p.lim_lo) * p.soft_k / 2**16, 0, -p.u_lo) - 1
+    soft_k = np.full(len(out), p.soft_k)
+    if fw.cal is not None and fw.cal.field("soft_stop_band_deg") is not None:
+        # the band in force (the vectors calibrate it mid-run): its slope, as annfw_cal_write derives it
+        xd = out_ctrl_x(fw)
+        page = np.concatenate([v.want_x[v.rec["type"] == 1].copy().view(xd).reshape(-1)["cal"] for v in sets])
+        soft_k = np.array([fw.cal.soft_k(int(b)) for b in page[:, fw.cal.index("soft_stop_band_deg")]])
+    cap_hi = np.clip((p.lim_hi - steer) * soft_k / 2**16, 0, p.u_hi) + 1
+    cap_lo = -np.clip((steer - p.lim_lo) * soft_k / 2**16, 0, -p.u_lo) - 1
     assert np.all(u[run] <= cap_hi[run]) and np.all(u[run] >= cap_lo[run])
     band = run & ((steer > p.lim_hi - p.band) | (steer < p.lim_lo + p.band))
     assert band.sum() > 20

@@ -5,6 +5,8 @@ and the HIL sim target), the float PID's ramp, and the generated C of a board wi
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import json
 import re
 import shutil
@@ -64,7 +66,7 @@ def test_parsed_and_default(tmp_path):
     fa = angle_frac_of(b)
     assert fw.pid.r_step == round(RATE / b.loop_hz * 2**fa) == 64 and fw.pid.r_rate_dps == RATE
     assert plan_pid_for_board(b, fa) == fw.pid
-    shipped = load_board(SHIPPED_BOARD)
+    shipped = replace(load_board(SHIPPED_BOARD), calibration=())   # the literal build, as rate_text()'s
     assert shipped.controller.pid.reference_rate_dps is None
     sp = plan_firmware(shipped).pid
     assert sp.r_step == 0 and sp.r_rate_dps is None
@@ -374,7 +376,8 @@ def test_board_without_the_key_renders_unchanged(tmp_path):
         text = (src / name).read_text()
         assert "PID_R_STEP_Q" not in text and "r_lim" not in text and "pid_ramp" not in text
     fw = plan_firmware(load_board(SHIPPED_BOARD))
-    plans = [fw.pid, plan_pid(0.113, 2.016, 2.5e-6, 400.0, -12.0, 12.0, 9, anti_windup="back_calculation", kb=100.0),
+    lit = plan_firmware(replace(load_board(SHIPPED_BOARD), calibration=()))   # the literal build's PID
+    plans = [lit.pid, plan_pid(0.113, 2.016, 2.5e-6, 400.0, -12.0, 12.0, 9, anti_windup="back_calculation", kb=100.0),
              plan_pid(50.0, 2000.0, 0.01, 400.0, -12.0, 12.0, 9),
              plan_pid(50.0, 2000.0, 0.01, 400.0, -12.0, 12.0, 9, anti_windup="back_calculation", kb=50.0)]
     assert [p.acc_bits for p in plans] == [32, 32, 64, 64]

@@ -322,9 +322,18 @@ int annfw_cal_write(annfw_drive_t *d, uint32_t off, const uint8_t *src, uint32_t
     if (a <= 2u && 2u < b) d->cal_stage.pid.k3 = v[2];
     if (a <= 3u && 3u < b) d->cal_stage.ilim_ma = v[3];
     if (a <= 4u && 4u < b) d->cal_stage.soft_band = v[4];
-    if (a <= 4u && 4u < b) {   /* the band's slope, round(U_ABS 2^SOFT_BITS / band) half up: no division in the step */
+    if (a <= 4u && 4u < b) {
+        /* the band's slope, round(U_ABS 2^SOFT_BITS / band) half up, here and not in the step; by shifts and
+         * subtractions (32 rounds), so no division libcall on cores without a divider (Cortex-M0) */
         const uint32_t band = (uint32_t)v[4];
-        d->soft_k_stage = (int32_t)((((uint32_t)U_ABS << SOFT_BITS) + (band >> 1)) / band);
+        const uint32_t num = ((uint32_t)U_ABS << SOFT_BITS) + (band >> 1);
+        uint32_t q = 0u, rem = 0u;
+        int k;
+        for (k = 31; k >= 0; k--) {
+            rem = (rem << 1) | ((num >> k) & 1u);
+            if (rem >= band) { rem -= band; q |= 1u << k; }
+        }
+        d->soft_k_stage = (int32_t)q;
     }
     d->cal_seq = d->cal_seq + 1u;   /* even: staged; the next control step applies it */
     return 0;
