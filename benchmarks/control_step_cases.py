@@ -44,7 +44,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from annfw.codegen.checks.control_step import OUT_CTRL  # noqa: E402
+from annfw.codegen.checks.control_step import OUT_CTRL, out_ctrl_x  # noqa: E402
 from annfw.codegen.reference.control_step import (ALIGN, DISARMED, F_HOMING, F_HW, F_SENSOR, F_STALE,  # noqa: E402
                                             F_WATCHDOG, FAULT, HOMING, RUN)
 
@@ -101,21 +101,28 @@ def case_label(before: int, after: int, fault: int, index: str, cl: int, soft: b
     return label
 
 
-def classify(sets, drive) -> list[tuple[tuple, str]]:
-    """(sort key, case label) of every control event of the vectors, in the runner's call order."""
+def classify(sets, drive, fw=None) -> list[tuple[tuple, str]]:
+    """(sort key, case label) of every control event of the vectors, in the runner's call order.  With a
+    calibration page (``fw.cal``), a step at which a calibration write takes effect is its own case
+    (" + calibration applied")."""
     out = []
     lo_band, hi_band = drive.lim_lo + drive.band, drive.lim_hi - drive.band
+    xd = out_ctrl_x(fw) if fw is not None and getattr(fw, "cal", None) is not None else None
     for v in sets:
         n, ne = v.shape
         for q in range(n):
             rec = v.rec[q]
             ctrl = np.nonzero(rec["type"] == 1)[0]
             rows = v.want[q, ctrl].copy().view(OUT_CTRL).reshape(-1)
+            applied = np.zeros(len(ctrl), dtype=bool)
+            if xd is not None and v.want_x is not None:
+                x = v.want_x[q, ctrl].copy().view(xd).reshape(-1)
+                applied = x["cal_applied"] == x["count"]
             idx_ev = (rec["hal"] & 1) != 0         # an event that sets the timer's index latch
             before, prev_e = DISARMED, -1          # annfw_drive_init, no latch
             homed = False   # the encoder; only annfw_drive_init and 5 rejected pulses in a row (no counter
                             # glitches in these vectors) clear it
-            for e, o in zip(ctrl, rows):
+            for e, o, ap in zip(ctrl, rows, applied):
                 after = int(o["state"]) & 0x7F     # bit 7: the fallback PID is active
                 index = ""
                 if idx_ev[prev_e + 1:e + 1].any():
@@ -125,6 +132,8 @@ def classify(sets, drive) -> list[tuple[tuple, str]]:
                 soft = drive.band > 0 and (steer > hi_band or steer < lo_band)
                 brake = bool(rec["app"][e] & 8)
                 label = case_label(before, after, int(o["fault"]), index, int(o["cl"]), soft, brake)
+                if ap:
+                    label += " + calibration applied"
                 out.append(((before, after != before, after, label), label))
                 before, prev_e = after, e
     return out
@@ -167,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     with Progress(3, "control_step_cases", enabled=not a.quiet) as bar:
         fn, counts, check, summary = measure(a.board, a.source, a.calls, a.seed, a.float_abi, a.opt,
                                              progress=lambda _stage: bar.update())
-        cases = group(classify(check.last_sets, check.fw.drive), counts)
+        cases = group(classify(check.last_sets, check.fw.drive, check.fw), counts)
         bar.update()
     mean, mx = round(sum(counts) / len(counts), 2), max(counts)
     width = max(len(k) for k in cases)

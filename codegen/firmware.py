@@ -154,7 +154,13 @@ def drive_context(fw: Firmware) -> dict:
     # soft end stops and the current limit in 32 bits where the clamps make it exact (drive.c.j2)
     uabs = max(p.u_hi, -p.u_lo)
     ctx["soft32"] = None
-    if p.band > 0 and p.soft_k > 0 and not ctx["cal_band"]:   # a run-time slope: the 64-bit products
+    if ctx["cal_band"]:
+        # a run-time slope k and caps ceil(U 2^16 / k) (annfw_cal_write derives them): dist * k + 2^15 < 2^32
+        # below a cap for every band >= 1 LSB, since U 2^16 < 2^31 and k <= U 2^16 + 1
+        assert p.band >= 1 and uabs < 2**15
+        ctx["soft32"] = {"dcap_hi": -(-p.u_hi * 2**SOFT_BITS // p.soft_k),
+                         "dcap_lo": -(-(-p.u_lo) * 2**SOFT_BITS // p.soft_k)}
+    elif p.band > 0 and p.soft_k > 0:
         dh, dl = -(-p.u_hi * 2**SOFT_BITS // p.soft_k), -(-(-p.u_lo) * 2**SOFT_BITS // p.soft_k)
         if max(dh, dl) * p.soft_k + 2**(SOFT_BITS - 1) < 2**32:
             ctx["soft32"] = {"dcap_hi": dh, "dcap_lo": dl}

@@ -134,7 +134,11 @@ void annfw_drive_init(annfw_drive_t *d)
     d->cal_seq = 0;
     d->cal_done = 0;
     d->soft_k = (int32_t)SOFT_K;
+    d->soft_dh = 1536;
+    d->soft_dl = 1536;
     d->soft_k_stage = (int32_t)SOFT_K;
+    d->soft_dh_stage = 1536;
+    d->soft_dl_stage = 1536;
     encoder_init(&d->enc);
     six_step_init(&d->six);
     pid_init(&d->ctrl);
@@ -304,6 +308,22 @@ static const int32_t annfw_cal_min[5] = { 214748365, 171798692, 0, 20000, 512 };
 static const int32_t annfw_cal_max[5] = { 858993459, 549755813, 549755813, 90000, 3072 };
 typedef char annfw_cal_layout_check[(sizeof(annfw_cal_t) == 20u && offsetof(annfw_cal_t, pid.k1) == 0u && offsetof(annfw_cal_t, pid.k2) == 4u && offsetof(annfw_cal_t, pid.k3) == 8u && offsetof(annfw_cal_t, ilim_ma) == 12u && offsetof(annfw_cal_t, soft_band) == 16u) ? 1 : -1];
 
+/* n / dv (dv > 0) by shifts and subtractions, 32 rounds: no division libcall on a core without a divider
+ * (Cortex-M0); annfw_cal_write only, never in a step */
+static uint32_t annfw_udiv(uint32_t n, uint32_t dv)
+{
+    uint32_t q = 0u, rem = 0u;
+    int k;
+    for (k = 31; k >= 0; k--) {
+        rem = (rem << 1) | ((n >> k) & 1u);
+        if (rem >= dv) {
+            rem -= dv;
+            q |= 1u << k;
+        }
+    }
+    return q;
+}
+
 int annfw_cal_write(annfw_drive_t *d, uint32_t off, const uint8_t *src, uint32_t len)
 {
     int32_t v[5] = {0};
@@ -323,17 +343,14 @@ int annfw_cal_write(annfw_drive_t *d, uint32_t off, const uint8_t *src, uint32_t
     if (a <= 3u && 3u < b) d->cal_stage.ilim_ma = v[3];
     if (a <= 4u && 4u < b) d->cal_stage.soft_band = v[4];
     if (a <= 4u && 4u < b) {
-        /* the band's slope, round(U_ABS 2^SOFT_BITS / band) half up, here and not in the step; by shifts and
-         * subtractions (32 rounds), so no division libcall on cores without a divider (Cortex-M0) */
+        /* the band's slope k = round(U_ABS 2^SOFT_BITS / band) half up, and the distances beyond which the ramp
+         * is at its limit, ceil(U_HI 2^SOFT_BITS / k) and ceil(-U_LO 2^SOFT_BITS / k) (the step's 32-bit soft
+         * stop: below them dist * k + 2^15 < 2^32), here and not in the step */
         const uint32_t band = (uint32_t)v[4];
-        const uint32_t num = ((uint32_t)U_ABS << SOFT_BITS) + (band >> 1);
-        uint32_t q = 0u, rem = 0u;
-        int k;
-        for (k = 31; k >= 0; k--) {
-            rem = (rem << 1) | ((num >> k) & 1u);
-            if (rem >= band) { rem -= band; q |= 1u << k; }
-        }
-        d->soft_k_stage = (int32_t)q;
+        const uint32_t k = annfw_udiv(((uint32_t)U_ABS << SOFT_BITS) + (band >> 1), band);
+        d->soft_k_stage = (int32_t)k;
+        d->soft_dh_stage = (int32_t)annfw_udiv(((uint32_t)U_HI << SOFT_BITS) + k - 1u, k);
+        d->soft_dl_stage = (int32_t)annfw_udiv(((uint32_t)-U_LO << SOFT_BITS) + k - 1u, k);
     }
     d->cal_seq = d->cal_seq + 1u;   /* even: staged; the next control step applies it */
     return 0;
@@ -351,6 +368,8 @@ void annfw_control_step(annfw_drive_t *d)
             d->cal.ilim_ma = d->cal_stage.ilim_ma;
             d->cal.soft_band = d->cal_stage.soft_band;
             d->soft_k = d->soft_k_stage;
+            d->soft_dh = d->soft_dh_stage;
+            d->soft_dl = d->soft_dl_stage;
             d->cal_done = sq;
             d->cal_applied_step = d->control_step_count;
         }
@@ -477,10 +496,14 @@ void annfw_control_step(annfw_drive_t *d)
         int16_t uc;
 #if SOFT_BAND > 0
         {   /* soft end stops: the command that drives further in ramps to 0 over the band */
-            /* the slope of the band in force (cal.soft_band; annfw_cal_write derives it) */
-            const int64_t sk = d->soft_k;
-            const int32_t xh = (int32_t)annfw_clamp64(annfw_rshift_rnd64((int64_t)(LIM_HI - steer) * sk, SOFT_BITS), 0, U_HI);
-            const int32_t xl = -(int32_t)annfw_clamp64(annfw_rshift_rnd64((int64_t)(steer - LIM_LO) * sk, SOFT_BITS), 0, -U_LO);
+            /* in 32 bits, with the slope of the band in force and its caps (cal.soft_band; annfw_cal_write derives
+             * them): beyond a cap the ramp is at its limit anyway, so clamping the distance first is exact */
+            const int32_t dh = LIM_HI - steer, dl = steer - LIM_LO;
+            const uint32_t sk = (uint32_t)d->soft_k;
+            const int32_t xh = dh <= 0 ? 0 : dh >= d->soft_dh ? U_HI
+                : annfw_clamp32((int32_t)(((uint32_t)dh * sk + 32768u) >> SOFT_BITS), 0, U_HI);
+            const int32_t xl = dl <= 0 ? 0 : dl >= d->soft_dl ? U_LO
+                : -annfw_clamp32((int32_t)(((uint32_t)dl * sk + 32768u) >> SOFT_BITS), 0, -U_LO);
             if (hi > xh) hi = xh;
             if (lo < xl) lo = xl;
         }

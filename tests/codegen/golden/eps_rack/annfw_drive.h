@@ -88,7 +88,9 @@ typedef struct {
     volatile uint32_t cal_seq;     /* annfw_cal_write only: odd while it writes cal_stage, even when done */
     uint32_t cal_done;             /* the control step only: the cal_seq it applied last */
     int32_t soft_k;                /* the soft end-stop slope of cal.soft_band (u LSB per angle LSB, Q16) */
-    volatile int32_t soft_k_stage; /* the same for cal_stage.soft_band (annfw_cal_write computes it) */
+    int32_t soft_dh, soft_dl;      /* the distances from the limits beyond which the ramp is at U_HI / U_LO */
+    volatile int32_t soft_k_stage; /* the same three for cal_stage.soft_band (annfw_cal_write computes them) */
+    volatile int32_t soft_dh_stage, soft_dl_stage;
     /* handed between the steps (docs/timing.md): each written by one side, one aligned access each
      * (fcmd, the pointer, is the struct's last member: every field before it has the same offset on
      * LP64 hosts and ILP32 Cortex-M, as the A2L's segment-relative addresses need) */

@@ -9,18 +9,18 @@
 #include "annfw_xcp_rom.h"
 
 typedef char annfw_a2l_rack_angle[(offsetof(annfw_drive_t, meas_angle) == 8u && sizeof(((const annfw_drive_t *)0)->meas_angle) == 4u) ? 1 : -1];
-typedef char annfw_a2l_reference_angle[(offsetof(annfw_drive_t, reference) == 756u && sizeof(((const annfw_drive_t *)0)->reference) == 4u) ? 1 : -1];
-typedef char annfw_a2l_command_v[(offsetof(annfw_drive_t, u_cmd) == 738u && sizeof(((const annfw_drive_t *)0)->u_cmd) == 2u) ? 1 : -1];
-typedef char annfw_a2l_command_applied_v[(offsetof(annfw_drive_t, u_applied) == 736u && sizeof(((const annfw_drive_t *)0)->u_applied) == 2u) ? 1 : -1];
+typedef char annfw_a2l_reference_angle[(offsetof(annfw_drive_t, reference) == 772u && sizeof(((const annfw_drive_t *)0)->reference) == 4u) ? 1 : -1];
+typedef char annfw_a2l_command_v[(offsetof(annfw_drive_t, u_cmd) == 754u && sizeof(((const annfw_drive_t *)0)->u_cmd) == 2u) ? 1 : -1];
+typedef char annfw_a2l_command_applied_v[(offsetof(annfw_drive_t, u_applied) == 752u && sizeof(((const annfw_drive_t *)0)->u_applied) == 2u) ? 1 : -1];
 typedef char annfw_a2l_phase_current_a[(offsetof(annfw_drive_t, meas_current_ma) == 12u && sizeof(((const annfw_drive_t *)0)->meas_current_ma) == 4u) ? 1 : -1];
-typedef char annfw_a2l_speed_rpm[(offsetof(annfw_drive_t, enc.speed) == 676u && sizeof(((const annfw_drive_t *)0)->enc.speed) == 4u) ? 1 : -1];
-typedef char annfw_a2l_drive_state[(offsetof(annfw_drive_t, state) == 740u && sizeof(((const annfw_drive_t *)0)->state) == 1u) ? 1 : -1];
-typedef char annfw_a2l_drive_fault[(offsetof(annfw_drive_t, fault) == 741u && sizeof(((const annfw_drive_t *)0)->fault) == 1u) ? 1 : -1];
+typedef char annfw_a2l_speed_rpm[(offsetof(annfw_drive_t, enc.speed) == 692u && sizeof(((const annfw_drive_t *)0)->enc.speed) == 4u) ? 1 : -1];
+typedef char annfw_a2l_drive_state[(offsetof(annfw_drive_t, state) == 756u && sizeof(((const annfw_drive_t *)0)->state) == 1u) ? 1 : -1];
+typedef char annfw_a2l_drive_fault[(offsetof(annfw_drive_t, fault) == 757u && sizeof(((const annfw_drive_t *)0)->fault) == 1u) ? 1 : -1];
 typedef char annfw_a2l_control_step_count[(offsetof(annfw_drive_t, control_step_count) == 0u && sizeof(((const annfw_drive_t *)0)->control_step_count) == 4u) ? 1 : -1];
 typedef char annfw_a2l_cal_applied_step[(offsetof(annfw_drive_t, cal_applied_step) == 4u && sizeof(((const annfw_drive_t *)0)->cal_applied_step) == 4u) ? 1 : -1];
-typedef char annfw_a2l_encoder_errors[(offsetof(annfw_drive_t, enc.errors) == 684u && sizeof(((const annfw_drive_t *)0)->enc.errors) == 2u) ? 1 : -1];
-typedef char annfw_a2l_pid_integrator[(offsetof(annfw_drive_t, ctrl.i_acc) == 700u && sizeof(((const annfw_drive_t *)0)->ctrl.i_acc) == 4u) ? 1 : -1];
-typedef char annfw_a2l_pid_derivative[(offsetof(annfw_drive_t, ctrl.d_acc) == 704u && sizeof(((const annfw_drive_t *)0)->ctrl.d_acc) == 4u) ? 1 : -1];
+typedef char annfw_a2l_encoder_errors[(offsetof(annfw_drive_t, enc.errors) == 700u && sizeof(((const annfw_drive_t *)0)->enc.errors) == 2u) ? 1 : -1];
+typedef char annfw_a2l_pid_integrator[(offsetof(annfw_drive_t, ctrl.i_acc) == 716u && sizeof(((const annfw_drive_t *)0)->ctrl.i_acc) == 4u) ? 1 : -1];
+typedef char annfw_a2l_pid_derivative[(offsetof(annfw_drive_t, ctrl.d_acc) == 720u && sizeof(((const annfw_drive_t *)0)->ctrl.d_acc) == 4u) ? 1 : -1];
 typedef char annfw_a2l_pid_k1[(offsetof(annfw_cal_t, pid.k1) == 0u && sizeof(((const annfw_cal_t *)0)->pid.k1) == 4u) ? 1 : -1];
 typedef char annfw_a2l_pid_k2[(offsetof(annfw_cal_t, pid.k2) == 4u && sizeof(((const annfw_cal_t *)0)->pid.k2) == 4u) ? 1 : -1];
 typedef char annfw_a2l_pid_k3[(offsetof(annfw_cal_t, pid.k3) == 8u && sizeof(((const annfw_cal_t *)0)->pid.k3) == 4u) ? 1 : -1];
