@@ -41,6 +41,7 @@ STACK_TOP = 0x30200000  # stack: [STACK_TOP - STACK_SIZE, STACK_TOP)
 STACK_SIZE = 0x00100000
 RETURN_ADDR = SCRATCH_BASE  # emulation stops when the callee returns here
 PAGE = 0x1000
+PUSH_SLACK = 256  # bytes a store may lie below SP before SP moves (PUSH, STMDB, VPUSH of up to 64 words)
 CPACR = 0xE000ED88
 
 
@@ -425,8 +426,11 @@ class _CallCounter:
                 self.prev = key
 
     def on_stack_write(self, uc, access, address, size, value, _user):
+        # a write of the active call's stack: below the entry SP and at most PUSH_SLACK below the
+        # current SP (a PUSH/STMDB writes before it moves SP); not a global below the stack
         if self.active is not None and address < self.low:
-            self.low = address
+            if address >= uc.reg_read(self.m._A.UC_ARM_REG_SP) - PUSH_SLACK:
+                self.low = address
 
 
 def run_program(
@@ -461,8 +465,10 @@ def run_program(
     uc.hook_add(uc_mod.UC_HOOK_BLOCK, counter.on_block)
     syms = m.image.symbols
     if "__stack_limit__" in syms and "_estack" in syms:  # stack depth per call: writes to the stack
-        uc.hook_add(uc_mod.UC_HOOK_MEM_WRITE, counter.on_stack_write,
-                    begin=syms["__stack_limit__"][0], end=syms["_estack"][0] - 1)
+        # from the heap's start, not the stack section's: a runner whose main() holds more than
+        # STACK_SIZE (the M0's 2 KiB) runs its calls below __stack_limit__, in the unused heap
+        lo = syms["__heap_start__"][0] if "__heap_start__" in syms else syms["__stack_limit__"][0]
+        uc.hook_add(uc_mod.UC_HOOK_MEM_WRITE, counter.on_stack_write, begin=lo, end=syms["_estack"][0] - 1)
     stdin = memoryview(stdin_bytes)
     pos = [0]
     out = bytearray()
