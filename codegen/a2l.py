@@ -21,7 +21,7 @@ from annfw import __version__
 
 from . import c_layout
 
-from .render_xcp import CAN_ID_CMD, CAN_ID_RES, MAX_CTO, MAX_DAQ, MAX_DTO, ROM_A2L_OFF, ROM_A2LNAME_OFF
+from .render_xcp import CAN_ID_CMD, CAN_ID_RES, MAX_CTO, MAX_DAQ, MAX_DTO, ROM_A2L_OFF, ROM_A2LNAME_OFF, can_ids  # noqa: F401
 from .render_xcp import ETH_PORT as TCP_PORT
 from .render_xcp import MAX_ENTRY_SIZE as MAX_ODT_ENTRY_SIZE
 from .render_xcp import ROM_EPK_LEN, ROM_NAME_OFF, comm_prescaler
@@ -427,9 +427,10 @@ def render_a2l(fw, files: dict[str, tuple[str, str]], a2l_name: str | None = Non
     w(f"      /begin XCP_ON_SxI\n        0x{XCP_VERSION:04X}\n        {SXI_BAUD}\n        ASYNCH_FULL_DUPLEX_MODE\n"
       f"        PARITY_NONE\n        ONE_STOP_BIT\n        HEADER_LEN_CTR_WORD\n        CHECKSUM_WORD\n"
       f"{_protocol_layer('sxi', '        ')}      /end XCP_ON_SxI\n")
+    id_cmd, id_res = can_ids(b)   # the board's [xcp] (models/board.py), as in annfw_xcp_cfg.h
     w(f"      /begin XCP_ON_CAN\n        0x{XCP_VERSION:04X}\n"
-      f"        CAN_ID_MASTER 0x{CAN_ID_CMD | CAN_EXT_FLAG:08X} /* 29-bit 0x{CAN_ID_CMD:08X}: CMD */\n"
-      f"        CAN_ID_SLAVE 0x{CAN_ID_RES | CAN_EXT_FLAG:08X} /* 29-bit 0x{CAN_ID_RES:08X}: RES/ERR/EV/DAQ */\n"
+      f"        CAN_ID_MASTER 0x{id_cmd | CAN_EXT_FLAG:08X} /* 29-bit 0x{id_cmd:08X}: CMD */\n"
+      f"        CAN_ID_SLAVE 0x{id_res | CAN_EXT_FLAG:08X} /* 29-bit 0x{id_res:08X}: RES/ERR/EV/DAQ */\n"
       f"        BAUDRATE {int(getattr(b, 'can_bitrate', 0) or 500000)}\n"
       f"{_protocol_layer('can', '        ')}      /end XCP_ON_CAN\n")
     w("    /end IF_DATA\n")

@@ -69,6 +69,11 @@ def events(board) -> list[dict]:
     return out
 
 
+def can_ids(board) -> tuple[int, int]:
+    """XCP on CAN's 29-bit (CMD, RES) identifiers of a board: its [xcp] table, else the defaults."""
+    return (int(getattr(board, "xcp_can_id_cmd", CAN_ID_CMD)), int(getattr(board, "xcp_can_id_res", CAN_ID_RES)))
+
+
 def cfg_header(fw) -> str:
     """annfw_xcp_cfg.h of the board."""
     from .render import environment
@@ -76,10 +81,9 @@ def cfg_header(fw) -> str:
     b = fw.board
     ev = events(b)
     init = "{" + ", ".join(f'{{"{e["name"]}", {e["cycle"]}u, {e["unit"]}u, {e["priority"]}u}}' for e in ev) + "}"
-    xcp = getattr(b, "xcp", None) or {}
     ctx = {"version": __version__, "b": b, "ev": ev, "events_init": init, "prescaler": comm_prescaler(b.commutation_hz),
            "comm_hz": ev[1]["hz"], "max_cto": MAX_CTO, "max_dto": MAX_DTO,
-           "can_id_cmd": int(xcp.get("can_id_cmd", CAN_ID_CMD)), "can_id_res": int(xcp.get("can_id_res", CAN_ID_RES)),
+           "can_id_cmd": can_ids(b)[0], "can_id_res": can_ids(b)[1],
            "port": ETH_PORT, "max_daq": MAX_DAQ, "max_entry": MAX_ENTRY_SIZE}
     return environment().get_template("xcp/annfw_xcp_cfg.h.j2").render(ctx)
 

@@ -94,11 +94,41 @@ def _integer(lo: int, hi: int, what: str) -> Any:
     return parse
 
 
+XCP_CAN_WANT = ("expected can:slcan:socket://127.0.0.1:PORT or can:socketcand:127.0.0.1:PORT (the master's "
+                "emulated adapter on loopback, PORT 1..65535)")
+
+
+def xcp_can_spec(text: str) -> tuple[str, str, int]:
+    """``can:IF:CH`` -> ("can", IF, PORT): the XCP master's python-can interface and channel, an slcan
+    adapter ``socket://127.0.0.1:PORT`` or a socketcand server ``127.0.0.1:PORT`` (``localhost`` too), which
+    the harness emulates on the simulated bus (docs/xcp.md)."""
+    _, _, rest = text.partition(":")
+    iface, _, ch = rest.partition(":")
+    if iface == "virtual":
+        raise argparse.ArgumentTypeError(f"{XCP_CAN_WANT}: python-can's virtual bus reaches only the annfw "
+                                         f"process, not an external master, got {text!r}")
+    if iface == "slcan":
+        if not ch.startswith("socket://"):
+            raise argparse.ArgumentTypeError(f"{XCP_CAN_WANT}, got the slcan channel {ch!r} in {text!r}")
+        ch = ch[len("socket://"):]
+    elif iface != "socketcand":
+        raise argparse.ArgumentTypeError(f"{XCP_CAN_WANT}, got the interface {iface!r} in {text!r}")
+    host, _, port = ch.rpartition(":")
+    if host not in ("127.0.0.1", "localhost"):
+        raise argparse.ArgumentTypeError(f"{XCP_CAN_WANT}: the emulated adapters listen on loopback only, "
+                                         f"got the host {host!r} in {text!r}")
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"{XCP_CAN_WANT}, got the port {port!r} in {text!r}")
+    return "can", iface, int(port)
+
+
 def xcp_spec(text: str) -> tuple[str, str, int]:
     """An argparse type for ``--xcp``: ``tcp:HOST:PORT`` or ``udp:HOST:PORT`` -> (protocol, host, port);
-    HOST an IPv4 address or ``localhost``, PORT 1..65535."""
+    HOST an IPv4 address or ``localhost``, PORT 1..65535.  ``can:IF:CH``: :func:`xcp_can_spec`."""
     import ipaddress
 
+    if text.startswith("can:"):
+        return xcp_can_spec(text)
     proto, _, rest = text.partition(":")
     host, _, port = rest.rpartition(":")
     want = "expected tcp:HOST:PORT or udp:HOST:PORT (HOST an IPv4 address or localhost, PORT 1..65535)"
@@ -119,7 +149,9 @@ def _check_xcp_port(spec: tuple[str, str, int]) -> None:
     from annfw.errors import InputError
 
     proto, host, port = spec
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM if proto == "tcp" else socket.SOCK_DGRAM)
+    if proto == "can":   # the master's emulated adapter listens on 127.0.0.1:port
+        proto, host = f"can:{host}", "127.0.0.1"
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM if proto == "udp" else socket.SOCK_STREAM)
     try:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         s.bind((host, port))
@@ -335,7 +367,7 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
 
         host_cc(sanitize)   # $CC names an executable (exit 2 otherwise), before any work
     if args.xcp and on_m4:
-        raise InputError(None, "--xcp", f"XCP on TCP/UDP is served by the host target (--target host), not "
+        raise InputError(None, "--xcp", f"XCP on TCP/UDP/CAN is served by the host target (--target host), not "
                                         f"{args.target}")
     if args.xcp:
         _check_xcp_port(args.xcp)
@@ -377,8 +409,13 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
             else:
                 exe = build_sim_drive(board_path, d, args.model, sanitize=sanitize)
             # --xcp: the target serves XCP on TCP/UDP for an external master (docs/xcp.md)
-            xcp = ["--xcp", "{}:{}:{}".format(*args.xcp)] if args.xcp else []
-            if on_m4:
+            xcp_can = bool(args.xcp) and args.xcp[0] == "can"
+            xcp = ["--xcp", "{}:{}:{}".format(*args.xcp)] if args.xcp and not xcp_can else []
+            if xcp_can:   # on CAN: the master's adapter on the emulated bus the target is on (hil/canbus.py)
+                from .canbus import XcpCanSim
+
+                sim = XcpCanSim(str(exe), args.can_mode if is_can else "serial", args.xcp[1], args.xcp[2])
+            elif on_m4:
                 sim = QemuTarget(exe)    # the harness opens its socket:// URL like a board's
             elif not is_can:
                 sim = SimTarget([str(exe), *xcp], "pty")
@@ -389,6 +426,10 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
             endpoint = sim.start()
             if xcp:
                 print(f"annfw hil: XCP slave on {xcp[1]} (MAX_CTO 255, MAX_DTO 512; docs/xcp.md)", file=sys.stderr)
+            elif xcp_can:
+                from .canbus import xcp_can_banner
+
+                print(f"annfw hil: {xcp_can_banner(board_path, args.xcp[1], args.xcp[2])}", file=sys.stderr)
             try:
                 if not is_can:
                     bt: Any = SerialTransport(endpoint, args.baud)
@@ -563,11 +604,14 @@ def register(sub: Any) -> None:
                    metavar="S", help=f"stream duration, at most {MAX_DURATION_S:g} (with --target-cmd: default 5; "
                                      f"the simulated drive: default the scenario's settle + duration, the "
                                      f"reference held at its end after it)")
-    g.add_argument("--xcp", type=xcp_spec, default=None, metavar="tcp:HOST:PORT|udp:HOST:PORT",
+    g.add_argument("--xcp", type=xcp_spec, default=None, metavar="tcp:HOST:PORT|udp:HOST:PORT|can:IF:CH",
                    help="simulated drive on the host: also serve XCP there (ASAM MCD-1 XCP; TCP or UDP, loopback "
                         "or any local IPv4 address) for an external master such as pyxcp, CANape or INCA, "
                         "with --mode stream (real time, 400 Hz closed loop) or pil; the A2L is the generated "
-                        "NAME.a2l (docs/xcp.md)")
+                        "NAME.a2l (docs/xcp.md). XCP on CAN: can:slcan:socket://127.0.0.1:PORT or "
+                        "can:socketcand:127.0.0.1:PORT, the master's python-can interface and channel: the "
+                        "harness emulates that adapter on the target's bus (shared with the link's 11-bit "
+                        "frames under --transport can), the board's 29-bit identifiers, MAX_CTO/MAX_DTO 8")
     p.add_argument("--signals", type=_integer(1, MAX_SIGNALS, "a number of signals"), default=4,
                    help=f"signals per step/telemetry (baud check, CSV columns), 1..{MAX_SIGNALS}")
     p.add_argument("--reference", metavar="MODULE:FACTORY", help="Python reference for PIL comparison")

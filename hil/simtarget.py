@@ -28,6 +28,7 @@ import subprocess
 import sys
 import threading
 import tty
+from typing import Any
 
 from .slcan_emu import SlcanServer, SubprocessBackend
 from .socketcand_emu import SocketcandServer
@@ -36,12 +37,18 @@ from .socketcand_emu import SocketcandServer
 class SimTarget:
     """Run ``cmd`` and expose its link; ``endpoint`` is what the harness opens."""
 
-    def __init__(self, cmd: list[str], transport: str = "pty", port: int = 0) -> None:
+    def __init__(self, cmd: list[str], transport: str = "pty", port: int = 0, bus: Any = None,
+                 pass_fds: tuple[int, ...] = ()) -> None:
+        """``bus`` (slcan, socketcand): an :class:`annfw.hil.canbus.CanBus` the target's CAN side and
+        the harness's adapter join (others may join it too: XCP on CAN, docs/xcp.md); ``pass_fds``
+        (pty, tcp): file descriptors the target process inherits."""
         if transport not in ("pty", "tcp", "slcan", "socketcand"):
             raise ValueError(f"unknown transport {transport!r}")
         self.cmd = cmd
         self.transport = transport
         self.port = port
+        self.bus = bus
+        self.pass_fds = tuple(pass_fds)
         self.endpoint = ""
         self.proc: subprocess.Popen | None = None
         self._slcan: SlcanServer | SocketcandServer | None = None
@@ -54,13 +61,14 @@ class SimTarget:
         if self.transport == "pty":
             master, slave = os.openpty()
             tty.setraw(slave)
-            self.proc = subprocess.Popen(self.cmd, stdin=master, stdout=master, close_fds=True)
+            self.proc = subprocess.Popen(self.cmd, stdin=master, stdout=master, close_fds=True,
+                                         pass_fds=self.pass_fds)
             self._master = master      # kept: restart() hands it to the next process
             self._fds += [slave, master]  # the slave stays open so the pty never hangs up
             self.endpoint = os.ttyname(slave)
         elif self.transport == "tcp":
             self.proc = subprocess.Popen(self.cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                         bufsize=0)
+                                         bufsize=0, pass_fds=self.pass_fds)
             srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             srv.bind(("127.0.0.1", self.port))
@@ -70,16 +78,18 @@ class SimTarget:
             t = threading.Thread(target=self._tcp_bridge, args=(srv,), daemon=True)
             t.start()
             self._threads.append(t)
-        elif self.transport == "socketcand":
-            self._slcan = SocketcandServer(SubprocessBackend(self.cmd), port=self.port).start()
-            self.port = self._slcan.port
-            self.endpoint = f"127.0.0.1:{self.port}"
-            self.proc = self._slcan.backend.proc  # type: ignore[attr-defined]
         else:
-            self._slcan = SlcanServer(SubprocessBackend(self.cmd), port=self.port).start()
+            dev = SubprocessBackend(self.cmd)
+            backend: Any = dev
+            if self.bus is not None:   # the target on a shared bus, the harness's adapter one party of it
+                backend = self.bus.port()
+            server = SocketcandServer if self.transport == "socketcand" else SlcanServer
+            self._slcan = server(backend, port=self.port).start()
+            if self.bus is not None:
+                self.bus.attach(dev)
             self.port = self._slcan.port
-            self.endpoint = self._slcan.url
-            self.proc = self._slcan.backend.proc  # type: ignore[attr-defined]
+            self.endpoint = f"127.0.0.1:{self.port}" if self.transport == "socketcand" else self._slcan.url
+            self.proc = dev.proc
         return self.endpoint
 
     def restart(self) -> None:
@@ -127,6 +137,8 @@ class SimTarget:
         self._stop.set()
         if self._slcan is not None:
             self._slcan.stop()
+        if self.bus is not None:
+            self.bus.close()   # the target's CAN side with it
         if self.proc is not None and self.proc.poll() is None:
             self.proc.terminate()
             try:

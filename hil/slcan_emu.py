@@ -103,12 +103,12 @@ class SubprocessBackend(CanBackend):
                 except ValueError:
                     continue
                 if len(data) == dlc and self.on_frame is not None:
-                    self.on_frame(arb, data, arb > 0x7FF)
+                    self.on_frame(arb, data, len(parts[0]) == 8 or arb > 0x7FF)   # 8 digits: 29-bit
 
     def send(self, arb_id: int, data: bytes, extended: bool) -> None:
         if self.proc is None or self.proc.stdin is None:
             return
-        line = f"{arb_id:03X} {len(data)} {data.hex().upper()}\n".encode()
+        line = format_line(arb_id, data, extended)
         with self._lock:
             try:
                 self.proc.stdin.write(line)
@@ -127,6 +127,13 @@ class SubprocessBackend(CanBackend):
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=2)
+
+
+def format_line(arb_id: int, data: bytes, extended: bool) -> bytes:
+    """A frame as the simulated targets' line ``"ID DLC HEX\\n"``: 3 hex digits for an 11-bit
+    identifier, 8 for a 29-bit one (XCP on CAN, docs/xcp.md)."""
+    ident = f"{arb_id:08X}" if extended else f"{arb_id:03X}"
+    return f"{ident} {len(data)} {data.hex().upper()}\n".encode()
 
 
 def format_frame(arb_id: int, data: bytes, extended: bool) -> bytes:

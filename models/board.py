@@ -137,6 +137,9 @@ class Board:
     warnings: list[str] = field(default_factory=list)
     # [calibration]: ((key, min, max), ...) in CAL_KEYS order, physical units; () for none (literal build)
     calibration: tuple = ()
+    # [xcp]: XCP on CAN's 29-bit identifiers, master -> slave (CMD) and slave -> master (RES/ERR/EV/DAQ)
+    xcp_can_id_cmd: int = 0x18FFA000
+    xcp_can_id_res: int = 0x18FFA001
 
     @property
     def sample_time_s(self) -> float:
@@ -320,7 +323,7 @@ def _fallback_limit_warnings(c: Controller, path: str | None) -> list[str]:
 
 # ---------------------------------------------------------------------- parse
 TOP = ("format", "name", "description", "motor", "encoder", "alignment", "steering", "power", "timing",
-       "controller", "safety", "hall", "calibration")
+       "controller", "safety", "hall", "calibration", "xcp")
 
 # the calibratable values of [calibration] (docs/board-config.md), in the calibration page's order; the ANN's
 # weights are not among them: they are measurable, a change needs a new plan
@@ -375,6 +378,23 @@ def _parse_calibration(path: str | None, top: "_Reader", controller: Controller,
                                       f"got [{lo:g}, {hi:g}]")
         out.append((key, lo, hi))
     return tuple(out)
+
+
+def _parse_xcp(path: str | None, top: "_Reader") -> tuple[int, int]:
+    """The [xcp] table: ``can_id_cmd``, ``can_id_res``, XCP on CAN's 29-bit identifiers (annfw's own link
+    uses the 11-bit ones of nodes 0-7, so the two share a bus), distinct; defaults 0x18FFA000/0x18FFA001."""
+    xt = top.table("xcp", ("can_id_cmd", "can_id_res"), required=False)
+    ids = []
+    for key, default in (("can_id_cmd", Board.xcp_can_id_cmd), ("can_id_res", Board.xcp_can_id_res)):
+        v = xt.raw(key, default)
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 0x1FFFFFFF:
+            raise InputError(path, xt.f(key), f"expected a 29-bit CAN identifier, an integer in "
+                                              f"[0x0, 0x1FFFFFFF], got {v!r}")
+        ids.append(v)
+    if ids[0] == ids[1]:
+        raise InputError(path, xt.f("can_id_res"), f"expected an identifier other than xcp.can_id_cmd "
+                                                   f"(0x{ids[0]:08X}): the master's and the slave's objects differ")
+    return ids[0], ids[1]
 
 
 def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
@@ -531,10 +551,12 @@ def parse_board(doc: dict, path: str | None = None, sha256: str = "") -> Board:
         warnings += _fallback_limit_warnings(controller, path)
 
     calibration = _parse_calibration(path, top, controller, ilim, band, (smax - smin) / 4)
+    can_cmd, can_res = _parse_xcp(path, top)
     return Board(name, path, sha256, pole_pairs, cpr, enc_input, modulus, index_present, index_count, index_window,
                  index_bad_limit, align, direction, gear, smin, smax, band, homing, home_v, home_off,
                  supply, period, dead, mode, hpol, lpol, dmin, dmax, ilim, loop_hz, trig, comm_hz, capture_hz,
-                 watchdog_steps, align_v, align_steps, controller, hall_map, description, warnings, calibration)
+                 watchdog_steps, align_v, align_steps, controller, hall_map, description, warnings, calibration,
+                 can_cmd, can_res)
 
 
 def load_board(path: str | Path) -> Board:

@@ -615,45 +615,18 @@ static int hal_can_send(void *ctx, uint16_t id, const uint8_t *data, uint8_t dlc
     return 0;
 }
 
-static int hexval(char c)
+/* One "ID DLC HEX" line: an 11-bit frame to the link, a 29-bit one to XCP on CAN (when served on
+ * this line stream: xs != NULL); malformed lines are dropped. */
+static void can_line(annfw_link_t *l, const char *s, size_t n, sim_xcp_t *xs, annfw_xcp_t *x)
 {
-    if (c >= '0' && c <= '9') return c - '0';
-    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
-    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
-    return -1;
-}
-
-/* One "ID DLC HEX" line to the link; malformed lines are dropped. */
-static void can_line(annfw_link_t *l, const char *s, size_t n)
-{
-    uint32_t id = 0;
-    uint8_t d[8];
-    size_t i = 0;
-    unsigned dlc;
-    unsigned k;
-    while (i < n && hexval(s[i]) >= 0 && i < 3u) {
-        id = (id << 4) | (uint32_t)hexval(s[i]);
-        i++;
+    uint32_t id;
+    uint8_t ext, d[8], dlc;
+    if (sim_xcp_parse_line(s, n, &id, &ext, d, &dlc) != 0) return;
+    if (ext) {
+        if (xs != NULL) sim_xcp_can_frame(xs, x, id, ext, d, dlc);
+        return;
     }
-    if (i == 0u || i >= n || s[i] != ' ') return;
-    i++;
-    if (i >= n || s[i] < '0' || s[i] > '8') return;
-    dlc = (unsigned)(s[i] - '0');
-    i++;
-    if (dlc > 0u) {
-        if (i >= n || s[i] != ' ') return;
-        i++;
-    }
-    for (k = 0; k < dlc; k++) {
-        int hi, lo;
-        if (i + 2u > n) return;
-        hi = hexval(s[i]);
-        lo = hexval(s[i + 1u]);
-        if (hi < 0 || lo < 0) return;
-        d[k] = (uint8_t)(hi * 16 + lo);
-        i += 2u;
-    }
-    annfw_link_rx_can(l, id, 0, d, (uint8_t)dlc);
+    annfw_link_rx_can(l, id, 0, d, dlc);
 }
 
 static uint64_t now_us(void)
@@ -676,7 +649,7 @@ static uint64_t now_ms(void)
     return (uint64_t)ts.tv_sec * 1000u + (uint64_t)ts.tv_nsec / 1000000u;
 }
 
-/* sim_drive [can] [--xcp tcp:HOST:PORT|udp:HOST:PORT] */
+/* sim_drive [can] [--xcp tcp:HOST:PORT|udp:HOST:PORT|can|can:FD] ("can": with `can` only) */
 int main(int argc, char **argv)
 {
     int can = 0;
@@ -699,15 +672,19 @@ int main(int argc, char **argv)
         } else if (strcmp(argv[i], "--xcp") == 0 && i + 1 < argc) {
             xcp_spec = argv[++i];
         } else {
-            fprintf(stderr, "sim_drive: unknown argument '%s' (usage: sim_drive [can] [--xcp tcp:HOST:PORT|udp:HOST:PORT])\n",
-                    argv[i]);
+            fprintf(stderr, "sim_drive: unknown argument '%s' (usage: sim_drive [can] "
+                    "[--xcp tcp:HOST:PORT|udp:HOST:PORT|can|can:FD])\n", argv[i]);
             return 2;
         }
     }
     annfw_link_init(&link, &hal, sim_drive_app(), 0, can ? ANNFW_PORT_CAN : ANNFW_PORT_UART);
     if (xcp_spec != NULL) {
         if (sim_xcp_open(&xs, xcp_spec) != 0) return 2;
-        if (annfw_xcp_drive_init(&xcp, sim_drive_drive(), ANNFW_XCP_ETH_MAX_CTO, ANNFW_XCP_ETH_MAX_DTO, xcp_now_us,
+        if (xs.can == 1 && !can) {
+            fprintf(stderr, "sim_drive: --xcp can shares the link's CAN lines: give 'can' too, or --xcp can:FD\n");
+            return 2;
+        }
+        if (annfw_xcp_drive_init(&xcp, sim_drive_drive(), sim_xcp_max_cto(&xs), sim_xcp_max_dto(&xs), xcp_now_us,
                                  NULL) != 0) {
             fprintf(stderr, "sim_drive: the XCP slave refused its configuration\n");
             return 2;
@@ -737,7 +714,7 @@ int main(int argc, char **argv)
                 for (j = 0; j < n; j++) {
                     char c = (char)buf[j];
                     if (c == '\n') {
-                        can_line(&link, line, line_len);
+                        can_line(&link, line, line_len, xcp_spec != NULL && xs.can == 1 ? &xs : NULL, &xcp);
                         line_len = 0;
                     } else if (line_len < sizeof line) {
                         line[line_len++] = c;

@@ -135,3 +135,70 @@ def daq_collector(names: list[str], sig: dict[str, Any], event: int = 0, timesta
 def gaps(counts: list[int]) -> int:
     """Samples missing from a sequence of consecutive counters (mod 2^32)."""
     return sum(((b - a) & 0xFFFFFFFF) - 1 for a, b in zip(counts, counts[1:]))
+
+
+# ------------------------------------------------------------------ XCP on CAN (python-can through pyxcp)
+CAN_EXT = 0x80000000   # pyxcp's and the A2L's flag of a 29-bit identifier
+
+
+def can_settings(interface: str, port: int, board: Path = BOARD) -> dict[str, Any]:
+    """pyxcp's Transport.Can settings for the board's XCP on CAN through the emulated adapter at 127.0.0.1:port:
+    python-can ``slcan`` on ``socket://127.0.0.1:PORT`` (no 2 s sleep after opening), or ``socketcand``
+    (channel can0, host and port); the board's 29-bit ids with bit 31 set (CMD master -> slave, RES back)."""
+    from annfw.codegen.render_xcp import can_ids
+    from annfw.models.board import load_board
+
+    cmd, res = can_ids(load_board(board))
+    can: dict[str, Any] = {"interface": interface, "can_id_master": cmd | CAN_EXT, "can_id_slave": res | CAN_EXT,
+                           "bitrate": 1_000_000, "max_dlc_required": False}
+    if interface == "slcan":
+        can.update(channel=f"socket://127.0.0.1:{port}", SlCan={"sleep_after_open": 0.0})
+    else:
+        can.update(channel="can0", SocketCanD={"host": "127.0.0.1", "port": port})
+    return can
+
+
+def can_config(interface: str, port: int, timeout: float = 2.0, **extra: Any) -> Any:
+    """A pyxcp application for XCP on CAN (:func:`can_settings`; ``extra`` updates them), set in code:
+    pyxcp's dict form sets only flat attributes, the interface's own (SlCan, SocketCanD) are objects."""
+    from pyxcp.config import create_application_from_config, set_application
+
+    app = create_application_from_config({"General": {"disable_error_handling": True}}, log_level=logging.WARNING)
+    app.transport.layer = "CAN"
+    app.transport.timeout = timeout
+    for k, v in {**can_settings(interface, port), **extra}.items():
+        if isinstance(v, dict):
+            sub = getattr(app.transport.can, k.lower())
+            for kk, vv in v.items():
+                setattr(sub, kk, vv)
+        else:
+            setattr(app.transport.can, k, v)
+    set_application(app)
+    return app
+
+
+def can_config_file(path: Path, interface: str, port: int) -> Path:
+    """The same as a pyxcp configuration file (xcp-fetch-a2l -c FILE)."""
+    lines = ["c = get_config()  # noqa", "c.Transport.layer = 'CAN'"]
+    for k, v in can_settings(interface, port).items():
+        if isinstance(v, dict):
+            lines += [f"c.Transport.Can.{k}.{kk} = {vv!r}" for kk, vv in v.items()]
+        else:
+            lines.append(f"c.Transport.Can.{k} = {v!r}")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@contextlib.contextmanager
+def can_master(interface: str, port: int, policy: Any = None, **extra: Any) -> Iterator[Any]:
+    """A pyxcp Master over CAN, XCP-connected; disconnected and closed at the end."""
+    from pyxcp.master import Master
+
+    app = can_config(interface, port, **extra)
+    with Master("can", config=app, policy=policy) as x:
+        x.connect()
+        try:
+            yield x
+        finally:
+            with contextlib.suppress(Exception):
+                x.disconnect()
