@@ -98,27 +98,40 @@ def build_sim_drive(board_path: str | Path, out_dir: str | Path, model_path: str
     return exe
 
 
+# XCP on SxI on UART1 (docs/xcp.md): the CMSDK UART1 of the mps2 boards (not the micro:bit's nRF51, not the
+# an505's Secure map); the slave's command buffer sized for SxI's MAX_CTO alone
+XCP_SXI_TARGETS = ("qemu-m4",)
+XCP_SXI_DEFINES = ["ANNFW_SIM_XCP_SXI", "ANNFW_XCP_MAX_CTO_BUF=64u"]
+
+
 def build_sim_drive_m4(board_path: str | Path, out_dir: str | Path, model_path: str | None = None,
                        patch: Callable[[Path], None] | None = None, float_abi: str = "soft",
-                       core: str = "qemu-m4") -> Path:
+                       core: str = "qemu-m4", xcp_sxi: bool = False) -> Path:
     """The same simulated drive for the Cortex-M4 (``qemu-m4``) or another core with an
     emulated UART (``core``: qemu-m0, qemu-m3, qemu-m7, qemu-m33): the generated drive,
     the link layer and ``sim_drive.c`` (``-DANNFW_PORT_MAIN``) with ``sim_drive_m4.c``
     on the core's port (UART0 link, SysTick), built with arm-none-eabi-gcc and the
-    strict flags; returns the ELF.  Run it with :class:`annfw.hil.simtarget.QemuTarget`."""
+    strict flags; returns the ELF.  Run it with :class:`annfw.hil.simtarget.QemuTarget`.
+    ``xcp_sxi`` (:data:`XCP_SXI_TARGETS`): the drive also serves XCP on SxI on UART1
+    (``ports/cortex_m/xcp_sxi_cmsdk.c``; run it with :class:`annfw.hil.xcp_sxi.QemuSxiTarget`)."""
     from annfw.codegen.targets import qemu_m4
     from annfw.codegen.targets.cores import core_of
 
     c = core_of(core)
+    if xcp_sxi and c.target not in XCP_SXI_TARGETS:
+        raise ValueError(f"XCP on SxI (UART1) is built for {', '.join(XCP_SXI_TARGETS)}, not {c.target}")
     out = Path(out_dir)
     src = generate_sim_drive_sources(board_path, out, model_path, patch)
     ports = qemu_m4.PORTS_DIR
     sources = sorted(src.glob("*.c")) + [LINK_DIR / "annfw_link.c", LINK_DIR / "sim_drive.c",
                                          LINK_DIR / "sim_drive_m4.c", ports / "port_link.c",
                                          *c.firmware_sources()]
+    if xcp_sxi:
+        sources.append(qemu_m4.PORT_DIR / "xcp_sxi_cmsdk.c")
     sub = "m4" if c.target == "qemu-m4" else c.target[len("qemu-"):]
-    return qemu_m4.build_elf(sources, [src, LINK_DIR], out / sub, float_abi, name="sim_drive_m4",
-                             defines=["ANNFW_PORT_MAIN", *DEFINES], core=c)
+    return qemu_m4.build_elf(sources, [src, LINK_DIR], out / (sub + ("-sxi" if xcp_sxi else "")), float_abi,
+                             name="sim_drive_m4",
+                             defines=["ANNFW_PORT_MAIN", *DEFINES, *(XCP_SXI_DEFINES if xcp_sxi else [])], core=c)
 
 
 def generate_sim_drive_sources(board_path: str | Path, out_dir: str | Path, model_path: str | None = None,

@@ -205,14 +205,17 @@ def build_elf(
 
 
 def qemu_command(elf: Path, args: Sequence[str] = (), icount: bool = False,
-                 serial: str = "none", core: "Core | str | None" = None) -> list[str]:
+                 serial: str = "none", core: "Core | str | None" = None,
+                 serial1: str | None = None) -> list[str]:
     """The qemu-system-arm command line for ``elf`` with semihosting arguments ``args``.
 
-    ``serial`` is QEMU's ``-serial`` for UART0, e.g. ``"tcp:127.0.0.1:5555,nodelay=on"``.
+    ``serial`` is QEMU's ``-serial`` for UART0, e.g. ``"tcp:127.0.0.1:5555,nodelay=on"``;
+    ``serial1`` (None: none) the second ``-serial``, UART1 on the mps2 boards (XCP on SxI, docs/xcp.md).
     The machine is the core's (``core``, else the one ``elf`` was built for).
     """
     cmd = [
         QEMU, "-M", core_of_elf(elf, core).machine, "-nographic", "-monitor", "none", "-serial", serial,
+        *(["-serial", serial1] if serial1 is not None else []),
         "-semihosting-config", "enable=on,target=native",
         "-kernel", str(elf),
     ]
@@ -451,7 +454,7 @@ class QemuProcess:
     """
 
     def __init__(self, elf: str | os.PathLike, port: int | None = None, args: Sequence[str] = (),
-                 core: "Core | str | None" = None):
+                 core: "Core | str | None" = None, uart1: tuple[str, int] | None = None):
         if not qemu_available():
             raise BuildError(f"{QEMU} not found (install qemu-system-arm)")
         self.elf = Path(elf)
@@ -460,8 +463,12 @@ class QemuProcess:
         self._tmp = tempfile.TemporaryDirectory(prefix="annfw-qemu-")
         self.stdout_path = Path(self._tmp.name) / "stdout.bin"
         serial = f"tcp:127.0.0.1:{self.port},server=on,wait=on,nodelay=on"
+        # UART1 (XCP on SxI): a TCP server too, but the guest does not wait for its client, and a write
+        # with no client connected is dropped, as on an unplugged wire
+        serial1 = None if uart1 is None else f"tcp:{uart1[0]}:{uart1[1]},server=on,wait=off,nodelay=on"
+        self.uart1_url = None if uart1 is None else f"socket://{uart1[0]}:{uart1[1]}"
         cmd = qemu_command(self.elf, [self.elf.name, f"annfw-stdout={self.stdout_path}", *args], serial=serial,
-                           core=core)
+                           core=core, serial1=serial1)
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                      stderr=subprocess.PIPE)
 
@@ -515,9 +522,10 @@ class QemuProcess:
 
 
 def spawn_elf(elf: str | os.PathLike, port: int | None = None, args: Sequence[str] = (),
-              core: "Core | str | None" = None) -> QemuProcess:
-    """Start ``elf`` in QEMU with UART0 on a TCP server; returns once QEMU listens."""
-    q = QemuProcess(elf, port, args, core)
+              core: "Core | str | None" = None, uart1: tuple[str, int] | None = None) -> QemuProcess:
+    """Start ``elf`` in QEMU with UART0 on a TCP server; returns once QEMU listens.  ``uart1``:
+    (host, port) of a second TCP server for UART1 (``QemuProcess.uart1_url``)."""
+    q = QemuProcess(elf, port, args, core, uart1)
     try:
         q.wait_listening()
     except BaseException:
