@@ -153,12 +153,17 @@ def _looped_layer(plan: MlpPlan, li: int, lp: LayerPlan, src_cols: list[int | No
             pos[j] = p
     nw_out = _out_words(lp)
 
-    def wrow(j: int | None) -> list[int]:
+    def wvals(j: int | None) -> list[int]:
+        """Row j's weight at every value position of xin (0 for pads)."""
         vals = [0] * (2 * nw_in)
         if j is not None:
             for p, c in enumerate(src_cols):
                 if c is not None:
                     vals[p] = lp.neurons[j].weights[c]
+        return vals
+
+    def wrow(j: int | None) -> list[int]:
+        vals = wvals(j)
         return [int(fixed.pack16(vals[2 * k], vals[2 * k + 1])) for k in range(nw_in)]
 
     def bias(j: int | None) -> int:
@@ -170,12 +175,21 @@ def _looped_layer(plan: MlpPlan, li: int, lp: LayerPlan, src_cols: list[int | No
     def sh(j: int | None) -> int:
         return 0 if j is None else lp.neurons[j].shift
 
+    def lo32(b: int) -> int:
+        """The signed low word of b."""
+        return ((b + 2**31) & 0xFFFFFFFF) - 2**31
+
     stream: list[str] = []   # one line per group
+    v6m: list[str] = []      # the ARMv6-M stream (annfw_dot.h), one line per group
     for g in range(g32):
         rs = rows32[4 * g:4 * g + 4]
         pk = [wrow(j) for j in rs]
         words = [bias(j) for j in rs] + [pk[r][k] for k in range(nw_in) for r in range(4)] + [sh(j) for j in rs]
         stream.append(", ".join(c_int32(v) for v in words))
+        wv = [wvals(j) for j in rs]
+        words = ([bias(j) for j in rs] + [wv[r][2 * k + h] for k in range(nw_in) for r in range(4) for h in (0, 1)]
+                 + [sh(j) for j in rs])
+        v6m.append(", ".join(c_int32(v) for v in words))
     for g in range(g64):
         rs = rows64[2 * g:2 * g + 2]
         pk = [wrow(j) for j in rs]
@@ -188,12 +202,24 @@ def _looped_layer(plan: MlpPlan, li: int, lp: LayerPlan, src_cols: list[int | No
         for j in rs:
             words += [sh(j), 32 - sh(j)]
         stream.append(", ".join(c_int32(v) for v in words))
-    gw32, gw64 = 8 + 4 * nw_in, 8 + 2 * nw_in
+        wv = [wvals(j) for j in rs]
+        words = []
+        for j in rs:
+            b = bias(j)
+            words += [lo32(b), (b - lo32(b)) >> 32]
+        words += [wv[r][2 * k + h] for k in range(nw_in) for r in range(2) for h in (0, 1)]
+        for j in rs:
+            words += [sh(j), 32 - sh(j)]
+        v6m.append(", ".join(c_int32(v) for v in words))
+    gw32, gw64 = f"ANNFW_DOT_W32({nw_in})", f"ANNFW_DOT_W64({nw_in})"
     tw = f"{name}_w{li}"
-    tables.append(f"/* layer {li}: {len(lp.neurons)} x {lp.activation}, looped ({g32} int32 groups of four rows, "
-                  f"{g64} int64 groups of two; the stream of annfw_dot.h, one group per line) */\n"
-                  f"static const int32_t {tw}[{g32 * gw32 + g64 * gw64}] = {{\n"
-                  + "".join(f"    {ln},\n" for ln in stream) + "};")
+    head = (f"/* layer {li}: {len(lp.neurons)} x {lp.activation}, looped ({g32} int32 groups of four rows, "
+            f"{g64} int64 groups of two; the stream of annfw_dot.h, one group per line) */\n")
+    tables.append("#if ANNFW_DOT_V6M\n" + head
+                  + f"static const int32_t {tw}[{g32 * (8 + 8 * nw_in) + g64 * (8 + 4 * nw_in)}] = {{\n"
+                  + "".join(f"    {ln},\n" for ln in v6m) + "};\n#else\n" + head
+                  + f"static const int32_t {tw}[{g32 * (8 + 4 * nw_in) + g64 * (8 + 2 * nw_in)}] = {{\n"
+                  + "".join(f"    {ln},\n" for ln in stream) + "};\n#endif")
     out = lp.is_output
     fused = _fused_tanh(lp)
     body.append(f"/* layer {li}: {len(lp.neurons)} x {lp.activation}{' (output)' if out else ''}, looped"
@@ -202,7 +228,7 @@ def _looped_layer(plan: MlpPlan, li: int, lp: LayerPlan, src_cols: list[int | No
         if g32:
             body.append(f"annfw_dot32_tanh({tw}, {xin}, {nw_in}, {g32}, {xout});")
         if g64:
-            body.append(f"annfw_dot64_tanh({tw} + {g32 * gw32}, {xin}, {nw_in}, {g64}, {xout} + {2 * g32});")
+            body.append(f"annfw_dot64_tanh({tw + f' + {g32} * {gw32}' if g32 else tw}, {xin}, {nw_in}, {g64}, {xout} + {2 * g32});")
     else:
         if out:
             tables.append(f"static const int16_t {name}_lo{li}[{len(rows)}] = {{ "
@@ -235,20 +261,20 @@ def _looped_layer(plan: MlpPlan, li: int, lp: LayerPlan, src_cols: list[int | No
         for kind, p0, p1, gw, per in (("32", 0, 4 * g32, gw32, 4), ("64", 4 * g32, len(rows), gw64, 2)):
             if p1 == p0:
                 continue
-            off = 0 if kind == "32" else g32 * gw32
+            base = tw if kind == "32" or not g32 else f"{tw} + {g32} * {gw32}"
             full = p0 + (p1 - p0) // 4 * 4
             y = [act(f"annfw_clamp32({z}[{r}], {lo.replace('i + r', f'i + {r}')}, {hi.replace('i + r', f'i + {r}')})")
                  for r in range(4)]
             if full > p0:
                 body.append(f"    for (i = {p0}; i < {full}; i += 4) {{")
-                body.append(f"        annfw_dot{kind}_z({tw} + {off} + (i - {p0}) / {per} * {gw}, {xin}, {nw_in}, "
+                body.append(f"        annfw_dot{kind}_z({base} + (i - {p0}) / {per} * {gw}, {xin}, {nw_in}, "
                             f"{4 // per}, {z});")
                 body.append(f"        {xout}[i / 2] = annfw_pack16({y[0]}, {y[1]});")
                 body.append(f"        {xout}[i / 2 + 1] = annfw_pack16({y[2]}, {y[3]});")
                 body.append("    }")
             if full < p1:   # two int64 rows left
                 body.append(f"    i = {full};")
-                body.append(f"    annfw_dot{kind}_z({tw} + {off + (full - p0) // per * gw}, {xin}, {nw_in}, 1, {z});")
+                body.append(f"    annfw_dot{kind}_z({base} + {(full - p0) // per} * {gw}, {xin}, {nw_in}, 1, {z});")
                 body.append(f"    {xout}[{full // 2}] = annfw_pack16({y[0]}, {y[1]});")
         body.append("}")
     for k in range(len(rows) // 2, nw_out):

@@ -58,19 +58,47 @@ def uses_tanh_table(plan: MlpPlan) -> bool:
     return any(lp.activation in ("tanh", "sigmoid") and not lp.is_output for lp in plan.layers)
 
 
+_V6M_TANH: dict = {}
+
+
+def v6m_tanh_context() -> dict:
+    """The tanh facts annfw_dot_v6m.S relies on, checked over every count of the table (exhaustive):
+    the value of the saturated count, every Horner product within int32 (MULS + ASRS is SMLAWB's
+    floor) and the cubic within [0, 32767] before its USAT (so the kernel leaves the USAT out)."""
+    if not _V6M_TANH:
+        from annfw.errors import BuildError
+        a2 = np.arange(fixed.TANH_A_MAX + 1, dtype=np.int64)
+        T = fixed.TANH_TABLE
+        i, t15 = a2 >> (fixed.TANH_SEG_BITS + 1), a2 & ((1 << (fixed.TANH_SEG_BITS + 1)) - 1)
+        v1 = fixed.smlawb(T[i, 3], t15, T[i, 2])
+        v2 = fixed.smlawb(v1, t15, T[i, 1])
+        y = fixed.smlawb(v2, t15, T[i, 0])
+        prods = np.concatenate([T[i, 3] * t15, v1 * t15, v2 * t15])
+        if np.abs(prods).max() >= 2**31 or y.min() < 0 or y.max() > 32767:
+            raise BuildError("annfw_dot_v6m.S: the tanh table leaves int32 in a product or [0, 32767] before "
+                             "its USAT; the ARMv6-M kernel needs both")
+        _V6M_TANH.update(sat=int(fixed.tanh_q16_q15(np.array([fixed.TANH_A_MAX + 1]))[0]),
+                         y_min=int(y.min()), y_max=int(y.max()))
+    return _V6M_TANH
+
+
 def dot_files(plan: MlpPlan) -> dict[str, tuple[str, str]]:
-    """The looped kernels (annfw_dot.h, annfw_dot.c, annfw_dot_m4.S with the tanh table as int32 words)
-    where a layer uses them."""
+    """The looped kernels (annfw_dot.h, annfw_dot.c, annfw_dot_m4.S and annfw_dot_v6m.S with the tanh
+    table as int32 words) where a layer uses them."""
     from annfw.firmware_templates import TEMPLATE_DIR
 
     from .emit_mlp import uses_looped
     if not uses_looped(plan):
         return {}
     from .render import environment, tanh_context
-    m4 = environment().get_template("annfw_dot_m4.S.j2").render({"version": __version__, "tanh": tanh_context()})
+    env = environment()
+    m4 = env.get_template("annfw_dot_m4.S.j2").render({"version": __version__, "tanh": tanh_context()})
+    v6m = env.get_template("annfw_dot_v6m.S.j2").render(
+        {"version": __version__, "tanh": {**tanh_context(), **v6m_tanh_context()}})
     return {"annfw_dot.h": ("header", (TEMPLATE_DIR / "annfw_dot.h").read_text()),
             "annfw_dot.c": ("source", (TEMPLATE_DIR / "annfw_dot.c").read_text()),
-            "annfw_dot_m4.S": ("source", m4)}
+            "annfw_dot_m4.S": ("source", m4),
+            "annfw_dot_v6m.S": ("source", v6m)}
 
 
 def _macro_check(plan: MlpPlan) -> None:

@@ -18,13 +18,33 @@
  * *_z write z per row (four, or two, per group); *_tanh write annfw_tanh_q16_q15(z) of the rows as
  * packed pairs (two words, or one, per group), for a layer whose plan proves |z| <= 2^29 (so the
  * clamp of the C is the identity) and, for int64 rows, that z fits int32 unsaturated.
- * Which code runs is chosen per core from the ACLE feature macros: annfw_dot_m4.S (SMLAD / SMLALD,
- * LDM of four weight pairs) where __ARM_FEATURE_DSP and Thumb-2 are present and ANNFW_PORTABLE is
- * not defined, else the portable C of annfw_dot.c (host, Cortex-M0/M0+/M3), the same integers. */
+ * The ARMv6-M stream (ANNFW_DOT_V6M, below) holds the same integers with every weight in a word of
+ * its own, for a core whose only multiply is MULS (no packed pairs to unpack per row):
+ *   int32 group: b0 b1 b2 b3, then for each input pair k the rows' weights lo, hi of row 0, of
+ *     row 1, 2, 3 (eight words), then s0 s1 s2 s3;
+ *   int64 group: L0 H0 L1 H1 (bias_r = H_r * 2^32 + L_r, L_r the signed low word), then for each
+ *     input pair lo, hi of row 0, of row 1 (four words), then s0, 32 - s0, s1, 32 - s1.
+ * ANNFW_DOT_W32(nw) / ANNFW_DOT_W64(nw): the words of one group of the stream in use; a model
+ * holds both streams and compiles the one of its core.
+ * Which code runs is chosen per core from the ACLE feature macros, unless ANNFW_PORTABLE is defined
+ * (then the portable C everywhere): annfw_dot_m4.S (SMLAD / SMLALD, LDM of four weight pairs)
+ * where __ARM_FEATURE_DSP and Thumb-2 are present; annfw_dot_v6m.S (MULS, the ARMv6-M stream)
+ * where __ARM_ARCH_6M__ is defined; else the portable C of annfw_dot.c (host, Cortex-M3), the
+ * same integers. */
 #ifndef ANNFW_DOT_H
 #define ANNFW_DOT_H
 
 #include <stdint.h>
+
+#if defined(__ARM_ARCH_6M__) && !defined(ANNFW_PORTABLE)
+#define ANNFW_DOT_V6M 1
+#define ANNFW_DOT_W32(nw) (8 + 8 * (nw))
+#define ANNFW_DOT_W64(nw) (8 + 4 * (nw))
+#else
+#define ANNFW_DOT_V6M 0
+#define ANNFW_DOT_W32(nw) (8 + 4 * (nw))
+#define ANNFW_DOT_W64(nw) (8 + 2 * (nw))
+#endif
 
 void annfw_dot32_tanh(const int32_t *w, const int32_t *x, int nw, int ng, int32_t *out);
 void annfw_dot64_tanh(const int32_t *w, const int32_t *x, int nw, int ng, int32_t *out);

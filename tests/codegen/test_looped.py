@@ -111,17 +111,23 @@ def _perturbed(src: Path, tmp: Path, edit) -> Path:
     return dst
 
 
+def _bump_weight(text: str, v6m: bool) -> str:
+    """One LSB more on the first weight of the first looped layer: in the ARMv6-M stream (the table
+    under #if ANNFW_DOT_V6M: a word per weight) or in the other (under #else: the lo half of the
+    first packed word); the fifth word of the first group either way, after the four biases."""
+    start = text.index("#if ANNFW_DOT_V6M") if v6m else text.index("#else")
+    m = re.compile(r"(_w0\[\d+\] = \{\n    )(-?\d+), (-?\d+), (-?\d+), (-?\d+), (-?\d+)").search(text, start)
+    return text[:m.start(6)] + str(int(m.group(6)) + 1) + text[m.end(6):]
+
+
 def test_one_lsb_is_caught(nets, tmp_path):
     mp, src = nets["odd"]
     # one LSB of an output
     out1 = _perturbed(src, tmp_path / "a", lambda t: t.replace("out[0] = (int16_t)(", "out[0] = (int16_t)(1 + ", 1))
     doc = _verify(mp, out1, "--vectors", "500")
     assert doc["rc"] == 1 and doc["mismatches"] > 0
-    # one LSB of one weight of the first looped layer (the lo half of its first packed word)
-    def bump(t):
-        m = re.search(r"(_w0\[\d+\] = \{\n    )(-?\d+), (-?\d+), (-?\d+), (-?\d+), (-?\d+)", t)
-        return t[:m.start(6)] + str(int(m.group(6)) + 1) + t[m.end(6):]
-    out2 = _perturbed(src, tmp_path / "b", bump)
+    # one LSB of one weight of the first looped layer, in the stream the host compiles
+    out2 = _perturbed(src, tmp_path / "b", lambda t: _bump_weight(t, v6m=False))
     doc = _verify(mp, out2, "--vectors", "500")
     assert doc["rc"] == 1 and doc["mismatches"] > 0
 
