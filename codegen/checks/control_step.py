@@ -443,8 +443,8 @@ def trim_vectors(sets: list[DriveVectors], n: int, count_type: int) -> list[Driv
     return out
 
 
-CAL_MAX_WRITES = 256   # annfw_cal_write calls per sequence the runner holds
-CAL_MAX_BYTES = 64     # bytes per write
+CAL_MAX_WRITES = 16    # annfw_cal_write calls per sequence the runner holds (RAM of the M0 runner)
+CAL_MAX_BYTES = 32     # bytes per write
 
 
 def encode(sets: list[DriveVectors]) -> bytes:
