@@ -129,6 +129,10 @@ def xcp_spec(text: str) -> tuple[str, str, int]:
 
     if text.startswith("can:"):
         return xcp_can_spec(text)
+    if text.startswith("sxi:"):   # the QEMU M4's UART1 (hil/xcp_sxi.py)
+        from .xcp_sxi import sxi_spec
+
+        return sxi_spec(text)
     proto, _, rest = text.partition(":")
     host, _, port = rest.rpartition(":")
     want = "expected tcp:HOST:PORT or udp:HOST:PORT (HOST an IPv4 address or localhost, PORT 1..65535)"
@@ -366,10 +370,19 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
         from annfw.codegen.build import host_cc
 
         host_cc(sanitize)   # $CC names an executable (exit 2 otherwise), before any work
-    if args.xcp and on_m4:
+    xcp_sxi = bool(args.xcp) and args.xcp[0] == "sxi"
+    if xcp_sxi:   # XCP on SxI: UART1 of the mps2 board in QEMU (docs/xcp.md)
+        from .drive_target import XCP_SXI_TARGETS
+        from .xcp_sxi import check_port
+
+        if args.target not in XCP_SXI_TARGETS:
+            raise InputError(None, "--xcp", f"XCP on SxI is served on UART1 of {', '.join(XCP_SXI_TARGETS)} "
+                                            f"(--target {XCP_SXI_TARGETS[0]}), not {args.target}")
+        check_port(args.xcp[1], args.xcp[2])
+    elif args.xcp and on_m4:
         raise InputError(None, "--xcp", f"XCP on TCP/UDP/CAN is served by the host target (--target host), not "
-                                        f"{args.target}")
-    if args.xcp:
+                                        f"{args.target}; on {args.target}: sxi:socket://HOST:PORT")
+    elif args.xcp:
         _check_xcp_port(args.xcp)
     if on_m4:
         from annfw.codegen.targets import qemu_m4
@@ -405,13 +418,17 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
                 from .drive_target import build_sim_drive_m4
                 from .simtarget import QemuTarget
 
-                exe = build_sim_drive_m4(board_path, d, args.model, core=args.target)
+                exe = build_sim_drive_m4(board_path, d, args.model, core=args.target, xcp_sxi=xcp_sxi)
             else:
                 exe = build_sim_drive(board_path, d, args.model, sanitize=sanitize)
             # --xcp: the target serves XCP on TCP/UDP for an external master (docs/xcp.md)
             xcp_can = bool(args.xcp) and args.xcp[0] == "can"
-            xcp = ["--xcp", "{}:{}:{}".format(*args.xcp)] if args.xcp and not xcp_can else []
-            if xcp_can:   # on CAN: the master's adapter on the emulated bus the target is on (hil/canbus.py)
+            xcp = ["--xcp", "{}:{}:{}".format(*args.xcp)] if args.xcp and not (xcp_can or xcp_sxi) else []
+            if xcp_sxi:   # UART1 a TCP server beside UART0's (hil/xcp_sxi.py)
+                from .xcp_sxi import QemuSxiTarget, banner
+
+                sim = QemuSxiTarget(exe, args.xcp[1], args.xcp[2])
+            elif xcp_can:   # on CAN: the master's adapter on the emulated bus the target is on (hil/canbus.py)
                 from .canbus import XcpCanSim
 
                 sim = XcpCanSim(str(exe), args.can_mode if is_can else "serial", args.xcp[1], args.xcp[2])
@@ -426,6 +443,8 @@ def cmd_drive_sim(args: argparse.Namespace) -> int:
             endpoint = sim.start()
             if xcp:
                 print(f"annfw hil: XCP slave on {xcp[1]} (MAX_CTO 255, MAX_DTO 512; docs/xcp.md)", file=sys.stderr)
+            elif xcp_sxi:
+                print(f"annfw hil: {banner(sim.xcp_url)}", file=sys.stderr)
             elif xcp_can:
                 from .canbus import xcp_can_banner
 
@@ -604,14 +623,18 @@ def register(sub: Any) -> None:
                    metavar="S", help=f"stream duration, at most {MAX_DURATION_S:g} (with --target-cmd: default 5; "
                                      f"the simulated drive: default the scenario's settle + duration, the "
                                      f"reference held at its end after it)")
-    g.add_argument("--xcp", type=xcp_spec, default=None, metavar="tcp:HOST:PORT|udp:HOST:PORT|can:IF:CH",
+    g.add_argument("--xcp", type=xcp_spec, default=None,
+                   metavar="tcp:HOST:PORT|udp:HOST:PORT|can:IF:CH|sxi:socket://HOST:PORT",
                    help="simulated drive on the host: also serve XCP there (ASAM MCD-1 XCP; TCP or UDP, loopback "
                         "or any local IPv4 address) for an external master such as pyxcp, CANape or INCA, "
                         "with --mode stream (real time, 400 Hz closed loop) or pil; the A2L is the generated "
                         "NAME.a2l (docs/xcp.md). XCP on CAN: can:slcan:socket://127.0.0.1:PORT or "
                         "can:socketcand:127.0.0.1:PORT, the master's python-can interface and channel: the "
                         "harness emulates that adapter on the target's bus (shared with the link's 11-bit "
-                        "frames under --transport can), the board's 29-bit identifiers, MAX_CTO/MAX_DTO 8")
+                        "frames under --transport can), the board's 29-bit identifiers, MAX_CTO/MAX_DTO 8. "
+                        "XCP on SxI (--target qemu-m4): sxi:socket://HOST:PORT, UART1 of mps2-an386 as a TCP "
+                        "server there beside the link's UART0 (pyserial URL for the master, which must set "
+                        "TCP_NODELAY), HEADER_LEN_CTR_WORD + CHECKSUM_WORD, MAX_CTO/MAX_DTO 64")
     p.add_argument("--signals", type=_integer(1, MAX_SIGNALS, "a number of signals"), default=4,
                    help=f"signals per step/telemetry (baud check, CSV columns), 1..{MAX_SIGNALS}")
     p.add_argument("--reference", metavar="MODULE:FACTORY", help="Python reference for PIL comparison")

@@ -99,17 +99,19 @@ def open_url(url: str, timeout: float = 0.1, **kw: Any) -> Any:
     return s
 
 
-def _url_serial(original: Any) -> Any:
-    """serial.Serial for pyxcp: a port with ``://`` opened by :func:`open_url`, any other as before."""
+def _url_serial(original: type) -> type:
+    """serial.Serial for pyxcp: a port with ``://`` opened by :func:`open_url`, any other as before (a class:
+    pyxcp uses ``serial.Serial`` in annotations too)."""
 
-    def make(port: Any = None, *args: Any, **kw: Any) -> Any:
-        if isinstance(port, str) and "://" in port:
-            keep = {k: v for k, v in kw.items() if k in ("baudrate", "bytesize", "parity", "stopbits",
-                                                         "write_timeout")}
-            return open_url(port, timeout=kw.get("timeout", 0.1), **keep)
-        return original(port, *args, **kw)
+    class UrlSerial(original):  # type: ignore[misc, valid-type]
+        def __new__(cls, port: Any = None, *args: Any, **kw: Any) -> Any:
+            if isinstance(port, str) and "://" in port:
+                keep = {k: v for k, v in kw.items() if k in ("baudrate", "bytesize", "parity", "stopbits",
+                                                             "write_timeout")}
+                return open_url(port, timeout=kw.get("timeout", 0.1), **keep)   # not a UrlSerial: no __init__
+            return super().__new__(cls)
 
-    return make
+    return UrlSerial
 
 
 def main(argv: list[str] | None = None) -> int:
