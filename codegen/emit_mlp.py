@@ -134,6 +134,43 @@ def looped_buffer_words(plan: MlpPlan) -> int:
     return words
 
 
+def _input_loop(plan: MlpPlan, in_exprs: dict[str, str] | None, n_in: int, nw_in: int,
+                tables: list[str]) -> list[str] | None:
+    """The packing of in[] into the words of a looped first layer as a loop over input pairs, where
+    input p is in[p] with no lag (annfw-mlp/2): unrolled, some compilers compute every clamp first and
+    spill them (the Cortex-M0's gcc: 100 B of stack for 32 inputs).  The bounds and centres are
+    constants when every input shares them, else tables.  None where the inputs are not so."""
+    m = plan.model
+    if in_exprs is None or [(i.signal, i.lag) for i in m.inputs] != [(f.name, 0) for f in plan.in_signals]:
+        return None
+    sigs = plan.in_signals
+    name = plan.name
+    lines: list[str] = []
+    if len({(f.lo, f.hi, f.centre) for f in sigs}) == 1:
+        f0 = sigs[0]
+        lo, hi, c = (lambda j: str(f0.lo)), (lambda j: str(f0.hi)), (lambda j: f"({f0.centre})")
+    else:
+        for key in ("lo", "hi", "centre"):
+            tables.append(f"static const int16_t {name}_in_{key}[{n_in}] = {{ "
+                          + ", ".join(str(getattr(f, key)) for f in sigs) + " };")
+        lo, hi, c = ((lambda j, k=k: f"{name}_in_{k}[{j}]") for k in ("lo", "hi", "centre"))
+
+    def val(j: str) -> str:
+        return f"(int16_t)(annfw_clamp32(in[{j}], {lo(j)}, {hi(j)}) - {c(j)})"
+
+    lines.append("{")
+    lines.append("    int k;")
+    lines.append(f"    for (k = 0; k < {n_in // 2}; k++) {{")
+    lines.append(f"        annfw_x[k] = annfw_pack16({val('2 * k')}, {val('2 * k + 1')});")
+    lines.append("    }")
+    lines.append("}")
+    if n_in % 2:
+        lines.append(f"annfw_x[{n_in // 2}] = annfw_pack16({val(str(n_in - 1))}, 0);")
+    for k in range((n_in + 1) // 2, nw_in):
+        lines.append(f"annfw_x[{k}] = 0;")
+    return lines
+
+
 def _looped_layer(plan: MlpPlan, li: int, lp: LayerPlan, src_cols: list[int | None], nw_in: int,
                   xin: str, xout: str, tables: list[str], body: list[str],
                   zbuf: str | None = None) -> tuple[list[int | None], int]:
@@ -346,10 +383,14 @@ def emit_step_outputs(plan: MlpPlan, in_exprs: dict[str, str] | None = None) -> 
             if cur is None:   # pack the inputs at the start of the buffer
                 xin = "annfw_x"
                 nw_in = _words(n_in)
-                pv = [(in_exprs or {}).get(v, v) for v in vals]
-                for k in range(nw_in):
-                    w = _pair(pv, 2 * k) if 2 * k < n_in else "0"
-                    body.append(f"{xin}[{k}] = {w};")
+                loop = _input_loop(plan, in_exprs, n_in, nw_in, tables)
+                if loop is not None:
+                    body += loop
+                else:
+                    pv = [(in_exprs or {}).get(v, v) for v in vals]
+                    for k in range(nw_in):
+                        w = _pair(pv, 2 * k) if 2 * k < n_in else "0"
+                        body.append(f"{xin}[{k}] = {w};")
                 src_cols: list[int | None] = [c if c < n_in else None for c in range(2 * nw_in)]
             else:
                 xin, pos_in, nw_in = cur
