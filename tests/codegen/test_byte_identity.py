@@ -35,7 +35,7 @@ from tests.conftest import ROOT
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 BOARD = ROOT / "models" / "eps_rack.toml"
-COPIED = ("eps_identifier_5-5-1", "eps_rack", "eps_rack_literal")   # cases also kept as full copies
+COPIED = ("eps_identifier_5-5-1", "eps_rack")   # cases also kept as full copies (but for verbatim templates)
 _VERSION = re.compile(r"(annfw )\d+(?:\.\d+)+(?:[-+][0-9A-Za-z]+(?:\.[0-9A-Za-z]+)*)?")
 
 
@@ -129,10 +129,18 @@ def test_generated_c_is_byte_identical(kind, case, model, tmp_path):
     assert {n: r for n, (r, _) in want.items()} == roles, "the file list (or a role) changed"
     copied = GOLDEN / case
     for n, text in got.items():
-        if copied.is_dir():
+        if copied.is_dir() and not _verbatim(n, text):
             gold = (copied / n).read_text(encoding="utf-8")
             assert text == gold, f"{case}/{n} differs from the golden copy"
         assert _sha(text) == want[n][1], f"{case}/{n} differs from the golden hash"
+
+
+def _verbatim(name: str, text: str) -> bool:
+    """A file copied unchanged from firmware_templates/ (the XCP slave, the kernels): its golden
+    copy would repeat the template, so only its hash is kept."""
+    from annfw.firmware_templates import TEMPLATE_DIR
+
+    return any(p.read_text(encoding="utf-8") == text for p in TEMPLATE_DIR.rglob(Path(name).name))
 
 
 def _regen(case: str, kind: str, roles: dict, got: dict) -> None:
@@ -148,6 +156,8 @@ def _regen(case: str, kind: str, roles: dict, got: dict) -> None:
     if copy:
         d.mkdir()
         for n, t in got.items():
+            if _verbatim(n, t):
+                continue
             (d / n).parent.mkdir(parents=True, exist_ok=True)   # cmake/, example/
             (d / n).write_text(t, encoding="utf-8")
 
