@@ -1,13 +1,12 @@
-/* annfw_dot.c - portable C of the kernels in annfw_dot.h (host, Cortex-M3, or any core with
- * ANNFW_PORTABLE); on a core with the DSP extension annfw_dot_m4.S defines them instead, on
- * ARMv6-M annfw_dot_v6m.S.  The same integers: every sum is exact
+/* annfw_dot.c - portable C of the kernels in annfw_dot.h (host, or any core with ANNFW_PORTABLE);
+ * on Thumb-2 cores annfw_dot_m4.S defines them instead, on ARMv6-M annfw_dot_v6m.S.  The same integers: every sum is exact
  * (int32 rows: the plan proves no partial sum leaves int32; int64 rows: each pair of products fits
  * int32, |lo*lo + hi*hi| < 2^31, and is added to the int64 accumulator).  Written for ARMv6-M's
  * 32-bit MULS and eight low registers: two rows share each load of an activation pair. */
 #include "annfw_dot.h"
 #include "annfw_fixed.h"
 
-#if !(defined(__ARM_FEATURE_DSP) && defined(__thumb2__) && !defined(ANNFW_PORTABLE)) && !ANNFW_DOT_V6M
+#if !ANNFW_DOT_V7M && !ANNFW_DOT_V6M
 
 /* lo: one SXTH (ARMv6-M has it; gcc does not see it in the portable xor form of annfw_lo16); the
  * conversion to int16_t is modular on every compiler annfw supports, checked here */

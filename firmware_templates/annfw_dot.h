@@ -27,14 +27,19 @@
  * ANNFW_DOT_W32(nw) / ANNFW_DOT_W64(nw): the words of one group of the stream in use; a model
  * holds both streams and compiles the one of its core.
  * Which code runs is chosen per core from the ACLE feature macros, unless ANNFW_PORTABLE is defined
- * (then the portable C everywhere): annfw_dot_m4.S (SMLAD / SMLALD, LDM of four weight pairs)
- * where __ARM_FEATURE_DSP and Thumb-2 are present; annfw_dot_v6m.S (MULS, the ARMv6-M stream)
- * where __ARM_ARCH_6M__ is defined; else the portable C of annfw_dot.c (host, Cortex-M3), the
- * same integers. */
+ * (then the portable C everywhere): annfw_dot_m4.S where Thumb-2 is present with the DSP extension
+ * (Cortex-M4/M7/M33: SMLAD / SMLALD, LDM of four weight pairs) or on ARMv7-M without it (Cortex-M3:
+ * MLA / SMLAL on the halves; ANNFW_DOT_V7M); annfw_dot_v6m.S on ARMv6-M (Cortex-M0/M0+: MULS, the
+ * ARMv6-M stream; ANNFW_DOT_V6M); else the portable C of annfw_dot.c (host), the same integers.
+ * This header is also read by the assembly files (__ASSEMBLER__: the macros only). */
 #ifndef ANNFW_DOT_H
 #define ANNFW_DOT_H
 
-#include <stdint.h>
+#if defined(__thumb2__) && (defined(__ARM_FEATURE_DSP) || defined(__ARM_ARCH_7M__)) && !defined(ANNFW_PORTABLE)
+#define ANNFW_DOT_V7M 1
+#else
+#define ANNFW_DOT_V7M 0
+#endif
 
 #if defined(__ARM_ARCH_6M__) && !defined(ANNFW_PORTABLE)
 #define ANNFW_DOT_V6M 1
@@ -46,9 +51,13 @@
 #define ANNFW_DOT_W64(nw) (8 + 2 * (nw))
 #endif
 
+#ifndef __ASSEMBLER__
+#include <stdint.h>
+
 void annfw_dot32_tanh(const int32_t *w, const int32_t *x, int nw, int ng, int32_t *out);
 void annfw_dot64_tanh(const int32_t *w, const int32_t *x, int nw, int ng, int32_t *out);
 void annfw_dot32_z(const int32_t *w, const int32_t *x, int nw, int ng, int32_t *z);
 void annfw_dot64_z(const int32_t *w, const int32_t *x, int nw, int ng, int32_t *z);
+#endif
 
 #endif /* ANNFW_DOT_H */

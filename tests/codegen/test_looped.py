@@ -3,10 +3,12 @@
 Three random tanh networks: the issue's 32-64-64-8 (int32 rows, then int64 rows, tanh in the
 kernels, an int64 output through the z kernel); an odd 33-45-23-13 (odd inputs, rows % 4 != 0, a
 layer of 22 int32 rows and one int64 row, a looped int32 output of 13 rows); and 16-64-6, whose
-output has one int32 row and five int64 rows (a padded group of each, a tail of two z rows).  Each is verified bit-exact on the host, on qemu-m4 (the assembly) and on qemu-m0 (the
-portable C on ARMv6-M), few vectors under QEMU; a one-LSB change of the output or of one weight in
-the looped stream is caught; `annfw bench` on the M4 reports the MAC-loop split and cycles and
-keeps the stack within 2 B x (the two widest adjacent layers) + 128 B.
+output has one int32 row and five int64 rows (a padded group of each, a tail of two z rows).  Each
+is verified bit-exact on the host (annfw_dot.c), on qemu-m4 and qemu-m3 (annfw_dot_m4.S with and
+without DSP) and on qemu-m0 (annfw_dot_v6m.S), few vectors under QEMU; a one-LSB change of the output or of one weight in
+the looped stream is caught (on the M0, in its own stream); `annfw bench` on the M4, M0, M3 and
+M33 reports the MAC-loop split and cycles, keeps the stack within 2 B x (the two widest adjacent
+layers) + 128 B and the instructions per MAC within the issue's figures (M4 1.3, M0 5).
 """
 
 from __future__ import annotations
@@ -136,33 +138,55 @@ needs_arm = pytest.mark.skipif(bool(qemu_m4.missing_tools()), reason="needs arm-
 
 
 @needs_arm
-@pytest.mark.parametrize("core", ["qemu-m4", "qemu-m0"])
+@pytest.mark.parametrize("core", ["qemu-m4", "qemu-m3", "qemu-m0"])
 @pytest.mark.parametrize("key", list(NETS))
 def test_qemu_bit_exact(nets, key, core):
+    """annfw_dot_m4.S with DSP (M4), without (M3), annfw_dot_v6m.S on its own stream (M0)."""
     mp, src = nets[key]
     doc = _verify(mp, src, "--vectors", "300", "--target", core)
     assert doc["rc"] == 0 and doc["mismatches"] == 0, doc
 
 
 @needs_arm
-def test_bench_m4_split_and_stack(nets):
+def test_one_lsb_of_the_v6m_stream_is_caught_on_m0(nets, tmp_path):
+    """The M0 compiles the ARMv6-M stream: one LSB more on one of its weights is a mismatch there."""
+    mp, src = nets["odd"]
+    out = _perturbed(src, tmp_path, lambda t: _bump_weight(t, v6m=True))
+    doc = _verify(mp, out, "--vectors", "300", "--target", "qemu-m0")
+    assert doc["rc"] == 1 and doc["mismatches"] > 0
+
+
+def _bench(mp, src, core: str) -> tuple[dict, dict]:
     from annfw.cli import main
     import contextlib
     import io
 
-    mp, src = nets["wide"]
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        assert main(["bench", str(mp), "--source", str(src), "--target", "qemu-m4", "--calls", "10", "--json"]) == 0
+        assert main(["bench", str(mp), "--source", str(src), "--target", core, "--calls", "10", "--json"]) == 0
     summary = json.loads(buf.getvalue().strip().splitlines()[-1])
-    b = summary["blocks"]["wide_net"]
+    return summary, next(iter(summary["blocks"].values()))
+
+
+# the issue's figures: instructions per MAC of the whole step on the M4 (1.3) and the M0 (5); stack
+# <= 2 B x (the two widest adjacent layers) + 128 B on every core
+PER_MAC = {"qemu-m4": 1.3, "qemu-m0": 5.0, "qemu-m3": 4.0, "qemu-m33": 1.3}
+
+
+@needs_arm
+@pytest.mark.parametrize("core", list(PER_MAC))
+def test_bench_split_and_stack(nets, core):
+    mp, src = nets["wide"]
+    summary, b = _bench(mp, src, core)
     assert b["mismatches"] == 0 and b["macs"] == 32 * 64 + 64 * 64 + 64 * 8 and b["hidden_activations"] == 128
-    assert b["stack_bytes"] <= 2 * (64 + 64) + 128
-    assert b["instructions_per_mac"] <= 1.3
+    assert 0 < b["stack_bytes"] <= 2 * (64 + 64) + 128   # measured (the M0 read 0 B before)
+    assert b["instructions_per_mac"] <= PER_MAC[core]
     assert 0 < b["mac_loop_instructions"] < b["instructions_mean"]
     assert b["mac_loop_instructions"] + b["other_instructions"] == pytest.approx(b["instructions_mean"], abs=0.2)
     assert b["mac_loop_cycles"] > b["mac_loop_instructions"] and b["cycles_mean"] > b["instructions_mean"]
-    from annfw.codegen.targets.bench import print_bench
-    text = io.StringIO()
-    print_bench(summary, text)
-    assert "MAC loops" in text.getvalue() and "modelled cycles" in text.getvalue()
+    if core == "qemu-m4":
+        from annfw.codegen.targets.bench import print_bench
+        import io
+        text = io.StringIO()
+        print_bench(summary, text)
+        assert "MAC loops" in text.getvalue() and "modelled cycles" in text.getvalue()
