@@ -41,13 +41,13 @@ an estimate; the per-function attribution printed with --json (instructions insi
 function symbol) is exact where the kernels are functions (annfw_dot*, arm_nn_vec_mat_mult*,
 tanhf).
 
-Cycle model (zero-wait memory, no flash wait states; Cortex-M4 TRM timings): 1 per instruction,
-except single LDR/STR 2 (1 when it follows another single load/store: N in a row take N + 1),
-LDRD/STRD 3, LDM/STM/PUSH/POP and VLDM/VSTM/VPUSH/VPOP 1 + N (N words), VLDR/VSTR 2, VMLA/VMLS/VFMA
-family 3, VDIV/VSQRT 14, SDIV/UDIV 12 (worst case), and + P = 2 pipeline refill cycles for every
-taken branch (any block left other than by falling through: B, BL, BX, POP {pc}, CBZ...).  IT
-counts 1.  Conditional instructions skipped inside IT blocks count their full cost.
-Measured on the chip (DWT->CYCCNT) is what decides; this is an estimate of the mix.
+Cycles: the per-instruction Cortex-M4 model of annfw.codegen.targets.cycles (the one ``annfw
+bench`` reports; zero-wait memory, no flash wait states, Cortex-M4 TRM timings: 1 per
+instruction, single LDR/STR 2 but N in a row N + 1, LDRD/STRD 3, LDM/STM/PUSH/POP and the VFP
+multiple transfers 1 + N, VLDR/VSTR 2, the VMLA/VFMA family 3, VDIV/VSQRT 14, SDIV/UDIV 12, + 2
+refill cycles for every taken branch; IT counts 1, skipped conditional instructions their full
+cost), applied to the blocks unicorn executed.  Measured on the chip (DWT->CYCCNT) is what
+decides; this is an estimate of the mix.
 """
 
 from __future__ import annotations
@@ -71,6 +71,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from annfw.codegen.targets import icount, qemu_m4  # noqa: E402
+from annfw.codegen.targets.bench import mac_ranges  # noqa: E402
+from annfw.codegen.targets.cycles import P_REFILL, BlockCycles  # noqa: E402
 
 FLOAT_ABI = "hard"
 OPT = "-O2"
@@ -208,79 +210,16 @@ def cmsis_c(layers, r: float, with_act: bool) -> tuple[str, dict]:
     return "\n".join(out), {"layers": scales, "out_lsb": r / 32768.0}
 
 
-# --- cycle model ---------------------------------------------------------------------------
-
-P_REFILL = 2
-_LS_SINGLE = re.compile(r"^(ldr|str)(b|h|sb|sh|ex|exb|exh|t|bt|ht|sbt|sht)?$")
-
-
-def _nregs(ops: str) -> int:
-    m = re.search(r"\{([^}]*)\}", ops)
-    if not m:
-        return 1
-    n = 0
-    for part in m.group(1).split(","):
-        part = part.strip()
-        if "-" in part:
-            a, b = part.split("-")
-            n += int(b.strip()[1:]) - int(a.strip()[1:]) + 1
-        elif part:
-            n += 1
-    if re.search(r"\bd\d", m.group(1)):
-        n *= 2
-    return n
-
-
-def disassemble(elf: Path) -> dict[int, tuple[str, str]]:
-    txt = subprocess.run(["arm-none-eabi-objdump", "-d", "--no-show-raw-insn", str(elf)],
-                         capture_output=True, text=True, check=True).stdout
-    insns = {}
-    for line in txt.splitlines():
-        m = re.match(r"^\s*([0-9a-f]+):\s+([a-z][a-z0-9.]*)\s*(.*)$", line)
-        if m and not m.group(2).startswith("."):
-            insns[int(m.group(1), 16)] = (m.group(2), m.group(3))
-    return insns
-
-
-_COND = ("eq", "ne", "cs", "cc", "mi", "pl", "vs", "vc", "hi", "ls", "ge", "lt", "gt", "le", "al", "hs", "lo")
-
-
-def insn_cycles(mn: str, ops: str, prev_ls: bool) -> tuple[int, bool]:
-    """(cycles, is a single load/store) of one instruction, not counting a taken branch."""
-    base = mn.split(".")[0]
-    if base.startswith("v"):
-        if base.startswith(("vldm", "vstm", "vpush", "vpop")):
-            return 1 + _nregs(ops), False
-        if base.startswith(("vldr", "vstr")):
-            return 2, False
-        if base.startswith(("vmla", "vmls", "vnmla", "vnmls", "vfma", "vfms", "vfnma", "vfnms")):
-            return 3, False
-        if base.startswith(("vdiv", "vsqrt")):
-            return 14, False
-        return 1, False
-    if base[-2:] in _COND and len(base) > 2 and base[:-2] in ("b", "bx", "ldr", "str", "mov", "pop", "add"):
-        base = base[:-2]
-    if base.startswith(("ldm", "stm", "push", "pop")):
-        return 1 + _nregs(ops), False
-    if base in ("ldrd", "strd"):
-        return 3, False
-    if base in ("sdiv", "udiv"):
-        return 12, False
-    if _LS_SINGLE.match(base):
-        return (1 if prev_ls else 2), True
-    return 1, False
-
-
 class Profiler:
     """Counts executed unicorn blocks and taken exits on an M4Machine; turns them into
-    instructions/cycles per function symbol."""
+    instructions/cycles per function symbol (cycles: annfw.codegen.targets.cycles, the model
+    ``annfw bench`` uses)."""
 
     def __init__(self, m: icount.M4Machine, elf: Path):
         import unicorn as uc_mod
 
         self.m = m
-        self.insns = disassemble(elf)
-        self.addrs = sorted(self.insns)
+        self.bc = BlockCycles(elf, qemu_m4._tool("objdump"))
         funcs = sorted((v & ~1, s, name) for name, (v, s, info) in m.image.symbols.items()
                        if (info & 0xF) == 2 and s)
         self.f_lo = [f[0] for f in funcs]
@@ -288,7 +227,7 @@ class Profiler:
         self.blocks: Counter = Counter()
         self.taken: Counter = Counter()
         self.prev = None
-        self._cache: dict = {}
+        self.mac = mac_ranges(elf)   # annfw's MAC loops (annfw_mac_begin_*..annfw_mac_end_*), [] for others
         m.uc.hook_add(uc_mod.UC_HOOK_BLOCK, self._on_block)
 
     def _on_block(self, uc, address, size, _user):
@@ -313,24 +252,12 @@ class Profiler:
         return "?"
 
     def _block(self, key):
-        got = self._cache.get(key)
-        if got is None:
-            addr, size = key
-            i = bisect.bisect_left(self.addrs, addr)
-            n = cyc = 0
-            prev_ls = False
-            while i < len(self.addrs) and self.addrs[i] < addr + size:
-                c, prev_ls = insn_cycles(*self.insns[self.addrs[i]], prev_ls)
-                cyc += c
-                n += 1
-                i += 1
-            got = (n, cyc, self.func_of(addr))
-            self._cache[key] = got
-        return got
+        n, cyc = self.bc.block(key)
+        return n, cyc, self.func_of(key[0])
 
     def summary(self, calls: int) -> dict:
         per_fn: dict[str, list[float]] = {}
-        tot_i = tot_c = 0
+        tot_i = tot_c = mac_i = mac_c = 0
         for key, k in self.blocks.items():
             n, cyc, fn = self._block(key)
             cyc_all = cyc * k + P_REFILL * self.taken.get(key, 0)
@@ -339,7 +266,11 @@ class Profiler:
             e[1] += cyc_all
             tot_i += n * k
             tot_c += cyc_all
+            if any(lo <= key[0] < hi for lo, hi in self.mac):
+                mac_i += n * k
+                mac_c += cyc_all
         return {"instructions": tot_i / calls, "cycles": tot_c / calls,
+                "mac_loop": ({"instructions": mac_i / calls, "cycles": mac_c / calls} if self.mac else None),
                 "functions": {f: {"instructions": round(v[0] / calls, 1), "cycles": round(v[1] / calls, 1)}
                               for f, v in sorted(per_fn.items(), key=lambda kv: -kv[1][0])}}
 
@@ -475,6 +406,7 @@ def measure(arch: list[int], seed: int, n: int, cmsis: Path | None, tmp: Path, b
             "activation_instructions": mean - float(np.mean(lin_counts)),
             "flash_bytes": qemu_m4.elf_sizes(elf)["flash"] - base_flash,
             "max_abs_error": err, "max_error_share_of_span": err / span,
+            "mac_loop": prof["mac_loop"],   # annfw: inside its MAC loops, exact (bench's split)
             "functions": prof["functions"],
         }
 
@@ -517,6 +449,14 @@ def main(argv=None) -> int:
     ap.add_argument("--cmsis-nn", type=Path, help="a checkout of github.com/ARM-software/CMSIS-NN (its root)")
     ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     args = ap.parse_args(argv)
+    for a in args.arch or []:
+        if not re.fullmatch(r"[1-9]\d*(-[1-9]\d*){2,}", a):
+            print(f"--arch {a!r}: expected widths joined by '-' (inputs, at least one tanh hidden layer, outputs), each >= 1, e.g. 16-32-32-4",
+                  file=sys.stderr)
+            return 2
+    if args.n < 1:
+        print(f"--n {args.n}: expected at least 1 inference", file=sys.stderr)
+        return 2
     if not qemu_m4.toolchain_available():
         print("needs arm-none-eabi-gcc", file=sys.stderr)
         return 3
@@ -552,8 +492,14 @@ def main(argv=None) -> int:
                   f"{v['activation_instructions']:>7.1f} {v['cycles_model']:>8.0f} {v['cycles_per_mac']:>7.2f} "
                   f"{v['flash_bytes']:>8} {v['max_abs_error']:>9.2e} {v['max_error_share_of_span']:>8.1e}")
     print("instr = instructions per inference (mean), counted; MAC part = the build without hidden activations, "
-          "act = the difference;\n*cycles from the per-instruction model in this file's docstring (zero-wait "
+          "act = the difference;\n*cycles from the per-instruction model of annfw.codegen.targets.cycles (zero-wait "
           "memory), not measured; flash = ELF with the network minus ELF without it")
+    for net in nets:
+        ml = net["results"]["annfw"].get("mac_loop")
+        if ml:
+            print(f"annfw {net['arch']}: MAC loops (exact, annfw_mac_begin_*..annfw_mac_end_*) {ml['instructions']:.0f} "
+                  f"instructions ({ml['instructions'] / net['macs']:.3f}/MAC), {ml['cycles']:.0f} cycles; the rest "
+                  f"{net['results']['annfw']['instructions_mean'] - ml['instructions']:.0f} instructions")
     if args.json:
         print(json.dumps({"target": "qemu-m4", "seed": args.seed, "n": args.n, "annfw": annfw_rev,
                           "cmsis_nn": cmsis_rev, "networks": nets}, sort_keys=True))
