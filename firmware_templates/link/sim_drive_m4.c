@@ -27,17 +27,27 @@
 #endif
 #define SIM_SYST_RVR (*(volatile uint32_t *)0xE000E014u)
 #define SIM_SYST_CVR (*(volatile uint32_t *)0xE000E018u)
+#define SIM_ICSR (*(volatile uint32_t *)0xE000ED04u)
+#define SIM_ICSR_PENDSTSET (1u << 26)
 
-/* The DAQ clock (1 us): SysTick's tick count and its down-counter, read until no tick came between. */
+/* The DAQ clock (1 us): SysTick's tick count and its down-counter.  The counter may have wrapped with its
+ * interrupt still pending (not yet counted): then the time is in the next tick.  Read again when a tick was
+ * counted in between. */
 static uint32_t xcp_now_us(void *ctx)
 {
-    uint32_t t, cv;
+    uint32_t t, cv0, cv1, pend;
     (void)ctx;
     do {
         t = port_ticks();
-        cv = SIM_SYST_CVR;
+        cv0 = SIM_SYST_CVR;
+        pend = SIM_ICSR & SIM_ICSR_PENDSTSET;   /* a wrap before this read is pending here ... */
+        cv1 = SIM_SYST_CVR;                     /* ... and then this value is after it */
     } while (t != port_ticks());
-    return t * (1000000u / SIM_TICK_HZ) + (SIM_SYST_RVR - cv) / (ANNFW_CORE_HZ / 1000000u);
+    if (pend) {
+        t++;
+        cv0 = cv1;
+    }
+    return t * (1000000u / SIM_TICK_HZ) + (SIM_SYST_RVR - cv0) / (ANNFW_CORE_HZ / 1000000u);
 }
 
 /* port_idle with UART1's ring checked too: a byte that came before the check is not slept on. */

@@ -9,8 +9,6 @@ own 400 Hz loop, DAQ on event 0 with every sample present.
 
 from __future__ import annotations
 
-import contextlib
-import logging
 import os
 import re
 import signal
@@ -18,7 +16,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -30,58 +28,20 @@ from annfw.hil.drive_sim import run_period  # noqa: E402
 from annfw.hil.drive_target import board_identity, build_sim_drive_m4, run_drive_pil  # noqa: E402
 from annfw.hil.link import ExpectedIdentity, LinkSession  # noqa: E402
 from annfw.hil.transport import SerialMessageTransport, SerialTransport  # noqa: E402
-from annfw.hil.xcp_sxi import QemuSxiTarget, open_url  # noqa: E402
+from annfw.hil.xcp_sxi import QemuSxiTarget  # noqa: E402
 from annfw.models.board import load_board  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
 
 from .test_xcp_daq import four_byte_signals  # noqa: E402
 from .test_xcp_tcp import ERR_OUT_OF_RANGE, SIZE, _characteristics, _s32, _u32  # noqa: E402
-from .xcp_helpers import BOARD, daq_collector, error_code, free_port, gaps, measurements, wait_listening  # noqa: E402
+from .xcp_helpers import (BOARD, daq_collector, error_code, free_port, gaps, measurements, sxi_config_file,  # noqa: E402
+                          sxi_master, wait_listening)
 
 pytestmark = pytest.mark.skipif(
     bool(qemu_m4.missing_tools()),
     reason=f"the qemu-m4 target needs {', '.join(qemu_m4.missing_tools())} (scripts/bootstrap.sh)")
 
-SXI = {"bitrate": 1_000_000, "header_format": "HEADER_LEN_CTR_WORD", "tail_format": "CHECKSUM_WORD"}
 DAQ_S = 5.5
-
-
-def sxi_config(url: str) -> Any:
-    """A pyxcp application for XCP on SxI at ``url`` (configured in code)."""
-    from pyxcp.config import create_application_from_config, set_application
-
-    app = create_application_from_config({"Transport": {"SxI": {"port": url, **SXI}, "timeout": 2.0},
-                                          "General": {"disable_error_handling": True}}, log_level=logging.WARNING)
-    app.transport.layer = "SXI"
-    set_application(app)
-    return app
-
-
-def sxi_config_file(path: Path, url: str) -> Path:
-    """The same as a pyxcp configuration file (for xcp-fetch-a2l -c FILE)."""
-    path.write_text("c = get_config()  # noqa\nc.Transport.layer = 'SXI'\n"
-                    f"c.Transport.SxI.port = '{url}'\n"
-                    + "".join(f"c.Transport.SxI.{k} = {v!r}\n" for k, v in SXI.items()))
-    return path
-
-
-@contextlib.contextmanager
-def sxi_master(url: str, policy: Any = None) -> Iterator[Any]:
-    """pyxcp's Master on SxI over pyserial's socket:// (TCP_NODELAY set), XCP-connected."""
-    from pyxcp.master import Master
-
-    app = sxi_config(url)
-    port = open_url(url)
-    try:
-        with Master("sxi", config=app, policy=policy, transport_layer_interface=port) as x:
-            x.connect()
-            try:
-                yield x
-            finally:
-                with contextlib.suppress(Exception):
-                    x.disconnect()
-    finally:
-        port.close()   # pyxcp leaves a port it was given open; QEMU's UART1 takes one client at a time
 
 
 @pytest.fixture(scope="module")
@@ -242,7 +202,9 @@ def test_daq_on_event_0_over_sxi_in_stream_mode_has_every_sample(sig) -> None:
     assert gaps(counts) == 0, "control_step_count is not consecutive"
     assert all(b > a for a, b in zip(counts, counts[1:]))
     dt = np.diff(np.array([r["ts_ns"] for r in rows], dtype=np.int64)) / 1e6
-    assert (dt > 0).all()
+    # never backwards; two steps may share a microsecond when QEMU, late on a loaded host, has not yet run
+    # SysTick's reload (its counter then reads 0 until it does) and the loop runs a late period right away
+    assert (dt >= 0).all(), dt.min()
     assert 2.4 <= float(np.median(dt)) <= 2.6, np.median(dt)
     assert cli.returncode in (0, 130), err[-2000:]
 

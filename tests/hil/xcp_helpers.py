@@ -202,3 +202,48 @@ def can_master(interface: str, port: int, policy: Any = None, **extra: Any) -> I
         finally:
             with contextlib.suppress(Exception):
                 x.disconnect()
+
+
+# ---------------------------------------------------------------- XCP on SxI (the QEMU M4's UART1)
+
+SXI = {"bitrate": 1_000_000, "header_format": "HEADER_LEN_CTR_WORD", "tail_format": "CHECKSUM_WORD"}
+
+
+def sxi_config(url: str) -> Any:
+    """A pyxcp application for XCP on SxI at ``url`` (configured in code)."""
+    from pyxcp.config import create_application_from_config, set_application
+
+    app = create_application_from_config({"Transport": {"SxI": {"port": url, **SXI}, "timeout": 2.0},
+                                          "General": {"disable_error_handling": True}}, log_level=logging.WARNING)
+    app.transport.layer = "SXI"
+    set_application(app)
+    return app
+
+
+def sxi_config_file(path: Path, url: str) -> Path:
+    """The same as a pyxcp configuration file (for xcp-fetch-a2l -c FILE)."""
+    path.write_text("c = get_config()  # noqa\nc.Transport.layer = 'SXI'\n"
+                    f"c.Transport.SxI.port = '{url}'\n"
+                    + "".join(f"c.Transport.SxI.{k} = {v!r}\n" for k, v in SXI.items()))
+    return path
+
+
+@contextlib.contextmanager
+def sxi_master(url: str, policy: Any = None) -> Iterator[Any]:
+    """pyxcp's Master on SxI over pyserial's socket:// (TCP_NODELAY set), XCP-connected."""
+    from pyxcp.master import Master
+
+    from annfw.hil.xcp_sxi import open_url
+
+    app = sxi_config(url)
+    port = open_url(url)
+    try:
+        with Master("sxi", config=app, policy=policy, transport_layer_interface=port) as x:
+            x.connect()
+            try:
+                yield x
+            finally:
+                with contextlib.suppress(Exception):
+                    x.disconnect()
+    finally:
+        port.close()   # pyxcp leaves a port it was given open; QEMU's UART1 takes one client at a time

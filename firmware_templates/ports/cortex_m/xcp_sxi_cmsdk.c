@@ -97,7 +97,7 @@ int xcp_sxi_cmsdk_service(xcp_sxi_cmsdk_t *s, annfw_xcp_t *x, uint32_t now_ms)
     cmsdk_uart_t *u = SXI_UART;
     uint8_t buf[32];
     size_t n;
-    unsigned rounds;
+    unsigned rounds, sent;
     int got = 0;
     while ((n = sxi_read(buf, sizeof buf)) > 0u) {
         annfw_xcp_sxi_rx(&s->sxi, x, buf, n);
@@ -108,24 +108,27 @@ int xcp_sxi_cmsdk_service(xcp_sxi_cmsdk_t *s, annfw_xcp_t *x, uint32_t now_ms)
     } else if (s->sxi.have != 0u && now_ms - s->last_rx_ms >= ANNFW_XCP_SXI_IDLE_MS) {
         annfw_xcp_sxi_idle(&s->sxi, x);
     }
-    /* at most 64 messages (or checksum chunks) per round, so the link on UART0 is served too */
-    for (rounds = 0; rounds < 64u; rounds++) {
+    /* at most ANNFW_XCP_SXI_TX_ROUND bytes (and 8 checksum chunks) per round: the main loop comes back to
+     * the link and the drive's period (in QEMU the UART never pushes back, so this is what bounds a round) */
+    for (rounds = 0, sent = 0; rounds < 8u && sent < ANNFW_XCP_SXI_TX_ROUND;) {
         if (s->tx_off == s->tx_len) {
             s->tx_len = annfw_xcp_sxi_tx(&s->sxi, x, s->tx, (uint16_t)sizeof s->tx);
             s->tx_off = 0;
             if (s->tx_len == 0u) {
                 if (annfw_xcp_pending(x)) {
+                    rounds++;
                     continue;   /* a BUILD_CHECKSUM chunk was done: the next one */
                 }
                 return 0;       /* nothing to send */
             }
             s->tx_msgs++;
         }
-        while (s->tx_off < s->tx_len && !(u->STATE & CMSDK_UART_STATE_TXFULL)) {
+        while (s->tx_off < s->tx_len && sent < ANNFW_XCP_SXI_TX_ROUND && !(u->STATE & CMSDK_UART_STATE_TXFULL)) {
             u->DATA = s->tx[s->tx_off++];
+            sent++;
         }
         if (s->tx_off < s->tx_len) {
-            return 1;           /* the UART is full: the rest on the next round */
+            return 1;           /* the UART is full, or the round's bytes are out: the rest next round */
         }
     }
     return 1;

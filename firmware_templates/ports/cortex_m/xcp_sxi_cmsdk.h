@@ -10,7 +10,8 @@
  * the core from port_idle's WFI like one on UART0 (polled RX would wait for the next SysTick).  The
  * main loop hands them to the framing (annfw_xcp_sxi_rx), and after ANNFW_XCP_SXI_IDLE_MS without a
  * byte calls annfw_xcp_sxi_idle.  Transmit: non-blocking; the message being sent goes out while the
- * UART takes bytes (TXFULL clear), the next one is framed when it is done.  Everything but the
+ * UART takes bytes (TXFULL clear), at most ANNFW_XCP_SXI_TX_ROUND bytes per call, the next message is
+ * framed when it is done.  Everything but the
  * ring's producer runs in the main loop; the DAQ events only fill the slave's queues.
  */
 #ifndef ANNFW_XCP_SXI_CMSDK_H
@@ -37,6 +38,9 @@
 #endif
 #ifndef ANNFW_XCP_SXI_RX_BUFFER
 #define ANNFW_XCP_SXI_RX_BUFFER 256u           /* a power of two */
+#endif
+#ifndef ANNFW_XCP_SXI_TX_ROUND
+#define ANNFW_XCP_SXI_TX_ROUND 80u             /* bytes per xcp_sxi_cmsdk_service call, at most */
 #endif
 #ifndef ANNFW_XCP_SXI_MAX_DTO_BUF
 #define ANNFW_XCP_SXI_MAX_DTO_BUF 64u          /* >= ANNFW_XCP_SXI_MAX_DTO and ANNFW_XCP_SXI_MAX_CTO */
