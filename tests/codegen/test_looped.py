@@ -190,3 +190,29 @@ def test_bench_split_and_stack(nets, core):
         text = io.StringIO()
         print_bench(summary, text)
         assert "MAC loops" in text.getvalue() and "modelled cycles" in text.getvalue()
+
+
+def _tanh_exhaustive(src: Path, tmp: Path, core: str, defines=()) -> tuple[int, int]:
+    import struct
+
+    runner = ROOT / "tests" / "codegen" / "c" / "dot_tanh_exhaustive.c"
+    elf = qemu_m4.build_elf([runner, *(src / f for f in ("annfw_dot.c", "annfw_dot_m4.S", "annfw_dot_v6m.S",
+                                                          "annfw_tanh.c"))],
+                            [src], tmp / core, name="dot_tanh", core=core, defines=defines)
+    return struct.unpack("<II", qemu_m4.run_elf(elf, b"", 120, core=core))
+
+
+@needs_arm
+@pytest.mark.parametrize("core", ["qemu-m4", "qemu-m3", "qemu-m0"])
+def test_kernel_tanh_exhaustive(nets, tmp_path, core):
+    """The tanh of annfw_dot32_tanh (SMLAWB on the M4; MUL + ADD asr on the M3; MULS + ASRS with
+    no USAT on the M0) equals annfw_tanh_q16_q15 for every z in [-(2^19 + 256), 2^19 + 256]
+    (every count of the table and past its saturation) and far values up to 2^29."""
+    bad, n = _tanh_exhaustive(nets["wide"][1], tmp_path, core)
+    assert n == 4099 * 256 + 15 and bad == 0   # 4099 calls of 256 consecutive z, then the far ones
+
+
+@needs_arm
+def test_kernel_tanh_check_catches_one_lsb(nets, tmp_path):
+    bad, _ = _tanh_exhaustive(nets["wide"][1], tmp_path, "qemu-m0", defines=["ANNFW_TEST_FLIP=-300000"])
+    assert bad == 1
