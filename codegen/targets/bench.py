@@ -65,14 +65,20 @@ class UnicornM4Target:
         self.builds: dict[str, dict] = {}  # block -> sizes, functions
         self.runs: dict[str, icount.ProgramRun] = {}
         self._exe_block: dict[str, str] = {}
+        # a variant of the runners (benchmarks/control_step_cases.py --xcp-entries): more sources (names in
+        # the generated source directory), defines, and functions counted beside the block's own
+        self.extra_sources: list[str] = []
+        self.defines: list[str] = []
+        self.extra_functions: list[str] = []
 
     def build_runner(self, sources, include_dirs, work, exe_name):
         from ..verify import read_manifest
 
         block = self.block or (exe_name[: -len("_runner")] if exe_name.endswith("_runner") else exe_name)
         suffix = "m4" if self.core.target == "qemu-m4" else self.core.target[len("qemu-"):]
-        elf = qemu_m4.build_elf(sources, include_dirs, Path(work) / f"{block}-{suffix}", self.float_abi, self.opt,
-                                name=exe_name, core=self.core)
+        extra = [Path(include_dirs[0]) / s for s in self.extra_sources]
+        elf = qemu_m4.build_elf([*sources, *extra], include_dirs, Path(work) / f"{block}-{suffix}", self.float_abi,
+                                self.opt, name=exe_name, core=self.core, defines=self.defines)
         manifest = read_manifest(Path(include_dirs[0]))
         blocks = manifest.doc.get("blocks", [])
         entry = next((b for b in blocks if b.get("name") == block), None)
@@ -97,7 +103,8 @@ class UnicornM4Target:
             "own_files": own, "claimed": sorted(claimed), "sources": srcs, "src_dir": manifest.dir,
             "headers": [f["path"] for f in manifest.files if f["path"].endswith(".h")],
             "sizes": {f: dict(find(objs, f) or {"flash": 0, "ram": 0}) for f in srcs},
-            "functions": sorted({fn for f in own for fn in (find(funcs, f) or []) if "." not in fn}),
+            "functions": sorted({fn for f in own for fn in (find(funcs, f) or []) if "." not in fn}
+                                | set(self.extra_functions)),
         }
         self._exe_block[str(elf)] = block
         return elf

@@ -15,8 +15,10 @@
  * compiler must not move the data stores after it (one core: no hardware barrier needed) */
 #if defined(__GNUC__) || defined(__clang__)
 #define XCP_BARRIER() __asm__ __volatile__("" ::: "memory")
+#define XCP_NOINLINE __attribute__((noinline))
 #else
 #define XCP_BARRIER() ((void)0)
+#define XCP_NOINLINE
 #endif
 
 #define QB ((uint32_t)ANNFW_XCP_QUEUE_BYTES)
@@ -131,7 +133,33 @@ static void publish_masks(annfw_xcp_t *x)
         if (d->running && d->event < ANNFW_XCP_N_EVENTS) m[d->event] = (uint16_t)(m[d->event] | (1u << i));
     }
     XCP_BARRIER();
-    for (i = 0; i < ANNFW_XCP_N_EVENTS; i++) x->ev_mask[i] = m[i];   /* one aligned store each */
+    for (i = 0; i < ANNFW_XCP_N_EVENTS; i++) {
+        /* the short path off, the mask (one aligned store), then the short path's list, if any: an event
+         * preempting this sees a consistent set at every step */
+        x->fast[i].on = 0;
+        XCP_BARRIER();
+        x->ev_mask[i] = m[i];
+        XCP_BARRIER();
+        if (m[i] != 0u && (m[i] & (m[i] - 1u)) == 0u) {
+            uint8_t l = 0;
+            const annfw_xcp_daq_t *d;
+            const annfw_xcp_odt_t *o;
+            while (!(m[i] & (1u << l))) l++;
+            d = &x->daq[l];
+            o = &x->odt[d->first_odt];
+            if (d->words && d->n_odt == 1u && d->prescaler <= 1u) {
+                annfw_xcp_fast_t *f = &x->fast[i];
+                f->need = d->sample_bytes;
+                f->hdr = o->hdr & 0xFFFFFFu;
+                f->src = x->src + o->first;
+                f->src4 = f->src + (o->n & ~3u);
+                f->src_end = f->src + o->n;
+                f->q = &x->q[i];
+                XCP_BARRIER();
+                f->on = 1;
+            }
+        }
+    }
 }
 
 static int any_running(const annfw_xcp_t *x)
@@ -183,11 +211,22 @@ static uint8_t prepare_list(annfw_xcp_t *x, annfw_xcp_daq_t *d)
     uint32_t total = 0;
     uint8_t o;
     if (d->event >= ANNFW_XCP_N_EVENTS || d->n_odt == 0u) return ANNFW_XCP_ERR_DAQ_CONFIG;
+    d->words = (d->mode & MODE_TIMESTAMP) ? 1u : 0u;   /* the word path writes the timestamp */
     for (o = 0; o < d->n_odt; o++) {
-        uint32_t n = 1u + x->odt[d->first_odt + o].bytes;
+        annfw_xcp_odt_t *od = &x->odt[d->first_odt + o];
+        uint32_t n = 1u + od->bytes;
+        uint8_t j;
         if (o == 0u && (d->mode & MODE_TIMESTAMP)) n += x->cfg.ts_bytes;
         if (n > x->cfg.max_dto) return ANNFW_XCP_ERR_DAQ_CONFIG;
         total += 2u + n;
+        od->plen = (uint16_t)n;
+        od->hdr = n | ((uint32_t)(d->first_odt + o) << 16) | ((uint32_t)od->n << 24);
+        od->words = 1;
+        for (j = 0; j < od->n; j++) {
+            if (x->entry[od->first + j].size != 4u) od->words = 0;
+            x->src[od->first + j] = x->entry[od->first + j].ptr;
+        }
+        if (!od->words) d->words = 0;
     }
     /* at most half the queue: an empty queue then always takes a sample, wherever its head is */
     if (2u * total + 2u > QB) return ANNFW_XCP_ERR_MEMORY_OVERFLOW;
@@ -922,84 +961,217 @@ void annfw_xcp_rx_cto(annfw_xcp_t *x, const uint8_t *p, uint16_t len)
 
 /* One sample of list d into queue q: every ODT as [len u16][PID][timestamp?][entries], the
  * whole sample in one contiguous reservation (all of it or, on a full queue, none). */
-static void daq_sample(const annfw_xcp_t *x, annfw_xcp_queue_t *q, annfw_xcp_daq_t *d, uint32_t t_us)
+/* n 4-byte words from the addresses s[0 .. n) to p: four at a time (one LDM of the addresses, then a load and a
+ * store each, unaligned ones on Cortex-M3/M4/M7; byte accesses where the core has none). */
+static uint8_t *copy_words(uint8_t *p, const uint8_t *const *s, uint32_t n)
 {
-    const uint32_t need = d->sample_bytes;
-    const uint32_t h = q->head, t = q->tail;
-    uint32_t pos;
-    uint8_t *p;
-    const annfw_xcp_odt_t *o;
-    uint8_t k;
-    if (d->prescaler > 1u) {
-        if (++d->pre_cnt < d->prescaler) return;
-        d->pre_cnt = 0;
+    for (; n >= 4u; n -= 4u, s += 4, p += 16) {
+        const uint8_t *a = s[0], *b = s[1], *c = s[2], *d = s[3];
+        uint32_t va, vb, vc, vd;
+        memcpy(&va, a, 4);
+        memcpy(&vb, b, 4);
+        memcpy(&vc, c, 4);
+        memcpy(&vd, d, 4);
+        memcpy(p, &va, 4);
+        memcpy(p + 4, &vb, 4);
+        memcpy(p + 8, &vc, 4);
+        memcpy(p + 12, &vd, 4);
     }
+    for (; n > 0u; n--, s++, p += 4) memcpy(p, *s, 4);
+    return p;
+}
+
+/* One sample of list d into queue q: per ODT its packet length (u16), the PID, [the first: the timestamp],
+ * the entries' bytes.  The event context's only work, so it is kept short: the packet lengths, the all-words
+ * flags and the entries' addresses in one array are set at start (prepare_list); a word entry costs about
+ * four instructions (copy_words). */
+static uint8_t *reserve(annfw_xcp_queue_t *q, uint32_t need)
+{
+    const uint32_t h = q->head, t = q->tail;
     if (h >= t) {
-        if (QB - h > need || (QB - h == need && t != 0u)) {
-            pos = h;
-        } else if (t > need) {
+        if (QB - h > need || (QB - h == need && t != 0u)) return q->buf + h;
+        if (t > need) {
             if (QB - h >= 2u) {
                 q->buf[h] = 0;      /* wrap marker: the reader goes on at 0 */
                 q->buf[h + 1u] = 0;
             }
-            pos = 0;
-        } else {
-            q->overloads++;
-            return;
+            return q->buf;
         }
     } else if (t - h > need) {
-        pos = h;
-    } else {
-        q->overloads++;
-        return;
+        return q->buf + h;
     }
-    p = q->buf + pos;
-    o = &x->odt[d->first_odt];
-    for (k = 0; k < d->n_odt; k++, o++) {
-        const annfw_xcp_entry_t *e = &x->entry[o->first];
-        uint32_t n = 1u + o->bytes;
-        uint8_t j;
-        if (k == 0u && (d->mode & MODE_TIMESTAMP)) n += 4u;
-        p[0] = (uint8_t)n;
-        p[1] = (uint8_t)(n >> 8);
-        p[2] = (uint8_t)(d->first_odt + k);
+    q->overloads++;
+    return NULL;
+}
+
+/* An ODT with entries of other sizes (out of line: the event's common case, all words, stays short). */
+static XCP_NOINLINE uint8_t *put_entries(const annfw_xcp_t *x, const annfw_xcp_odt_t *o, uint8_t *p)
+{
+    const annfw_xcp_entry_t *e, *e_end;
+    e = x->entry + o->first;
+    e_end = e + o->n;
+    for (; e < e_end; e++) {
+        switch (e->size) {
+        case 4: memcpy(p, e->ptr, 4); break;
+        case 8: memcpy(p, e->ptr, 8); break;
+        case 2: memcpy(p, e->ptr, 2); break;
+        case 1: *p = *e->ptr; break;
+        default: {
+            uint8_t b;
+            for (b = 0; b < e->size; b++) p[b] = e->ptr[b];
+            break;
+        }
+        }
+        p += e->size;
+    }
+    return p;
+}
+
+static XCP_NOINLINE void daq_sample(const annfw_xcp_t *x, annfw_xcp_queue_t *q, annfw_xcp_daq_t *d,
+                                    uint32_t t_us)
+{
+    uint8_t *p, *start;
+    const annfw_xcp_odt_t *o, *o_end;
+    uint32_t pid;
+    start = p = reserve(q, d->sample_bytes);
+    if (p == NULL) return;
+    pid = d->first_odt;
+    o = x->odt + pid;
+    o_end = o + d->n_odt;
+    p[0] = (uint8_t)o->plen;
+    p[1] = (uint8_t)(o->plen >> 8);
+    p[2] = (uint8_t)pid;
+    p += 3;
+    if (d->mode & MODE_TIMESTAMP) {
+        memcpy(p, &t_us, 4);        /* native order: little-endian (annfw_xcp_init checks) */
+        p += 4;
+    }
+    for (;;) {
+        p = o->words ? copy_words(p, x->src + o->first, o->n) : put_entries(x, o, p);
+        if (++o == o_end) break;
+        pid++;
+        p[0] = (uint8_t)o->plen;
+        p[1] = (uint8_t)(o->plen >> 8);
+        p[2] = (uint8_t)pid;
         p += 3;
-        if (k == 0u && (d->mode & MODE_TIMESTAMP)) {
-            p[0] = (uint8_t)t_us;
-            p[1] = (uint8_t)(t_us >> 8);
-            p[2] = (uint8_t)(t_us >> 16);
-            p[3] = (uint8_t)(t_us >> 24);
-            p += 4;
-        }
-        for (j = 0; j < o->n; j++, e++) {
-            switch (e->size) {
-            case 4: memcpy(p, e->ptr, 4); break;
-            case 8: memcpy(p, e->ptr, 8); break;
-            case 2: memcpy(p, e->ptr, 2); break;
-            case 1: *p = *e->ptr; break;
-            default: {
-                uint8_t b;
-                for (b = 0; b < e->size; b++) p[b] = e->ptr[b];
-                break;
-            }
-            }
-            p += e->size;
-        }
     }
     XCP_BARRIER();
-    pos += need;
-    q->head = (uint16_t)(pos == QB ? 0u : pos);
+    {
+        const uint32_t pos = (uint32_t)(start - q->buf) + d->sample_bytes;
+        q->head = (uint16_t)(pos == QB ? 0u : pos);
+    }
+}
+
+/* daq_sample for a list of words with a timestamp (d->words), the common case: the ODT headers precomputed
+ * (hdr), one sample is its reservation, 3 header bytes and the copies per ODT, the timestamp. */
+static void sample_words(const annfw_xcp_t *x, annfw_xcp_queue_t *q, annfw_xcp_daq_t *d, uint32_t t_us)
+{
+    const annfw_xcp_odt_t *o = x->odt + d->first_odt;
+    const annfw_xcp_odt_t *const o_end = o + d->n_odt;
+    uint8_t *const start = reserve(q, d->sample_bytes);
+    uint8_t *p = start;
+    uint32_t h;
+    if (p == NULL) return;
+    h = o->hdr;
+    p[0] = (uint8_t)h;
+    p[1] = (uint8_t)(h >> 8);
+    p[2] = (uint8_t)(h >> 16);
+    memcpy(p + 3, &t_us, 4);        /* native order: little-endian (annfw_xcp_init checks) */
+    p = copy_words(p + 7, x->src + o->first, h >> 24);
+    while (++o < o_end) {
+        h = o->hdr;
+        p[0] = (uint8_t)h;
+        p[1] = (uint8_t)(h >> 8);
+        p[2] = (uint8_t)(h >> 16);
+        p = copy_words(p + 3, x->src + o->first, h >> 24);
+    }
+    XCP_BARRIER();
+    {
+        const uint32_t pos = (uint32_t)(start - q->buf) + d->sample_bytes;
+        q->head = (uint16_t)(pos == QB ? 0u : pos);
+    }
+}
+
+/* Every list running on event ev: the general path (several lists, several ODTs, other entry sizes, a
+ * prescaler, the queue's wrap or overload). */
+static XCP_NOINLINE void event_lists(annfw_xcp_t *x, uint8_t ev, uint32_t t_us)
+{
+    uint32_t m;
+    annfw_xcp_daq_t *d;
+    m = x->ev_mask[ev];
+    for (d = x->daq; m != 0u; d++, m >>= 1) {
+        if (!(m & 1u)) continue;
+        if (d->prescaler > 1u) {
+            if (++d->pre_cnt < d->prescaler) continue;
+            d->pre_cnt = 0;
+        }
+        if (d->words) {
+            sample_words(x, &x->q[ev], d, t_us);
+        } else {
+            daq_sample(x, &x->q[ev], d, t_us);
+        }
+    }
 }
 
 void annfw_xcp_event(annfw_xcp_t *x, uint8_t ev, uint32_t t_us)
 {
-    uint32_t m;
-    uint8_t l;
+    const annfw_xcp_fast_t *f;
     if (ev >= ANNFW_XCP_N_EVENTS) return;
-    m = x->ev_mask[ev];
-    for (l = 0; m != 0u; l++, m >>= 1) {
-        if (m & 1u) daq_sample(x, &x->q[ev], &x->daq[l], t_us);
+    f = &x->fast[ev];
+    if (f->on) {
+        /* the short path (publish_masks): the same bytes as sample_words */
+        annfw_xcp_queue_t *const q = f->q;
+        const uint32_t need = f->need;
+        const uint32_t h = q->head, t = q->tail;
+        uint32_t pos = h;
+        if (h >= t) {
+            if (QB - h <= need) {
+                if (QB - h == need && t != 0u) {
+                    /* fits exactly before the end */
+                } else if (t > need) {
+                    if (QB - h >= 2u) {
+                        q->buf[h] = 0;      /* wrap marker: the reader goes on at 0 */
+                        q->buf[h + 1u] = 0;
+                    }
+                    pos = 0;
+                } else {
+                    q->overloads++;
+                    return;
+                }
+            }
+        } else if (t - h <= need) {
+            q->overloads++;
+            return;
+        }
+        {
+            uint8_t *p = q->buf + pos;
+            const uint8_t *const *s = f->src;
+            const uint8_t *const *const s4 = f->src4;
+            const uint8_t *const *const s_end = f->src_end;
+            /* the 3 header bytes as one word, its 4th byte then overwritten by the timestamp (a sample is
+             * at least 7 bytes) */
+            memcpy(p, &f->hdr, 4);
+            memcpy(p + 3, &t_us, 4);
+            for (p += 7; s != s4; s += 4, p += 16) {
+                const uint8_t *a = s[0], *b = s[1], *c = s[2], *d = s[3];
+                uint32_t va, vb, vc, vd;
+                memcpy(&va, a, 4);
+                memcpy(&vb, b, 4);
+                memcpy(&vc, c, 4);
+                memcpy(&vd, d, 4);
+                memcpy(p, &va, 4);
+                memcpy(p + 4, &vb, 4);
+                memcpy(p + 8, &vc, 4);
+                memcpy(p + 12, &vd, 4);
+            }
+            for (; s != s_end; s++, p += 4) memcpy(p, *s, 4);
+        }
+        XCP_BARRIER();
+        pos += need;
+        q->head = (uint16_t)(pos == QB ? 0u : pos);
+        return;
     }
+    event_lists(x, ev, t_us);
 }
 
 /* The next DAQ packet of queue q into dst, or 0. */

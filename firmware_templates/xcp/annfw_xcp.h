@@ -177,6 +177,9 @@ struct annfw_xcp_odt_s {
     uint8_t n;
     uint8_t alloc;                 /* its entries are allocated */
     uint16_t bytes;                /* data bytes of the entries */
+    uint8_t words;                 /* set at start: every entry 4 bytes (the event's word-copy loop) */
+    uint16_t plen;                 /* set at start: its packet's length (PID, timestamp, data) */
+    uint32_t hdr;                  /* set at start: plen | PID << 16 | entries << 24 (the word path) */
 };
 typedef struct annfw_xcp_odt_s annfw_xcp_odt_t;
 
@@ -190,6 +193,7 @@ struct annfw_xcp_daq_s {
     uint8_t selected, running;
     uint16_t event;                /* 0xFFFF: not set */
     uint16_t sample_bytes;         /* queue bytes of one sample (set at start) */
+    uint8_t words;                 /* set at start: every entry of every ODT 4 bytes */
 };
 typedef struct annfw_xcp_daq_s annfw_xcp_daq_t;
 
@@ -202,6 +206,19 @@ struct annfw_xcp_queue_s {
     uint8_t buf[ANNFW_XCP_QUEUE_BYTES];
 };
 typedef struct annfw_xcp_queue_s annfw_xcp_queue_t;
+
+/* The event's short path (annfw_xcp_event), set by the main loop with the event's mask: the one running list
+ * when it is one ODT of 4-byte entries with a timestamp and no prescaler. */
+struct annfw_xcp_fast_s {
+    volatile uint32_t on;          /* 0: the general path */
+    uint32_t need;                 /* queue bytes of a sample */
+    uint32_t hdr;                  /* its first 3 bytes: packet length (u16), PID */
+    const uint8_t *const *src;     /* the entries' addresses ... */
+    const uint8_t *const *src4;    /* ... the part copied four at a time ends here ... */
+    const uint8_t *const *src_end; /* ... and all of them here */
+    annfw_xcp_queue_t *q;          /* the event's queue */
+};
+typedef struct annfw_xcp_fast_s annfw_xcp_fast_t;
 
 struct annfw_xcp_s {
     annfw_xcp_cfg_t cfg;
@@ -232,9 +249,11 @@ struct annfw_xcp_s {
     uint8_t next_q;                /* round robin over the event queues */
     uint32_t rx_cmds, rx_errors;   /* commands taken, commands answered with ERR */
     volatile uint16_t ev_mask[ANNFW_XCP_N_EVENTS];   /* running DAQ lists per event (bit = list) */
+    annfw_xcp_fast_t fast[ANNFW_XCP_N_EVENTS];       /* per event, published with its mask */
     annfw_xcp_daq_t daq[ANNFW_XCP_MAX_DAQ];
     annfw_xcp_odt_t odt[ANNFW_XCP_MAX_ODT];
     annfw_xcp_entry_t entry[ANNFW_XCP_MAX_ENTRIES];
+    const uint8_t *src[ANNFW_XCP_MAX_ENTRIES];       /* set at start: entry[i].ptr, contiguous for the event */
     uint8_t dl_buf[ANNFW_XCP_DOWNLOAD_MAX];
     annfw_xcp_queue_t q[ANNFW_XCP_N_EVENTS];
 };

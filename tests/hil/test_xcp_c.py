@@ -296,6 +296,57 @@ def test_full_queue_drops_whole_samples_and_says_so(unit) -> None:
     s.close()
 
 
+@pytest.mark.parametrize("prescaler", [1, 2])
+def test_word_lists_wrap_and_overload_exactly(unit, prescaler) -> None:
+    """A list of 4-byte entries (some unaligned) with timestamps: with prescaler 1 annfw_xcp_event's short path
+    (one ODT of words), with 2 the general one; both give every packet byte for byte across many wraps of the
+    queue, drained at random intervals, the sampled RAM changing between events, and a full queue drops whole
+    samples with one EV_DAQ_OVERLOAD."""
+    rng = random.Random(prescaler)
+    offs = [1, 8, 13, 100, 150, 252]
+    s = connected(unit)
+    for b in (bytes([0xD6]), bytes([0xD5, 0, 1, 0]), bytes([0xD4, 0, 0, 0, 1]),
+              bytes([0xD3, 0, 0, 0, 0, len(offs)]), bytes([0xE2, 0, 0, 0, 0, 0])):
+        assert s.one(b) == bytes([RES])
+    for o in offs:
+        assert s.one(0xE1, 0xFF, 4, 0, u32(o)) == bytes([RES])
+    assert s.one(0xE0, 0x10, 0, 0, 0, 0, prescaler, 0) == bytes([RES])
+    assert s.one(0xDE, 1, 0, 0) == bytes([RES, 0])
+    ram = bytearray(RAM)
+    want: list[bytes] = []
+    calls = 0
+
+    def event(t: int) -> None:
+        nonlocal calls
+        calls += 1
+        s.event(0, t)
+        if calls % prescaler == 0:
+            want.append(bytes([0]) + u32(t) + b"".join(bytes(ram[o:o + 4]) for o in offs))
+
+    t = 0
+    while t < 1500:
+        for _ in range(rng.randrange(1, 60)):
+            if rng.random() < 0.3:
+                o = rng.randrange(0, 252)
+                b = bytes(rng.randrange(256) for _ in range(4))
+                s.ram(o, b)
+                ram[o:o + 4] = b
+            event(t)
+            t += 1
+        assert s.drain() == want
+        want.clear()
+    for _ in range(400 * prescaler):                               # 33-byte samples, 4 KiB, none read
+        event(t)
+        t += 1
+    pk = s.drain()
+    assert pk[0] == bytes([0xFD, 0x09]) and 0 < len(pk) - 1 < len(want)
+    assert pk[1:] == want[:len(pk) - 1]                            # the first ones, whole, in order
+    want.clear()
+    event(t)
+    assert s.drain() == want
+    s.close()
+
+
 def test_garbage_and_truncated_packets(unit) -> None:
     """20 000 random packets (half of them valid command codes with random or truncated bodies),
     with events and drains between: no sanitizer report, every answer a RES, a known ERR, an EV
