@@ -152,8 +152,8 @@ static void publish_masks(annfw_xcp_t *x)
                 f->need = d->sample_bytes;
                 f->hdr = o->hdr & 0xFFFFFFu;
                 f->src = x->src + o->first;
-                f->src4 = f->src + (o->n & ~3u);
-                f->src_end = f->src + o->n;
+                f->n4 = (uint32_t)o->n / 4u;
+                f->n1 = (uint32_t)o->n % 4u;
                 f->q = &x->q[i];
                 XCP_BARRIER();
                 f->on = 1;
@@ -1058,7 +1058,7 @@ static XCP_NOINLINE void daq_sample(const annfw_xcp_t *x, annfw_xcp_queue_t *q, 
     XCP_BARRIER();
     {
         const uint32_t pos = (uint32_t)(start - q->buf) + d->sample_bytes;
-        q->head = (uint16_t)(pos == QB ? 0u : pos);
+        q->head = pos == QB ? 0u : pos;
     }
 }
 
@@ -1088,7 +1088,7 @@ static void sample_words(const annfw_xcp_t *x, annfw_xcp_queue_t *q, annfw_xcp_d
     XCP_BARRIER();
     {
         const uint32_t pos = (uint32_t)(start - q->buf) + d->sample_bytes;
-        q->head = (uint16_t)(pos == QB ? 0u : pos);
+        q->head = pos == QB ? 0u : pos;
     }
 }
 
@@ -1121,7 +1121,8 @@ void annfw_xcp_event(annfw_xcp_t *x, uint8_t ev, uint32_t t_us)
     if (f->on) {
         /* the short path (publish_masks): the same bytes as sample_words */
         annfw_xcp_queue_t *const q = f->q;
-        const uint32_t need = f->need;
+        const uint32_t need = f->need, hdr = f->hdr, n4 = f->n4, n1 = f->n1;
+        const uint8_t *const *s = f->src;   /* all of f in registers first: f is not needed again */
         const uint32_t h = q->head, t = q->tail;
         uint32_t pos = h;
         if (h >= t) {
@@ -1145,14 +1146,12 @@ void annfw_xcp_event(annfw_xcp_t *x, uint8_t ev, uint32_t t_us)
         }
         {
             uint8_t *p = q->buf + pos;
-            const uint8_t *const *s = f->src;
-            const uint8_t *const *const s4 = f->src4;
-            const uint8_t *const *const s_end = f->src_end;
+            uint32_t k;
             /* the 3 header bytes as one word, its 4th byte then overwritten by the timestamp (a sample is
              * at least 7 bytes) */
-            memcpy(p, &f->hdr, 4);
+            memcpy(p, &hdr, 4);
             memcpy(p + 3, &t_us, 4);
-            for (p += 7; s != s4; s += 4, p += 16) {
+            for (p += 7, k = n4; k != 0u; k--, s += 4, p += 16) {
                 const uint8_t *a = s[0], *b = s[1], *c = s[2], *d = s[3];
                 uint32_t va, vb, vc, vd;
                 memcpy(&va, a, 4);
@@ -1164,11 +1163,11 @@ void annfw_xcp_event(annfw_xcp_t *x, uint8_t ev, uint32_t t_us)
                 memcpy(p + 8, &vc, 4);
                 memcpy(p + 12, &vd, 4);
             }
-            for (; s != s_end; s++, p += 4) memcpy(p, *s, 4);
+            for (k = n1; k != 0u; k--, s++, p += 4) memcpy(p, *s, 4);
         }
         XCP_BARRIER();
         pos += need;
-        q->head = (uint16_t)(pos == QB ? 0u : pos);
+        q->head = pos == QB ? 0u : pos;
         return;
     }
     event_lists(x, ev, t_us);
@@ -1193,7 +1192,7 @@ static uint16_t pop_dto(annfw_xcp_queue_t *q, uint8_t *dst, uint16_t cap)
     if (n <= cap) memcpy(dst, q->buf + t + 2u, n);
     t += 2u + n;
     XCP_BARRIER();
-    q->tail = (uint16_t)(t >= QB ? 0u : t);
+    q->tail = t >= QB ? 0u : t;
     return (uint16_t)(n <= cap ? n : 0u);
 }
 

@@ -198,8 +198,8 @@ struct annfw_xcp_daq_s {
 typedef struct annfw_xcp_daq_s annfw_xcp_daq_t;
 
 struct annfw_xcp_queue_s {
-    volatile uint16_t head;        /* written by the event context */
-    volatile uint16_t tail;        /* written by the main loop */
+    volatile uint32_t head;        /* written by the event context (one aligned store) */
+    volatile uint32_t tail;        /* written by the main loop (one aligned store) */
     volatile uint32_t overloads;   /* samples dropped for a full queue (event context) */
     uint16_t rd_left;              /* main loop: packets of the sample being sent ... */
     uint32_t overloads_seen;       /* main loop: overloads already reported */
@@ -213,10 +213,11 @@ struct annfw_xcp_fast_s {
     volatile uint32_t on;          /* 0: the general path */
     uint32_t need;                 /* queue bytes of a sample */
     uint32_t hdr;                  /* its first 3 bytes: packet length (u16), PID */
-    const uint8_t *const *src;     /* the entries' addresses ... */
-    const uint8_t *const *src4;    /* ... the part copied four at a time ends here ... */
-    const uint8_t *const *src_end; /* ... and all of them here */
+    const uint8_t *const *src;     /* the entries' addresses: */
+    uint32_t n4;                   /* groups of four, */
+    uint32_t n1;                   /* then single ones */
     annfw_xcp_queue_t *q;          /* the event's queue */
+    uint32_t pad;                  /* (8 words: the event indexes it with one shift) */
 };
 typedef struct annfw_xcp_fast_s annfw_xcp_fast_t;
 
