@@ -304,6 +304,46 @@ def test_daq_over_slcan_beside_the_link_on_can_for_5_s() -> None:
     assert cli.returncode in (0, 130), err[-2000:]
 
 
+def test_stream_with_the_link_on_the_virtual_bus_and_xcp_over_slcan() -> None:
+    """--transport can --can-mode virtual: the target on python-can's virtual channel, the master's slcan
+    adapter bridged onto it; the drive's counter runs at 400 Hz as pyxcp reads it."""
+    sig = measurements()
+    port = free_port()
+    cli = subprocess.Popen([sys.executable, "-m", "annfw.cli", "hil", "--sim", "--mode", "stream", "--seconds", "20",
+                            "--transport", "can", "--can-mode", "virtual",
+                            "--xcp", f"can:slcan:socket://127.0.0.1:{port}", "--json"], cwd=ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_port(port, cli)
+        time.sleep(1.0)
+        with can_master("slcan", port) as x:
+            assert x.identifier(0) == "eps_rack"
+            a = sig["control_step_count"].address
+            c0, t0 = _u32(x.shortUpload(4, a, 0)), time.monotonic()
+            time.sleep(1.0)
+            c1, t1 = _u32(x.shortUpload(4, a, 0)), time.monotonic()
+    finally:
+        cli.send_signal(signal.SIGINT)
+        out, err = cli.communicate(timeout=60)
+    assert "XCP slave on CAN through slcan" in err, err[-2000:]
+    assert abs((c1 - c0) / (t1 - t0) - 400) < 60, (c0, c1, t1 - t0)
+    assert cli.returncode in (0, 130), err[-2000:]
+
+
+def test_cli_pil_with_xcp_on_can_beside_the_link_on_socketcand() -> None:
+    """A PIL session of annfw hil with the link on socketcand and the XCP master's slcan adapter on the same
+    bus (no master attached): bit-exact, exit 0."""
+    port = free_port()
+    r = annfw("hil", "--sim", "--mode", "pil", "--scenario", "step:+5", "--duration", "0.3", "--transport", "can",
+              "--can-mode", "socketcand", "--xcp", f"can:slcan:socket://127.0.0.1:{port}", "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    import json
+
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["mismatches"] == 0 and res["steps"] > 400
+    assert f"slcan socket://127.0.0.1:{port}: CMD 0x18FFA000, RES/DAQ 0x18FFA001 (29-bit), MAX_CTO 8" in r.stderr
+
+
 def _wait_port(port: int, proc: subprocess.Popen, timeout: float = 120.0) -> None:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:

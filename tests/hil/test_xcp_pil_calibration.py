@@ -149,3 +149,43 @@ def test_the_check_catches_a_change_one_step_late_or_one_lsb_off(session_record)
     k = len(got) // 2
     got[k] = got[k][:-1] + (got[k][-1] ^ 1,)
     assert compare(got, replay(BOARD, ref, [CalChange(seen["new"], n)])) == (1, k)
+
+
+def test_a_write_that_shows_only_later_is_placed_at_its_step(tmp_path) -> None:
+    """pid_k2 written during the alignment (the PID not yet running, nothing differs for hundreds of
+    periods): the first differing answer comes in RUN, the harness places the write at the target's
+    cal_applied_step far back and reruns the periods since; the replay agrees bit for bit."""
+    exe = build_sim_drive(BOARD, tmp_path / "b")
+    sig = measurements(BOARD)
+    k2 = _characteristics()["pid_k2"]
+    run_at = run_period(load_board(BOARD))
+    steps = run_at + 60
+    ref = np.where(np.arange(steps) >= run_at + 10, 8.0, 0.0)
+    port = free_port()
+    st = SimTarget([str(exe), "--xcp", f"tcp:127.0.0.1:{port}"], "pty")
+    st.start()
+    try:
+        wait_listening(port, proc=st.proc)
+        s = LinkSession(SerialMessageTransport(SerialTransport(st.endpoint)))
+        s.handshake(ExpectedIdentity(bytes(32), board_identity(BOARD)), force=True)
+        with master(port) as x:
+            raw = int.from_bytes(x.shortUpload(4, k2.address, 1), "little", signed=True)
+            new = {"pid_k2": round(raw * 1.5)}
+
+            def hook(kc: int) -> None:
+                if kc == 10:
+                    x.setMta(k2.address, 1)
+                    x.download(new["pid_k2"].to_bytes(4, "little", signed=True))
+
+            def poll():
+                return dict(new), int.from_bytes(x.shortUpload(4, sig["cal_applied_step"].address, 0), "little")
+
+            rec = run_pil_calibrated(s, BOARD, ref, poll, hook=hook)
+        s.close()
+    finally:
+        st.stop()
+    assert rec.mismatches == 0, rec.first_mismatch
+    assert [(c.values, c.step) for c in rec.changes] == [(new, 11)]    # written before period 10's control step
+    assert rec.rewound > 100                                            # placed far behind the first difference
+    assert compare(rec.got, replay(BOARD, ref, rec.changes)) == (0, None)
+    assert compare(rec.got, replay(BOARD, ref, []))[0] > 0
