@@ -420,3 +420,28 @@ def test_board_xcp_errors_name_the_field(tmp_path, table: str, field: str, why: 
     r = annfw("generate", "--board", str(bp), "-o", str(out))
     assert r.returncode == 2 and field in r.stderr and why in r.stderr and str(bp) in r.stderr, r.stderr
     assert not out.exists()
+
+
+def test_pyxcp_push_of_eight_bytes_is_applied_whole_or_refused_unchanged(target, sig) -> None:
+    """pyxcp 0.29's push() sends the tail of an 8-byte block at MAX_CTO 8 as a second DOWNLOAD (not
+    DOWNLOAD_NEXT): the slave refuses the half field it then gets, and the page stays as it was.  (Should
+    pyxcp send DOWNLOAD_NEXT, the write is applied whole instead: either way never half.)"""
+    ch = _characteristics()
+    k1, k2 = ch["pid_k1"], ch["pid_k2"]
+    with target.master() as x:
+        x.getCommModeInfo()
+        before = x.shortUpload(4, k1.address, 1) + x.shortUpload(4, k2.address, 1)
+        new = (_s32(before[:4]) + 1000).to_bytes(4, "little", signed=True) + \
+            (_s32(before[4:]) - 1000).to_bytes(4, "little", signed=True)
+        try:
+            x.push(k1.address, 1, new)
+            refused = None
+        except Exception as exc:   # noqa: BLE001 - pyxcp's XcpResponseError
+            refused = error_code(exc)
+        # PIL steps are what apply a staged write: run one period, then read the page in force
+        run_drive_pil(target.s, BOARD, np.zeros(1))
+        after = x.shortUpload(4, k1.address, 1) + x.shortUpload(4, k2.address, 1)
+    if refused is None:
+        assert after == new
+    else:
+        assert refused == ERR_OUT_OF_RANGE and after == before
