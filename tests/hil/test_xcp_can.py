@@ -445,3 +445,50 @@ def test_pyxcp_push_of_eight_bytes_is_applied_whole_or_refused_unchanged(target,
         assert after == new
     else:
         assert refused == ERR_OUT_OF_RANGE and after == before
+
+
+def test_sim_drive_can_lines_under_asan_ubsan(tmp_path) -> None:
+    """The target's CAN line parsers (XCP's on its own fd, the link's with `can --xcp can`) under
+    AddressSanitizer + UBSan: malformed, overlong, truncated and foreign lines are dropped, the slave
+    still answers CONNECT on its 29-bit id; no sanitizer report, exit 0 when the harness closes."""
+    import random
+
+    from annfw.codegen.build import sanitizer_env
+
+    exe = build_sim_drive(BOARD, tmp_path, sanitize=True)
+    rng = random.Random(14)
+    junk = [b"", b" ", b"18FFA000", b"18FFA000 ", b"18FFA000 9 00", b"18FFA000 2 F", b"18FFA000 2 FFZZ",
+            b"18FFA0001 2 FF00", b"1FFFFFFFF 1 00", b"800 1 00", b"18FFA000 -1 00", b"x" * 300,
+            b"18FFA000 8 " + b"F" * 200, b"18FFA002 2 FF00", b"7FF 8 0011223344556677"]
+    junk += [bytes(rng.randrange(32, 127) for _ in range(rng.randrange(0, 40))) for _ in range(400)]
+    connect = b"18FFA000 2 FF00\n"
+    for mode in ("fd", "stdio"):
+        if mode == "fd":
+            mine, theirs = socket.socketpair()
+            p = subprocess.Popen([str(exe), "--xcp", f"can:{theirs.fileno()}"], pass_fds=[theirs.fileno()],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                 env=sanitizer_env())
+            theirs.close()
+            send, fd = mine.sendall, mine
+        else:
+            p = subprocess.Popen([str(exe), "can", "--xcp", "can"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, env=sanitizer_env(), bufsize=0)
+            send, fd = p.stdin.write, None
+        send(b"\n".join(junk) + b"\n" + connect)
+        deadline, got = time.monotonic() + 20, b""
+        src = fd if fd is not None else p.stdout
+        os.set_blocking(src.fileno(), False)
+        while b"18FFA001 8 FF" not in got and time.monotonic() < deadline:
+            try:
+                chunk = src.recv(4096) if fd is not None else src.read(4096)
+            except BlockingIOError:
+                chunk = None
+            got += chunk or b""
+            time.sleep(0.02)
+        assert b"18FFA001 8 FF" in got, (mode, got[-300:])   # CONNECT's positive response, MAX_CTO 8 in it
+        line = next(ln for ln in got.split(b"\n") if ln.startswith(b"18FFA001 8 FF"))
+        assert bytes.fromhex(line.split()[2].decode())[3] == 8
+        if fd is not None:
+            mine.close()
+        p.stdin.close()
+        assert p.wait(timeout=20) == 0, (mode, p.stderr.read()[-3000:])
