@@ -270,3 +270,42 @@ def test_download_refusals(target, sig, literal) -> None:
         with pytest.raises(Exception) as e:
             x.download(b"x")
         assert error_code(e.value) == ERR_ACCESS_DENIED
+
+
+def test_udp_connect_identify_upload_and_a_refused_download(built, sig) -> None:
+    """XCP on UDP (the same LEN + CTR header per datagram): pyxcp connects, reads the identification,
+    uploads the step counter at its A2L address, and an out-of-range calibration write is refused."""
+    import time
+
+    port = free_port("udp")
+    st = SimTarget([str(built), "--xcp", f"udp:127.0.0.1:{port}"], "pty")
+    st.start()
+    try:
+        time.sleep(0.3)   # UDP has no listen() to poll for; the target binds before its first link frame
+        s = LinkSession(SerialMessageTransport(SerialTransport(st.endpoint)))
+        s.handshake(ExpectedIdentity(bytes(32), board_identity(BOARD)), force=True)
+        try:
+            with master(port, "UDP") as x:
+                p = x.slaveProperties
+                assert (p.maxCto, p.maxDto, p.byteOrder) == (255, 512, "INTEL")
+                assert x.identifier(0) == "eps_rack" and x.identifier(1) == "eps_rack.a2l"
+                n = sig["control_step_count"]
+                assert len(x.shortUpload(4, n.address, n.ext)) == 4
+                k1 = next(c for c in _characteristics() if c.name == "pid_k1")
+                before = x.shortUpload(4, k1.offset, 1)
+                x.setMta(k1.offset, 1)
+                with pytest.raises(Exception) as e:
+                    x.download((k1.raw_max + 1).to_bytes(4, "little", signed=True))
+                assert error_code(e.value) == ERR_OUT_OF_RANGE
+                assert x.shortUpload(4, k1.offset, 1) == before
+        finally:
+            s.close()
+    finally:
+        st.stop()
+
+
+def _characteristics():
+    from annfw.codegen.calibration import calibration_fields
+    from annfw.codegen.firmware import plan_firmware
+
+    return calibration_fields(plan_firmware(load_board(BOARD)))
