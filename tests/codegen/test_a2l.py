@@ -145,3 +145,11 @@ def test_same_input_same_bytes_and_the_epk_names_board_model_version(pid_out, tm
     e = a2l.epk("a" * 64, None, "1.0")
     assert len(e) == a2l.ROM_EPK_LEN and e != a2l.epk("b" * 64, None, "1.0")
     assert e != a2l.epk("a" * 64, "c" * 64, "1.0") and e != a2l.epk("a" * 64, None, "1.1")
+
+
+def test_optional_commands_are_the_ones_the_slave_answers():
+    from annfw.firmware_templates import TEMPLATE_DIR
+
+    src = (TEMPLATE_DIR / "xcp" / "annfw_xcp.c").read_text()
+    answered = set(re.findall(r"case ANNFW_XCP_CMD_(\w+):", src))
+    assert answered - {"CONNECT", "DISCONNECT", "GET_STATUS", "SYNCH"} == set(a2l.OPTIONAL_CMDS)
