@@ -1,7 +1,8 @@
 """An emulated CAN bus in the harness process, for XCP on CAN beside annfw's own link (docs/xcp.md).
 
 :class:`CanBus` joins any number of parties: every frame one of them transmits reaches all the others
-(not the sender), in the order the bus took them, as on a real bus.  Two kinds of party:
+(not the sender) whose acceptance filter takes it, in the order the bus took them, as on a real bus.
+Two kinds of party:
 
 * an adapter emulator's side (:class:`~annfw.hil.slcan_emu.SlcanServer`,
   :class:`~annfw.hil.socketcand_emu.SocketcandServer`): give it ``bus.port()`` as its backend; what its
@@ -13,6 +14,13 @@ So a simulated target's CAN controller, the harness's slcan adapter and the XCP 
 socketcand adapter share one bus: annfw's link on the 11-bit identifiers of nodes 0-7, XCP on the
 board's 29-bit ones.  The emulated bus has no bit rate: frames pass as fast as the processes move them
 (the bus load a real 1 Mbit/s bus would see is computed apart, :func:`frame_bits`).
+
+Each adapter has an acceptance filter, as a USB-CAN dongle's hardware filter would be set: the harness's
+link adapter takes the 11-bit frames only (:func:`standard_only`), the master's XCP adapter the 29-bit
+ones only (:func:`extended_only`).  Without them each python-can slcan client reads the whole bus one
+byte at a time and falls seconds behind the link's stream plus DAQ, and a backlog of the other
+protocol's frames (which pyxcp never sees, so its request timeout is not restarted) can hold an XCP
+response back past the master's timeout (docs/xcp.md).
 
 :class:`XcpCanEndpoint` is what ``annfw hil --sim --xcp can:IF:CH`` serves for the master.
 """
@@ -27,17 +35,31 @@ from typing import Callable
 from .slcan_emu import CanBackend, FrameCallback, format_line
 
 Deliver = Callable[[int, bytes, bool], None]
+Accept = Callable[[int, bool], bool]
+"""An adapter's acceptance filter: (identifier, extended) -> whether the frame reaches its client."""
+
+
+def standard_only(arb_id: int, extended: bool) -> bool:
+    """The harness's link adapter: annfw's link uses 11-bit identifiers only (docs/hil-protocol.md)."""
+    return not extended
+
+
+def extended_only(arb_id: int, extended: bool) -> bool:
+    """The XCP master's adapter: XCP on CAN uses the board's 29-bit identifiers only (docs/xcp.md)."""
+    return extended
 
 
 class BusPort(CanBackend):
-    """One adapter's connection to a :class:`CanBus` (a :class:`CanBackend` for the servers)."""
+    """One adapter's connection to a :class:`CanBus` (a :class:`CanBackend` for the servers); ``accept``:
+    its acceptance filter (None: every frame)."""
 
-    def __init__(self, bus: "CanBus") -> None:
+    def __init__(self, bus: "CanBus", accept: Accept | None = None) -> None:
         self.bus = bus
+        self.accept = accept
 
     def start(self, on_frame: FrameCallback) -> None:
         super().start(on_frame)
-        self.bus._join(self, on_frame)
+        self.bus._join(self, on_frame, self.accept)
 
     def send(self, arb_id: int, data: bytes, extended: bool) -> None:
         self.bus.transmit(self, arb_id, data, extended)
@@ -50,14 +72,14 @@ class CanBus:
     """Frames from one party to every other one, in one order (a lock around each delivery)."""
 
     def __init__(self) -> None:
-        self._parties: list[tuple[object, Deliver]] = []
+        self._parties: list[tuple[object, Deliver, Accept | None]] = []
         self._lock = threading.Lock()
         self.frames = 0
         self.frames_extended = 0
 
-    def port(self) -> BusPort:
-        """A backend for an adapter emulator on this bus."""
-        return BusPort(self)
+    def port(self, accept: Accept | None = None) -> BusPort:
+        """A backend for an adapter emulator on this bus, ``accept`` its acceptance filter."""
+        return BusPort(self, accept)
 
     def attach(self, device: CanBackend) -> CanBackend:
         """A device on the bus: ``device.start`` is called with the bus as its receiver (its frames go to
@@ -66,9 +88,9 @@ class CanBus:
         device.start(lambda arb, data, ext: self.transmit(device, arb, data, ext))
         return device
 
-    def _join(self, who: object, deliver: Deliver) -> None:
+    def _join(self, who: object, deliver: Deliver, accept: Accept | None = None) -> None:
         with self._lock:
-            self._parties.append((who, deliver))
+            self._parties.append((who, deliver, accept))
 
     def _leave(self, who: object) -> None:
         with self._lock:
@@ -78,14 +100,14 @@ class CanBus:
         with self._lock:
             self.frames += 1
             self.frames_extended += int(extended)
-            for who, deliver in self._parties:
-                if who is not sender:
+            for who, deliver, accept in self._parties:
+                if who is not sender and (accept is None or accept(arb_id, extended)):
                     deliver(arb_id, data, extended)
 
     def close(self) -> None:
         with self._lock:
             parties, self._parties = self._parties, []
-        for who, _ in parties:
+        for who, _, _ in parties:
             if isinstance(who, CanBackend) and not isinstance(who, BusPort):
                 who.close()
 
@@ -172,7 +194,9 @@ def frame_bits(dlc: int, extended: bool) -> int:
 class XcpCanEndpoint:
     """The XCP master's CAN adapter on an emulated bus: an slcan adapter (``socket://127.0.0.1:PORT``)
     or a socketcand server (``127.0.0.1:PORT``), bridged to ``bus`` (a :class:`CanBus`) or, for the
-    link's ``virtual`` mode, to a python-can virtual channel of this process."""
+    link's ``virtual`` mode, to a python-can virtual channel of this process.  Its acceptance filter
+    passes the 29-bit frames only (:func:`extended_only`): the link's 11-bit traffic never reaches the
+    master."""
 
     def __init__(self, interface: str, port: int, bus: CanBus | None = None, virtual_channel: str | None = None):
         from .slcan_emu import SlcanServer
@@ -180,7 +204,8 @@ class XcpCanEndpoint:
 
         if (bus is None) == (virtual_channel is None):
             raise ValueError("give the bus or the virtual channel")
-        backend: CanBackend = bus.port() if bus is not None else VirtualChannelBackend(str(virtual_channel))
+        backend: CanBackend = (bus.port(extended_only) if bus is not None
+                               else VirtualChannelBackend(str(virtual_channel), extended_only))
         if interface == "slcan":
             self.server: SlcanServer | SocketcandServer = SlcanServer(backend, port=port)
         elif interface == "socketcand":
@@ -199,10 +224,12 @@ class XcpCanEndpoint:
 
 class VirtualChannelBackend(CanBackend):
     """An adapter's side on a python-can ``virtual`` channel of this process (the link's virtual mode:
-    :class:`~annfw.hil.simtarget.VirtualCanTarget` puts the target there)."""
+    :class:`~annfw.hil.simtarget.VirtualCanTarget` puts the target there); ``accept``: its acceptance
+    filter (None: every frame)."""
 
-    def __init__(self, channel: str) -> None:
+    def __init__(self, channel: str, accept: Accept | None = None) -> None:
         self.channel = channel
+        self.accept = accept
         self._bus = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -212,12 +239,14 @@ class VirtualChannelBackend(CanBackend):
 
         super().start(on_frame)
         self._bus = can.Bus(interface="virtual", channel=self.channel, receive_own_messages=False)
-        bus = self._bus
+        bus, accept = self._bus, self.accept
 
         def pump() -> None:
             while not self._stop.is_set():
                 m = bus.recv(timeout=0.1)
-                if m is not None and not m.is_error_frame and self.on_frame is not None:
+                if m is None or m.is_error_frame or self.on_frame is None:
+                    continue
+                if accept is None or accept(m.arbitration_id, m.is_extended_id):
                     self.on_frame(m.arbitration_id, bytes(m.data), m.is_extended_id)
 
         self._thread = threading.Thread(target=pump, daemon=True)

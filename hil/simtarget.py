@@ -82,7 +82,9 @@ class SimTarget:
             dev = SubprocessBackend(self.cmd)
             backend: Any = dev
             if self.bus is not None:   # the target on a shared bus, the harness's adapter one party of it
-                backend = self.bus.port()
+                from .canbus import standard_only
+
+                backend = self.bus.port(standard_only)   # the link's 11-bit frames only (hil/canbus.py)
             server = SocketcandServer if self.transport == "socketcand" else SlcanServer
             self._slcan = server(backend, port=self.port).start()
             if self.bus is not None:

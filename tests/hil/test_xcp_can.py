@@ -22,7 +22,8 @@ import pytest
 
 pytest.importorskip("pyxcp")
 
-from annfw.hil.canbus import CanBus, SocketLineBackend, XcpCanSim, frame_bits, parse_line  # noqa: E402
+from annfw.hil.canbus import (CanBus, SocketLineBackend, XcpCanSim, extended_only, frame_bits,  # noqa: E402
+                              parse_line, standard_only)
 from annfw.hil.drive_target import board_identity, build_sim_drive, run_drive_pil  # noqa: E402
 from annfw.hil.link import ExpectedIdentity, LinkSession  # noqa: E402
 from annfw.hil.slcan_emu import format_line  # noqa: E402
@@ -122,6 +123,24 @@ def test_bus_delivers_to_every_other_party() -> None:
     assert dev.bad_lines == 1 and (bus.frames, bus.frames_extended) == (2, 1)
     bus.close()
     theirs.close()
+
+
+def test_bus_acceptance_filters() -> None:
+    """CanBus.port(accept): an adapter's acceptance filter. The link's adapter takes the 11-bit frames
+    only, the XCP master's the 29-bit ones only; a port without one takes both."""
+    bus = CanBus()
+    got: dict[str, list] = {"link": [], "xcp": [], "all": []}
+    for name, accept in (("link", standard_only), ("xcp", extended_only), ("all", None)):
+        bus.port(accept).start(lambda *f, name=name: got[name].append(f))
+    sender = bus.port()
+    sender.start(lambda *f: None)
+    sender.send(0x401, b"\x01", False)
+    sender.send(0x18FFA001, b"\x02", True)
+    sender.send(0x7FF, b"", True)             # a 29-bit id that fits 11 bits is still a 29-bit frame
+    assert got["link"] == [(0x401, b"\x01", False)]
+    assert got["xcp"] == [(0x18FFA001, b"\x02", True), (0x7FF, b"", True)]
+    assert got["all"] == [(0x401, b"\x01", False), *got["xcp"]]
+    assert (bus.frames, bus.frames_extended) == (3, 2)
 
 
 def test_connect_identification_and_fetch_a2l_over_slcan(target, built, tmp_path) -> None:
@@ -225,6 +244,9 @@ def test_uploads_and_calibration_on_a_shared_bus(built, sig, link: str, iface: s
             res = run_drive_pil(t.s, BOARD, np.zeros(at + 3), hook=hook)
         bus = t.sim.bus
         assert bus is not None and bus.frames_extended > 0 and bus.frames - bus.frames_extended > 0
+        if iface == "slcan":   # the master's adapter passed every 29-bit frame but its own, no 11-bit one
+            srv = t.sim.endpoint.server
+            assert srv.frames_to_client == bus.frames_extended - srv.frames_from_client
     finally:
         t.close()
     assert seen["count"] == probe                               # probe control steps done before period probe
