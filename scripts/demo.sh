@@ -6,7 +6,9 @@
 #      host, and for the Cortex-M4 under QEMU when the toolchain is present) in closed loop
 #      with the rack simulator, with metrics, recordings and plots (scripts/demo_hil.sh);
 #   4. when arm-none-eabi-gcc and qemu-system-arm are present, verify every block on the
-#      emulated Cortex-M4 and report the cost of every block on the chip.
+#      emulated Cortex-M4 and report the cost of every block on the chip;
+#   5. a standard XCP master (pyxcp's xcp-info and xcp-fetch-a2l) attaches to the simulated drive
+#      running in real time and fetches its A2L (scripts/demo_xcp.sh).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$here/scripts/bootstrap.sh"
@@ -31,4 +33,6 @@ if command -v arm-none-eabi-gcc >/dev/null && command -v qemu-system-arm >/dev/n
   $annfw verify --board models/eps_rack.toml --source "$out/firmware" --vectors 20000 --target qemu-m4
   $annfw bench --board models/eps_rack.toml --source "$out/firmware" --target qemu-m4
 fi
+echo "== 5. XCP: pyxcp attaches to the running simulated drive over TCP (docs/xcp.md)"
+bash scripts/demo_xcp.sh
 echo "== done: everything is under $out"
