@@ -291,21 +291,16 @@ def test_udp_connect_identify_upload_and_a_refused_download(built, sig) -> None:
                 assert x.identifier(0) == "eps_rack" and x.identifier(1) == "eps_rack.a2l"
                 n = sig["control_step_count"]
                 assert len(x.shortUpload(4, n.address, n.ext)) == 4
-                k1 = next(c for c in _characteristics() if c.name == "pid_k1")
-                before = x.shortUpload(4, k1.offset, 1)
-                x.setMta(k1.offset, 1)
+                k1 = _characteristics(BOARD)["pid_k1"]   # its A2L address (ext 1) and proven upper limit
+                assert k1.ext == 1
+                before = x.shortUpload(4, k1.address, k1.ext)
+                raw_max = round(k1.hi / k1.factor)
+                x.setMta(k1.address, k1.ext)
                 with pytest.raises(Exception) as e:
-                    x.download((k1.raw_max + 1).to_bytes(4, "little", signed=True))
+                    x.download((raw_max + 1).to_bytes(4, "little", signed=True))
                 assert error_code(e.value) == ERR_OUT_OF_RANGE
-                assert x.shortUpload(4, k1.offset, 1) == before
+                assert x.shortUpload(4, k1.address, k1.ext) == before
         finally:
             s.close()
     finally:
         st.stop()
-
-
-def _characteristics():
-    from annfw.codegen.calibration import calibration_fields
-    from annfw.codegen.firmware import plan_firmware
-
-    return calibration_fields(plan_firmware(load_board(BOARD)))
