@@ -74,8 +74,9 @@ class Core:
         return (f"-mcpu={self.cpu}", "-mthumb")
 
     def port_sources(self) -> tuple[Path, ...]:
-        """Linked into every ELF of this core: vector table + reset, semihosting."""
-        return (self.startup, self.semihost)
+        """Linked into every ELF of this core: vector table + reset, the semihosting calls and the
+        stdio layer on them."""
+        return (self.startup, PORT_DIR / "semihost_calls.c", self.semihost)
 
     def firmware_sources(self) -> tuple[Path, ...]:
         """port.h on this board: the tick and the UART link (firmware, the 400 Hz loop, PIL)."""
@@ -87,8 +88,9 @@ _MPS2 = ((0x00000000, 0x00400000), (0x20000000, 0x20400000))
 CORES: dict[str, Core] = {
     "qemu-m0": Core(
         "qemu-m0", "cortex-m0", "microbit", PORT_DIR / "nrf51_microbit.ld", PORT_DIR / "startup_nrf51.c",
-        PORT_DIR / "semihost_raw.c", PORT_DIR / "uart_nrf51.c", PORT_DIR / "port_nrf51.c",
+        PORT_DIR / "semihost_raw.c", PORT_DIR / "uart_nrf51.c", PORT_DIR / "port_cortex_m.c",
         ((0x00000000, 0x00040000), (0x20000000, 0x20004000)), "UC_CPU_ARM_CORTEX_M0",
+        defines=("ANNFW_PORT_NRF51",),
         cflags=("-include", str(PORT_DIR / "annfw_raw_stdio.h")),
         core_hz=16_000_000, newlib_stdio=False),
     "qemu-m3": Core(

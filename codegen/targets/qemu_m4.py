@@ -40,8 +40,6 @@ MACHINE = "mps2-an386"
 PORTS_DIR = TEMPLATE_DIR / "ports"
 PORT_DIR = PORTS_DIR / "cortex_m"
 LINKER_SCRIPT = PORT_DIR / "mps2_an386.ld"
-# Port sources every ELF links: vector table + reset, semihosting stdio.
-PORT_SOURCES = (PORT_DIR / "startup.c", PORT_DIR / "semihost.c")
 
 STRICT_FLAGS = (
     "-std=c99",

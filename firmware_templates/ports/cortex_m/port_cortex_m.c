@@ -1,18 +1,33 @@
 /*
- * port_cortex_m.c - port.h on mps2-an386: SysTick tick, CMSDK UART0 link.
+ * port_cortex_m.c - port.h on the Cortex-M boards: SysTick tick, UART0 link.
  *
- * The core clock of mps2-an386 is 25 MHz (ANNFW_CORE_HZ); SysTick runs on it,
- * so 400 Hz is a reload of 62500 - 1.  port_exit uses semihosting when
- * semihost.c is linked (batch runs, QEMU) and spins otherwise.
+ * mps2-an385/an386/an500/an505 (qemu-m3/m4/m7/m33): the CMSDK UART, core clock 25 MHz
+ * (ANNFW_CORE_HZ; the cores' defines override it), so 400 Hz is a SysTick reload of 62500 - 1.
+ * With ANNFW_PORT_NRF51, the BBC micro:bit (nRF51822, qemu-m0): its own UART, 16 MHz.
+ * port_exit uses semihosting when a semihosting layer is linked (batch runs, QEMU) and spins otherwise.
  */
 #include "port.h"
-#include "uart_cmsdk.h"
 
+#if defined(ANNFW_PORT_NRF51)
+#include "uart_nrf51.h"
+#ifndef ANNFW_CORE_HZ
+#define ANNFW_CORE_HZ 16000000u
+#endif
+#ifndef ANNFW_UART_BAUD
+#define ANNFW_UART_BAUD 0x01D7E000u /* BAUDRATE register: 115200 */
+#endif
+#define UART_INIT() nrf51_uart_init(ANNFW_UART_BAUD, 1)
+#define UART(fn) nrf51_uart_##fn
+#else
+#include "uart_cmsdk.h"
 #ifndef ANNFW_CORE_HZ
 #define ANNFW_CORE_HZ 25000000u
 #endif
 #ifndef ANNFW_UART_BAUD
 #define ANNFW_UART_BAUD 115200u
+#endif
+#define UART_INIT() cmsdk_uart_init(ANNFW_CORE_HZ, ANNFW_UART_BAUD, 1)
+#define UART(fn) cmsdk_uart_##fn
 #endif
 
 #define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
@@ -35,7 +50,7 @@ void SysTick_Handler(void)
 
 void port_init(void)
 {
-    cmsdk_uart_init(ANNFW_CORE_HZ, ANNFW_UART_BAUD, 1);
+    UART_INIT();
 }
 
 void port_tick_start(uint32_t hz)
@@ -65,7 +80,7 @@ void port_idle(void)
     /* With PRIMASK set an interrupt that becomes pending still ends WFI, and one
      * that arrived before the check is seen by it: no lost wake-up. */
     __asm__ volatile("cpsid i" ::: "memory");
-    if (cmsdk_uart_rx_pending() == 0u) {
+    if (UART(rx_pending)() == 0u) {
         __asm__ volatile("wfi");
     }
     __asm__ volatile("cpsie i" ::: "memory");
@@ -78,18 +93,18 @@ uint32_t port_ticks(void)
 
 size_t port_link_read(void *buf, size_t max)
 {
-    return cmsdk_uart_read(buf, max);
+    return UART(read)(buf, max);
 }
 
 size_t port_link_write(const void *buf, size_t len)
 {
-    cmsdk_uart_write(buf, len);
+    UART(write)(buf, len);
     return len;
 }
 
 uint32_t port_link_overflows(void)
 {
-    return cmsdk_uart_overflows();
+    return UART(overflows)();
 }
 
 void port_exit(int status)

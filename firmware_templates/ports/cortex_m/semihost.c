@@ -16,72 +16,8 @@
 #undef errno
 extern int errno;
 
-#define ADP_STOPPED_APPLICATION_EXIT 0x20026u
 #define SEMIHOST_IO_BLOCK 16384
 #define CMDLINE_MAX 512
-
-int32_t semihost_call(uint32_t op, void *arg)
-{
-    register uint32_t r0 __asm__("r0") = op;
-    register void *r1 __asm__("r1") = arg;
-    __asm__ volatile("bkpt 0xAB" : "+r"(r0) : "r"(r1) : "memory");
-    return (int32_t)r0;
-}
-
-int32_t semihost_open(const char *path, uint32_t mode)
-{
-    uint32_t block[3];
-    block[0] = (uint32_t)(uintptr_t)path;
-    block[1] = mode;
-    block[2] = (uint32_t)strlen(path);
-    return semihost_call(SEMIHOST_SYS_OPEN, block);
-}
-
-size_t semihost_write(int32_t handle, const void *buf, size_t len)
-{
-    uint32_t block[3];
-    int32_t left;
-    block[0] = (uint32_t)handle;
-    block[1] = (uint32_t)(uintptr_t)buf;
-    block[2] = (uint32_t)len;
-    left = semihost_call(SEMIHOST_SYS_WRITE, block); /* bytes NOT written */
-    if (left < 0 || (size_t)left > len) {
-        return 0;
-    }
-    return len - (size_t)left;
-}
-
-size_t semihost_read(int32_t handle, void *buf, size_t len)
-{
-    uint32_t block[3];
-    int32_t left;
-    block[0] = (uint32_t)handle;
-    block[1] = (uint32_t)(uintptr_t)buf;
-    block[2] = (uint32_t)len;
-    left = semihost_call(SEMIHOST_SYS_READ, block); /* bytes NOT read */
-    if (left < 0 || (size_t)left > len) {
-        return 0;
-    }
-    return len - (size_t)left;
-}
-
-void semihost_puts(const char *s)
-{
-    (void)semihost_call(SEMIHOST_SYS_WRITE0, (void *)(uintptr_t)s);
-}
-
-void semihost_exit(int status)
-{
-    uint32_t block[2];
-    block[0] = ADP_STOPPED_APPLICATION_EXIT;
-    block[1] = (uint32_t)status;
-    (void)semihost_call(SEMIHOST_SYS_EXIT_EXTENDED, block);
-    /* A host without SYS_EXIT_EXTENDED: fall back to the plain call. */
-    (void)semihost_call(SEMIHOST_SYS_EXIT, (void *)(uintptr_t)ADP_STOPPED_APPLICATION_EXIT);
-    for (;;) {
-        __asm__ volatile("bkpt 0");
-    }
-}
 
 /* ---- fd 0/1/2 binding ---------------------------------------------------- */
 
