@@ -7,18 +7,16 @@
  * being stranded.  A full ring buffer drops the byte and counts it.
  */
 #include "uart_cmsdk.h"
+#include "byte_ring.h"
 
 #define NVIC_ISER ((volatile uint32_t *)0xE000E100u)
-#define RX_MASK (CMSDK_UART_RX_BUFFER - 1u)
 
 #if (CMSDK_UART_RX_BUFFER & (CMSDK_UART_RX_BUFFER - 1u)) != 0u
 #error "CMSDK_UART_RX_BUFFER must be a power of two"
 #endif
 
 static volatile uint8_t rx_buf[CMSDK_UART_RX_BUFFER];
-static volatile uint32_t rx_head; /* written by the ISR */
-static volatile uint32_t rx_tail; /* written by the reader */
-static volatile uint32_t rx_overflows;
+static annfw_byte_ring_t rx = ANNFW_BYTE_RING_INIT(rx_buf, CMSDK_UART_RX_BUFFER);
 static int rx_irq_mode;
 
 void cmsdk_uart_init(uint32_t pclk_hz, uint32_t baud, int rx_irq)
@@ -32,8 +30,7 @@ void cmsdk_uart_init(uint32_t pclk_hz, uint32_t baud, int rx_irq)
     u->BAUDDIV = div;
     u->STATE = CMSDK_UART_STATE_TXOVR | CMSDK_UART_STATE_RXOVR; /* write 1 to clear */
     u->INTSTATUS = 0xFu;
-    rx_head = rx_tail = 0u;
-    rx_overflows = 0u;
+    annfw_ring_reset(&rx);
     rx_irq_mode = rx_irq != 0;
     if (rx_irq_mode) {
         u->CTRL = CMSDK_UART_CTRL_TXEN | CMSDK_UART_CTRL_RXEN | CMSDK_UART_CTRL_RXIRQ;
@@ -66,18 +63,10 @@ void UART0RX_Handler(void)
     u->INTSTATUS = CMSDK_UART_INT_RX; /* clear before draining */
     if (u->STATE & CMSDK_UART_STATE_RXOVR) {
         u->STATE = CMSDK_UART_STATE_RXOVR;
-        rx_overflows++;
+        rx.overflows++;
     }
     while (u->STATE & CMSDK_UART_STATE_RXFULL) {
-        uint8_t c = (uint8_t)u->DATA;
-        uint32_t head = rx_head;
-        uint32_t next = (head + 1u) & RX_MASK;
-        if (next == rx_tail) {
-            rx_overflows++; /* ring full: drop */
-        } else {
-            rx_buf[head] = c;
-            rx_head = next;
-        }
+        annfw_ring_put(&rx, (uint8_t)u->DATA);
     }
 }
 
@@ -92,15 +81,7 @@ size_t cmsdk_uart_read(void *buf, size_t max)
         }
         return n;
     }
-    while (n < max) {
-        uint32_t tail = rx_tail;
-        if (tail == rx_head) {
-            break;
-        }
-        p[n++] = rx_buf[tail];
-        rx_tail = (tail + 1u) & RX_MASK;
-    }
-    return n;
+    return annfw_ring_get(&rx, p, max);
 }
 
 size_t cmsdk_uart_rx_pending(void)
@@ -108,7 +89,7 @@ size_t cmsdk_uart_rx_pending(void)
     if (!rx_irq_mode) {
         return (CMSDK_UART0->STATE & CMSDK_UART_STATE_RXFULL) ? 1u : 0u;
     }
-    return (size_t)((rx_head - rx_tail) & RX_MASK);
+    return annfw_ring_count(&rx);
 }
 
 int cmsdk_uart_getc(void)
@@ -119,5 +100,5 @@ int cmsdk_uart_getc(void)
 
 uint32_t cmsdk_uart_overflows(void)
 {
-    return rx_overflows;
+    return rx.overflows;
 }

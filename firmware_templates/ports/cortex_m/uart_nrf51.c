@@ -8,6 +8,7 @@
  * drops the byte and counts it; an ERROR event (overrun) is counted too.
  */
 #include "uart_nrf51.h"
+#include "byte_ring.h"
 
 #define REG(off) (*(volatile uint32_t *)(NRF51_UART0_BASE + (off)))
 #define TASKS_STARTRX REG(0x000u)
@@ -26,16 +27,13 @@
 #define BAUDRATE REG(0x524u)
 #define INTEN_RXDRDY 0x4u
 #define NVIC_ISER (*(volatile uint32_t *)0xE000E100u)
-#define RX_MASK (NRF51_UART_RX_BUFFER - 1u)
 
 #if (NRF51_UART_RX_BUFFER & (NRF51_UART_RX_BUFFER - 1u)) != 0u
 #error "NRF51_UART_RX_BUFFER must be a power of two"
 #endif
 
 static volatile uint8_t rx_buf[NRF51_UART_RX_BUFFER];
-static volatile uint32_t rx_head; /* written by the ISR */
-static volatile uint32_t rx_tail; /* written by the reader */
-static volatile uint32_t rx_overflows;
+static annfw_byte_ring_t rx = ANNFW_BYTE_RING_INIT(rx_buf, NRF51_UART_RX_BUFFER);
 static int rx_irq_mode;
 
 void nrf51_uart_init(uint32_t baud_reg, int rx_irq)
@@ -48,8 +46,7 @@ void nrf51_uart_init(uint32_t baud_reg, int rx_irq)
     EVENTS_RXDRDY = 0u;
     EVENTS_TXDRDY = 0u;
     EVENTS_ERROR = 0u;
-    rx_head = rx_tail = 0u;
-    rx_overflows = 0u;
+    annfw_ring_reset(&rx);
     rx_irq_mode = rx_irq != 0;
     TASKS_STARTTX = 1u;
     TASKS_STARTRX = 1u;
@@ -83,22 +80,11 @@ void UART0_IRQHandler(void)
     if (EVENTS_ERROR != 0u) {
         EVENTS_ERROR = 0u;
         ERRORSRC = 0xFu; /* write 1 to clear */
-        rx_overflows++;
+        rx.overflows++;
     }
     while (EVENTS_RXDRDY != 0u) {
-        uint8_t c;
-        uint32_t head;
-        uint32_t next;
         EVENTS_RXDRDY = 0u; /* clear before reading: RXD sets it again while bytes remain */
-        c = (uint8_t)RXD;
-        head = rx_head;
-        next = (head + 1u) & RX_MASK;
-        if (next == rx_tail) {
-            rx_overflows++; /* ring full: drop */
-        } else {
-            rx_buf[head] = c;
-            rx_head = next;
-        }
+        annfw_ring_put(&rx, (uint8_t)RXD);
     }
 }
 
@@ -113,15 +99,7 @@ size_t nrf51_uart_read(void *buf, size_t max)
         }
         return n;
     }
-    while (n < max) {
-        uint32_t tail = rx_tail;
-        if (tail == rx_head) {
-            break;
-        }
-        p[n++] = rx_buf[tail];
-        rx_tail = (tail + 1u) & RX_MASK;
-    }
-    return n;
+    return annfw_ring_get(&rx, p, max);
 }
 
 size_t nrf51_uart_rx_pending(void)
@@ -129,10 +107,10 @@ size_t nrf51_uart_rx_pending(void)
     if (!rx_irq_mode) {
         return EVENTS_RXDRDY != 0u ? 1u : 0u;
     }
-    return (size_t)((rx_head - rx_tail) & RX_MASK);
+    return annfw_ring_count(&rx);
 }
 
 uint32_t nrf51_uart_overflows(void)
 {
-    return rx_overflows;
+    return rx.overflows;
 }

@@ -7,10 +7,10 @@
  * consumer), and, being the handler's, it lives here and not in the caller's struct.
  */
 #include "xcp_sxi_cmsdk.h"
+#include "byte_ring.h"
 
 #define NVIC_ISER ((volatile uint32_t *)0xE000E100u)
 #define SXI_UART ((cmsdk_uart_t *)ANNFW_XCP_SXI_UART_BASE)
-#define SXI_RX_MASK (ANNFW_XCP_SXI_RX_BUFFER - 1u)
 
 #if (ANNFW_XCP_SXI_RX_BUFFER & (ANNFW_XCP_SXI_RX_BUFFER - 1u)) != 0u
 #error "ANNFW_XCP_SXI_RX_BUFFER must be a power of two"
@@ -20,9 +20,7 @@
 #endif
 
 static volatile uint8_t sxi_rx_buf[ANNFW_XCP_SXI_RX_BUFFER];
-static volatile uint32_t sxi_rx_head;   /* written by the ISR */
-static volatile uint32_t sxi_rx_tail;   /* written by the main loop */
-static volatile uint32_t sxi_rx_overflows;
+static annfw_byte_ring_t sxi_rx = ANNFW_BYTE_RING_INIT(sxi_rx_buf, ANNFW_XCP_SXI_RX_BUFFER);
 
 void UART1RX_Handler(void)
 {
@@ -30,18 +28,10 @@ void UART1RX_Handler(void)
     u->INTSTATUS = CMSDK_UART_INT_RX; /* clear before draining */
     if (u->STATE & CMSDK_UART_STATE_RXOVR) {
         u->STATE = CMSDK_UART_STATE_RXOVR;
-        sxi_rx_overflows++;
+        sxi_rx.overflows++;
     }
     while (u->STATE & CMSDK_UART_STATE_RXFULL) {
-        uint8_t c = (uint8_t)u->DATA;
-        uint32_t head = sxi_rx_head;
-        uint32_t next = (head + 1u) & SXI_RX_MASK;
-        if (next == sxi_rx_tail) {
-            sxi_rx_overflows++;
-        } else {
-            sxi_rx_buf[head] = c;
-            sxi_rx_head = next;
-        }
+        annfw_ring_put(&sxi_rx, (uint8_t)u->DATA);
     }
 }
 
@@ -62,34 +52,24 @@ void xcp_sxi_cmsdk_init(xcp_sxi_cmsdk_t *s, uint32_t pclk_hz, uint32_t baud, uin
     u->BAUDDIV = div;
     u->STATE = CMSDK_UART_STATE_TXOVR | CMSDK_UART_STATE_RXOVR; /* write 1 to clear */
     u->INTSTATUS = 0xFu;
-    sxi_rx_head = sxi_rx_tail = 0u;
-    sxi_rx_overflows = 0u;
+    annfw_ring_reset(&sxi_rx);
     u->CTRL = CMSDK_UART_CTRL_TXEN | CMSDK_UART_CTRL_RXEN | CMSDK_UART_CTRL_RXIRQ;
     NVIC_ISER[ANNFW_XCP_SXI_RX_IRQ >> 5] = 1u << (ANNFW_XCP_SXI_RX_IRQ & 31u);
 }
 
 static size_t sxi_read(uint8_t *buf, size_t max)
 {
-    size_t n = 0;
-    while (n < max) {
-        uint32_t tail = sxi_rx_tail;
-        if (tail == sxi_rx_head) {
-            break;
-        }
-        buf[n++] = sxi_rx_buf[tail];
-        sxi_rx_tail = (tail + 1u) & SXI_RX_MASK;
-    }
-    return n;
+    return annfw_ring_get(&sxi_rx, buf, max);
 }
 
 size_t xcp_sxi_cmsdk_rx_pending(void)
 {
-    return (size_t)((sxi_rx_head - sxi_rx_tail) & SXI_RX_MASK);
+    return annfw_ring_count(&sxi_rx);
 }
 
 uint32_t xcp_sxi_cmsdk_overflows(void)
 {
-    return sxi_rx_overflows;
+    return sxi_rx.overflows;
 }
 
 int xcp_sxi_cmsdk_service(xcp_sxi_cmsdk_t *s, annfw_xcp_t *x, uint32_t now_ms)
