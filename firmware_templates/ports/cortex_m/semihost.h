@@ -40,6 +40,11 @@ void semihost_puts(const char *s);
 /* Stop the emulator with this exit status (QEMU exits with it). */
 void semihost_exit(int status) __attribute__((noreturn));
 
+/* Bind handle[0..2] to the paths the semihosting command line names ("annfw-stdin=PATH ..."), else to
+ * the console ":tt" (is_tty set); cmdline and path are the caller's buffers (semihost_calls.c). */
+void semihost_bind_std(int32_t handle[3], uint8_t is_tty[3], char *cmdline, size_t cmdline_len, char *path,
+                       size_t path_len);
+
 /* Bind fd 0/1/2 (called by the startup code before main; idempotent). */
 void semihost_stdio_init(void);
 

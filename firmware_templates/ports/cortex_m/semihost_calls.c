@@ -71,3 +71,62 @@ void semihost_exit(int status)
         __asm__ volatile("bkpt 0");
     }
 }
+
+/* Find "key" followed by a path in the command line; copy the path to out. */
+static int cmdline_path(const char *cmdline, const char *key, char *out, size_t out_len)
+{
+    size_t key_len = strlen(key);
+    const char *p = cmdline;
+    while (*p != '\0') {
+        const char *end;
+        while (*p == ' ') {
+            p++;
+        }
+        end = p;
+        while (*end != '\0' && *end != ' ') {
+            end++;
+        }
+        if ((size_t)(end - p) > key_len && strncmp(p, key, key_len) == 0) {
+            size_t n = (size_t)(end - p) - key_len;
+            if (n >= out_len) {
+                return 0;
+            }
+            memcpy(out, p + key_len, n);
+            out[n] = '\0';
+            return 1;
+        }
+        p = end;
+    }
+    return 0;
+}
+
+void semihost_bind_std(int32_t handle[3], uint8_t is_tty[3], char *cmdline, size_t cmdline_len, char *path,
+                       size_t path_len)
+{
+    static const char *const keys[3] = {"annfw-stdin=", "annfw-stdout=", "annfw-stderr="};
+    static const uint32_t file_mode[3] = {1u, 5u, 5u};  /* rb, wb, wb */
+    static const uint32_t tty_mode[3] = {0u, 4u, 8u};   /* ":tt" r, w, a */
+    uint32_t block[2];
+    int i;
+
+    block[0] = (uint32_t)(uintptr_t)cmdline;
+    block[1] = (uint32_t)cmdline_len - 1u;
+    if (semihost_call(SEMIHOST_SYS_GET_CMDLINE, block) != 0) {
+        cmdline[0] = '\0';
+    }
+    cmdline[cmdline_len - 1u] = '\0';
+    for (i = 0; i < 3; i++) {
+        if (cmdline_path(cmdline, keys[i], path, path_len)) {
+            handle[i] = semihost_open(path, file_mode[i]);
+            is_tty[i] = 0;
+            if (handle[i] < 0) {
+                semihost_puts("annfw: semihosting cannot open ");
+                semihost_puts(path);
+                semihost_puts("\n");
+            }
+        } else {
+            handle[i] = semihost_open(":tt", tty_mode[i]);
+            is_tty[i] = 1;
+        }
+    }
+}

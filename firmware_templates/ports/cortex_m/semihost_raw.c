@@ -25,63 +25,17 @@ annfw_raw_file annfw_raw_std[3] = {{0}, {1}, {2}};
 static int32_t std_handle[3] = {-1, -1, -1};
 static int stdio_ready;
 
-static int cmdline_path(const char *cmdline, const char *key, char *out, size_t out_len)
-{
-    size_t key_len = strlen(key);
-    const char *p = cmdline;
-    while (*p != '\0') {
-        const char *end;
-        while (*p == ' ') {
-            p++;
-        }
-        end = p;
-        while (*end != '\0' && *end != ' ') {
-            end++;
-        }
-        if ((size_t)(end - p) > key_len && strncmp(p, key, key_len) == 0) {
-            size_t n = (size_t)(end - p) - key_len;
-            if (n >= out_len) {
-                return 0;
-            }
-            memcpy(out, p + key_len, n);
-            out[n] = '\0';
-            return 1;
-        }
-        p = end;
-    }
-    return 0;
-}
-
 void semihost_stdio_init(void)
 {
-    static const char *const keys[3] = {"annfw-stdin=", "annfw-stdout=", "annfw-stderr="};
-    static const uint32_t file_mode[3] = {1u, 5u, 5u}; /* rb, wb, wb */
-    static const uint32_t tty_mode[3] = {0u, 4u, 8u};  /* ":tt" r, w, a */
     char cmdline[CMDLINE_MAX];
     char path[CMDLINE_MAX];
-    uint32_t block[2];
-    int i;
+    uint8_t is_tty[3];
 
     if (stdio_ready) {
         return;
     }
     stdio_ready = 1;
-    block[0] = (uint32_t)(uintptr_t)cmdline;
-    block[1] = CMDLINE_MAX - 1u;
-    if (semihost_call(SEMIHOST_SYS_GET_CMDLINE, block) != 0) {
-        cmdline[0] = '\0';
-    }
-    cmdline[CMDLINE_MAX - 1] = '\0';
-    for (i = 0; i < 3; i++) {
-        if (cmdline_path(cmdline, keys[i], path, sizeof path)) {
-            std_handle[i] = semihost_open(path, file_mode[i]);
-            if (std_handle[i] < 0) {
-                semihost_puts("annfw: semihosting cannot open a stdio file\n");
-            }
-        } else {
-            std_handle[i] = semihost_open(":tt", tty_mode[i]);
-        }
-    }
+    semihost_bind_std(std_handle, is_tty, cmdline, sizeof cmdline, path, sizeof path);
 }
 
 /* ---- fread / fwrite / fflush --------------------------------------------- */
