@@ -224,6 +224,36 @@ def _check_range(path, fp, lo, hi):
         _fail(path, fp, "expected a range between 1e-9 relative width and 1e9 magnitude")
 
 
+def parse_inputs(path, in_doc: Any, signals, outputs, check_keys=None) -> list[Input]:
+    """The ``inputs`` list of a model file (annfw-mlp/1 and /2): each a declared signal at a lag
+    0..64, no duplicate, an output only at lag >= 1.  ``check_keys``: the format's own key check."""
+    check_keys = check_keys or _check_keys
+    if not isinstance(in_doc, list) or not in_doc:
+        _fail(path, "inputs", "expected a non-empty list of {signal, lag}")
+    inputs: list[Input] = []
+    seen = set()
+    for i, idoc in enumerate(in_doc):
+        fp = f"inputs[{i}]"
+        check_keys(path, fp, idoc, ("signal", "lag"))
+        s = idoc["signal"]
+        if not isinstance(s, str) or s not in signals:
+            _fail(path, f"{fp}.signal", f"expected a declared signal ({', '.join(signals)}), got {s!r}")
+        lag = idoc["lag"]
+        if isinstance(lag, bool) or not isinstance(lag, int):
+            _fail(path, f"{fp}.lag", f"expected an integer, got {lag!r}")
+        if lag < 0:
+            _fail(path, f"{fp}.lag", f"expected lag >= 0, got {lag}")
+        if lag > 64:
+            _fail(path, f"{fp}.lag", f"expected lag <= 64, got {lag}")
+        if s in outputs and lag == 0:
+            _fail(path, f"{fp}.lag", f"the output signal {s!r} cannot be its own input at lag 0; expected lag >= 1")
+        if (s, lag) in seen:
+            _fail(path, fp, f"duplicate input {s} at lag {lag}")
+        seen.add((s, lag))
+        inputs.append(Input(s, lag))
+    return inputs
+
+
 def _weights_and_bias(path, fp, li, w, b, n_in, describe=_type_name):
     """Layer ``li``'s weight rows (one per neuron, ``n_in`` numbers each) and its bias (null or one
     number per neuron)."""
@@ -287,30 +317,7 @@ def parse_model(doc: Any, path: str | None = None, sha256: str = "") -> Model:
     if not isinstance(output, str) or output not in signals:
         _fail(path, "output", f"expected the name of a declared signal ({', '.join(signals)}), got {output!r}")
 
-    in_doc = doc["inputs"]
-    if not isinstance(in_doc, list) or not in_doc:
-        _fail(path, "inputs", "expected a non-empty list of {signal, lag}")
-    inputs = []
-    seen = set()
-    for i, idoc in enumerate(in_doc):
-        fp = f"inputs[{i}]"
-        _check_keys(path, fp, idoc, ("signal", "lag"))
-        s = idoc["signal"]
-        if not isinstance(s, str) or s not in signals:
-            _fail(path, f"{fp}.signal", f"expected a declared signal ({', '.join(signals)}), got {s!r}")
-        lag = idoc["lag"]
-        if isinstance(lag, bool) or not isinstance(lag, int):
-            _fail(path, f"{fp}.lag", f"expected an integer, got {lag!r}")
-        if lag < 0:
-            _fail(path, f"{fp}.lag", f"expected lag >= 0, got {lag}")
-        if lag > 64:
-            _fail(path, f"{fp}.lag", f"expected lag <= 64, got {lag}")
-        if s == output and lag == 0:
-            _fail(path, f"{fp}.lag", f"the output signal {output!r} cannot be its own input at lag 0; expected lag >= 1")
-        if (s, lag) in seen:
-            _fail(path, fp, f"duplicate input {s} at lag {lag}")
-        seen.add((s, lag))
-        inputs.append(Input(s, lag))
+    inputs = parse_inputs(path, doc["inputs"], signals, (output,))
 
     layers_doc = doc["layers"]
     if not isinstance(layers_doc, list) or not layers_doc:

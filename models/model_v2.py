@@ -24,7 +24,6 @@ from . import model_file as _mf
 from .model_file import (
     DEFAULT_SCALING,
     FORMAT2,
-    Input,
     Layer,
     Model,
     Scaling,
@@ -238,28 +237,7 @@ def parse_model_v2(doc: Any, path: str | None = None, sha256: str = "") -> Model
             _fail(path, f"outputs[{k}]", f"duplicate output {o!r}")
         outputs.append(o)
 
-    in_doc = doc["inputs"]
-    if not isinstance(in_doc, list) or not in_doc:
-        _fail(path, "inputs", "expected a non-empty list of {signal, lag}")
-    inputs: list[Input] = []
-    seen = set()
-    for i, idoc in enumerate(in_doc):
-        fp = f"inputs[{i}]"
-        _check_keys(path, fp, idoc, ("signal", "lag"))
-        s = idoc["signal"]
-        if not isinstance(s, str) or s not in raw:
-            _fail(path, f"{fp}.signal", f"expected a declared signal ({', '.join(raw)}), got {s!r}")
-        lag = idoc["lag"]
-        if isinstance(lag, bool) or not isinstance(lag, int):
-            _fail(path, f"{fp}.lag", f"expected an integer, got {lag!r}")
-        if not 0 <= lag <= 64:
-            _fail(path, f"{fp}.lag", f"expected 0 <= lag <= 64, got {lag}")
-        if s in outputs and lag == 0:
-            _fail(path, f"{fp}.lag", f"the output signal {s!r} cannot be its own input at lag 0; expected lag >= 1")
-        if (s, lag) in seen:
-            _fail(path, fp, f"duplicate input {s} at lag {lag}")
-        seen.add((s, lag))
-        inputs.append(Input(s, lag))
+    inputs = _mf.parse_inputs(path, doc["inputs"], raw, outputs, check_keys=_check_keys)
     used = {i.signal for i in inputs} | set(outputs)
     for sname in raw:
         if sname not in used:
