@@ -33,7 +33,7 @@ from annfw.models.board import load_board  # noqa: E402
 from tests.conftest import ROOT, annfw  # noqa: E402
 
 from .xcp_helpers import (BOARD, can_config_file, can_master, daq_collector, error_code, free_port,  # noqa: E402
-                          gaps, measurements)
+                          gaps, measurements, s32, u32)
 
 ERR_OUT_OF_RANGE, ERR_ACCESS_DENIED = 0x22, 0x24
 SIZE = {"int8_t": 1, "uint8_t": 1, "int16_t": 2, "uint16_t": 2, "int32_t": 4, "uint32_t": 4}
@@ -81,14 +81,6 @@ def target(built):
     t = CanTarget(built)
     yield t
     t.close()
-
-
-def _u32(b: bytes) -> int:
-    return int.from_bytes(b, "little")
-
-
-def _s32(b: bytes) -> int:
-    return int.from_bytes(b, "little", signed=True)
 
 
 def test_sim_lines_carry_29_bit_identifiers() -> None:
@@ -213,8 +205,8 @@ def test_uploads_and_calibration_on_a_shared_bus(built, sig, link: str, iface: s
 
             def hook(k: int) -> None:
                 if k == probe:
-                    seen["count"] = _u32(x.shortUpload(4, sig["control_step_count"].address, 0))
-                    seen["ref"] = _s32(x.shortUpload(4, sig["reference_angle"].address, 0))
+                    seen["count"] = u32(x.shortUpload(4, sig["control_step_count"].address, 0))
+                    seen["ref"] = s32(x.shortUpload(4, sig["reference_angle"].address, 0))
                     x.setMta(sig["control_step_count"].address, 0)
                     seen["block"] = x.fetch(20)          # UPLOADs of at most 7 bytes
                     seen["param_ref"] = t.s.param_get(2).value
@@ -239,7 +231,7 @@ def test_uploads_and_calibration_on_a_shared_bus(built, sig, link: str, iface: s
                     seen["same_step"] = page()
                 elif k == at + 1:
                     seen["next_step"] = page()
-                    seen["applied"] = _u32(x.shortUpload(4, sig["cal_applied_step"].address, 0))
+                    seen["applied"] = u32(x.shortUpload(4, sig["cal_applied_step"].address, 0))
 
             res = run_drive_pil(t.s, BOARD, np.zeros(at + 3), hook=hook)
         bus = t.sim.bus
@@ -341,9 +333,9 @@ def test_stream_with_the_link_on_the_virtual_bus_and_xcp_over_slcan() -> None:
         with can_master("slcan", port) as x:
             assert x.identifier(0) == "eps_rack"
             a = sig["control_step_count"].address
-            c0, t0 = _u32(x.shortUpload(4, a, 0)), time.monotonic()
+            c0, t0 = u32(x.shortUpload(4, a, 0)), time.monotonic()
             time.sleep(1.0)
-            c1, t1 = _u32(x.shortUpload(4, a, 0)), time.monotonic()
+            c1, t1 = u32(x.shortUpload(4, a, 0)), time.monotonic()
     finally:
         cli.send_signal(signal.SIGINT)
         out, err = cli.communicate(timeout=60)
@@ -453,8 +445,8 @@ def test_pyxcp_push_of_eight_bytes_is_applied_whole_or_refused_unchanged(target,
     with target.master() as x:
         x.getCommModeInfo()
         before = x.shortUpload(4, k1.address, 1) + x.shortUpload(4, k2.address, 1)
-        new = (_s32(before[:4]) + 1000).to_bytes(4, "little", signed=True) + \
-            (_s32(before[4:]) - 1000).to_bytes(4, "little", signed=True)
+        new = (s32(before[:4]) + 1000).to_bytes(4, "little", signed=True) + \
+            (s32(before[4:]) - 1000).to_bytes(4, "little", signed=True)
         try:
             x.push(k1.address, 1, new)
             refused = None

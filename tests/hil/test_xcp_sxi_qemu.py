@@ -33,7 +33,8 @@ from annfw.models.board import load_board  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
 
 from .test_xcp_daq import four_byte_signals  # noqa: E402
-from .test_xcp_tcp import ERR_OUT_OF_RANGE, SIZE, _characteristics, _s32, _u32  # noqa: E402
+from .test_xcp_tcp import ERR_OUT_OF_RANGE, SIZE, _characteristics  # noqa: E402
+from .xcp_helpers import s32, u32  # noqa: E402
 from .xcp_helpers import (BOARD, daq_collector, error_code, free_port, gaps, measurements, sxi_config_file,  # noqa: E402
                           sxi_master, wait_listening)
 
@@ -139,7 +140,7 @@ def test_uploads_and_downloads_in_pil(target, sig) -> None:
                 seen["same_step"] = x.shortUpload(8, k1.address, 1)
             elif k == at + 1:
                 seen["next_step"] = x.shortUpload(8, k1.address, 1)
-                seen["applied"] = _u32(x.shortUpload(4, sig["cal_applied_step"].address, 0))
+                seen["applied"] = u32(x.shortUpload(4, sig["cal_applied_step"].address, 0))
 
         res = run_drive_pil(s, BOARD, ref, hook=hook)
     assert (k1.ext, k2.ext, k2.address - k1.address) == (1, 1, 4)
@@ -152,11 +153,11 @@ def test_uploads_and_downloads_in_pil(target, sig) -> None:
     assert sorted(got) == sorted(probes)
     fa = 2 ** (int(sig["rack_angle"].factor.denominator).bit_length() - 1)
     for k, row in got.items():
-        assert _u32(row["control_step_count"]) == k
+        assert u32(row["control_step_count"]) == k
         assert row["block"][:4] == row["control_step_count"]
-        assert _s32(row["reference_angle"]) == row["param_reference"]
+        assert s32(row["reference_angle"]) == row["param_reference"]
         assert row["drive_state"][0] == row["param_state"] == res.state[k - 1]
-        assert abs(_s32(row["rack_angle"]) - res.steer_deg[k - 1] * fa) <= 4
+        assert abs(s32(row["rack_angle"]) - res.steer_deg[k - 1] * fa) <= 4
         assert row["block"][8:12] == row["rack_angle"]
 
 

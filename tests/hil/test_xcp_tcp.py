@@ -26,7 +26,8 @@ from annfw.hil.simtarget import SimTarget  # noqa: E402
 from annfw.hil.transport import SerialMessageTransport, SerialTransport  # noqa: E402
 from annfw.models.board import load_board  # noqa: E402
 
-from .xcp_helpers import BOARD, config_file, error_code, free_port, master, measurements, wait_listening  # noqa: E402
+from .xcp_helpers import (BOARD, config_file, error_code, free_port, master, measurements, s32, u32,  # noqa: E402
+                          wait_listening)
 
 ERR_CMD_UNKNOWN, ERR_OUT_OF_RANGE, ERR_ACCESS_DENIED = 0x20, 0x22, 0x24
 SIZE = {"int8_t": 1, "uint8_t": 1, "int16_t": 2, "uint16_t": 2, "int32_t": 4, "uint32_t": 4}
@@ -63,14 +64,6 @@ def target(built):
     t = Target(built)
     yield t
     t.close()
-
-
-def _u32(b: bytes) -> int:
-    return int.from_bytes(b, "little")
-
-
-def _s32(b: bytes) -> int:
-    return int.from_bytes(b, "little", signed=True)
 
 
 def test_connect_and_identification(target, built, tmp_path) -> None:
@@ -126,13 +119,13 @@ def test_uploads_match_the_link_and_the_reference(target, sig) -> None:
     assert sorted(got) == sorted(probes)
     fa = 2.0 ** _angle_frac(sig)
     for k, row in got.items():
-        assert _u32(row["control_step_count"]) == k                  # k control steps done before period k
+        assert u32(row["control_step_count"]) == k                  # k control steps done before period k
         assert row["block"][:4] == row["control_step_count"]
-        assert _s32(row["reference_angle"]) == row["param_reference"]
+        assert s32(row["reference_angle"]) == row["param_reference"]
         assert row["drive_state"][0] == row["param_state"] == res.state[k - 1]
         # the steering angle the last control step measured from the encoder, against the rack's true
         # angle then (the encoder's quantisation: 360 / (4096 * 26) deg = 1.7 LSB of 2^-9 deg)
-        assert abs(_s32(row["rack_angle"]) - res.steer_deg[k - 1] * fa) <= 4
+        assert abs(s32(row["rack_angle"]) - res.steer_deg[k - 1] * fa) <= 4
         assert row["block"][8:12] == row["rack_angle"]                # meas_angle inside the block
     assert got[steps - 1]["drive_state"][0] == 3                       # RUN
 
@@ -222,7 +215,7 @@ def test_calibration_download_takes_effect_at_the_next_step(target, sig) -> None
                 seen["same_step"] = x.shortUpload(8, k1.address, 1)   # staged, not yet in force
             elif k == at + 1:
                 seen["next_step"] = x.shortUpload(8, k1.address, 1)
-                seen["applied"] = _u32(x.shortUpload(4, sig["cal_applied_step"].address, 0))
+                seen["applied"] = u32(x.shortUpload(4, sig["cal_applied_step"].address, 0))
 
         res = run_drive_pil(target.s, BOARD, np.zeros(at + 3), hook=hook)
     assert seen["codes"] == [ERR_OUT_OF_RANGE] * 3
@@ -264,7 +257,7 @@ def test_download_refusals(target, sig, literal) -> None:
             x.download(b"\x01\x00\x00\x00")
         assert error_code(e.value) == ERR_ACCESS_DENIED
         assert x.shortUpload(4, a, 0) == before
-        assert target.s.param_get(2).value == _s32(before)
+        assert target.s.param_get(2).value == s32(before)
         # the ROM is read-only too
         x.setMta(0, 2)
         with pytest.raises(Exception) as e:

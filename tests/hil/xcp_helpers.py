@@ -247,3 +247,13 @@ def sxi_master(url: str, policy: Any = None) -> Iterator[Any]:
                     x.disconnect()
     finally:
         port.close()   # pyxcp leaves a port it was given open; QEMU's UART1 takes one client at a time
+
+
+def u32(b: bytes) -> int:
+    """An XCP upload's bytes (Intel order) as an unsigned 32-bit value."""
+    return int.from_bytes(b, "little")
+
+
+def s32(b: bytes) -> int:
+    """... as a signed 32-bit value."""
+    return int.from_bytes(b, "little", signed=True)
