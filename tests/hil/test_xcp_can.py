@@ -32,7 +32,7 @@ from annfw.hil.transport import (CanMessageTransport, CanTransport, SerialMessag
 from annfw.models.board import load_board  # noqa: E402
 from tests.conftest import ROOT, annfw  # noqa: E402
 
-from .xcp_helpers import (BOARD, can_config_file, can_master, daq_collector, error_code, free_port,  # noqa: E402
+from .xcp_helpers import (BOARD, can_config_file, characteristics, can_master, daq_collector, error_code, free_port,  # noqa: E402
                           gaps, measurements, s32, u32)
 
 ERR_OUT_OF_RANGE, ERR_ACCESS_DENIED = 0x22, 0x24
@@ -167,22 +167,13 @@ def test_connect_identification_and_fetch_a2l_over_slcan(target, built, tmp_path
     assert took < 120
 
 
-def _characteristics() -> dict:
-    from annfw.codegen import a2l
-    from annfw.codegen.cli_codegen import load_board_and_model
-    from annfw.codegen.firmware import plan_firmware, render_firmware
-
-    fw = plan_firmware(load_board_and_model(str(BOARD), warn=False))
-    return {s.name: s for s in a2l.characteristics(fw, render_firmware(fw))}
-
-
 @pytest.mark.parametrize("link,iface", [("slcan", "slcan"), ("socketcand", "socketcand")])
 def test_uploads_and_calibration_on_a_shared_bus(built, sig, link: str, iface: str) -> None:
     """The link on the same emulated bus (its 11-bit frames beside XCP's 29-bit ones) in a PIL session:
     SHORT_UPLOAD/UPLOAD at A2L addresses read what the link and the reference say; pid_k1 + pid_k2 in one
     DOWNLOAD (+ DOWNLOAD_NEXT: 8 bytes at MAX_CTO 8) are refused out of range (both ends) and half a field,
     unchanged, and otherwise in force at the next control step, which cal_applied_step names."""
-    ch = _characteristics()
+    ch = characteristics()
     k1, k2 = ch["pid_k1"], ch["pid_k2"]
     raw = {n: (round(s.lo / s.factor), round(s.hi / s.factor)) for n, s in ch.items()}
     at, probe = 30, 12
@@ -440,7 +431,7 @@ def test_pyxcp_push_of_eight_bytes_is_applied_whole_or_refused_unchanged(target,
     """pyxcp 0.29's push() sends the tail of an 8-byte block at MAX_CTO 8 as a second DOWNLOAD (not
     DOWNLOAD_NEXT): the slave refuses the half field it then gets, and the page stays as it was.  (Should
     pyxcp send DOWNLOAD_NEXT, the write is applied whole instead: either way never half.)"""
-    ch = _characteristics()
+    ch = characteristics()
     k1, k2 = ch["pid_k1"], ch["pid_k2"]
     with target.master() as x:
         x.getCommModeInfo()

@@ -11,7 +11,6 @@ the change one step late, or one LSB of an output off, must not.
 from __future__ import annotations
 
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,16 +25,7 @@ from annfw.hil.transport import SerialMessageTransport, SerialTransport  # noqa:
 from annfw.hil.xcp_pil import CalChange, compare, replay, run_pil_calibrated  # noqa: E402
 from annfw.models.board import load_board  # noqa: E402
 
-from .xcp_helpers import BOARD, free_port, master, measurements, wait_listening  # noqa: E402
-
-
-def _characteristics() -> dict:
-    from annfw.codegen import a2l
-    from annfw.codegen.cli_codegen import load_board_and_model
-    from annfw.codegen.firmware import plan_firmware, render_firmware
-
-    fw = plan_firmware(load_board_and_model(str(BOARD), warn=False))
-    return {s.name: s for s in a2l.characteristics(fw, render_firmware(fw))}
+from .xcp_helpers import BOARD, characteristics, free_port, master, measurements, wait_listening  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +34,7 @@ def session_record(tmp_path_factory):
     about 0.1 s into the step; what it recorded and what the master saw."""
     exe = build_sim_drive(BOARD, tmp_path_factory.mktemp("xcp_pil_cal"))
     sig = measurements(BOARD)
-    ch = _characteristics()
+    ch = characteristics()
     k1, k2 = ch["pid_k1"], ch["pid_k2"]
     assert k2.address - k1.address == 4 and k1.ext == k2.ext == 1
     run_at = run_period(load_board(BOARD))
@@ -157,7 +147,7 @@ def test_a_write_that_shows_only_later_is_placed_at_its_step(tmp_path) -> None:
     cal_applied_step far back and reruns the periods since; the replay agrees bit for bit."""
     exe = build_sim_drive(BOARD, tmp_path / "b")
     sig = measurements(BOARD)
-    k2 = _characteristics()["pid_k2"]
+    k2 = characteristics()["pid_k2"]
     run_at = run_period(load_board(BOARD))
     steps = run_at + 60
     ref = np.where(np.arange(steps) >= run_at + 10, 8.0, 0.0)

@@ -33,10 +33,9 @@ from annfw.models.board import load_board  # noqa: E402
 from tests.conftest import ROOT  # noqa: E402
 
 from .test_xcp_daq import four_byte_signals  # noqa: E402
-from .test_xcp_tcp import ERR_OUT_OF_RANGE, SIZE, _characteristics  # noqa: E402
-from .xcp_helpers import s32, u32  # noqa: E402
-from .xcp_helpers import (BOARD, daq_collector, error_code, free_port, gaps, measurements, sxi_config_file,  # noqa: E402
-                          sxi_master, wait_listening)
+from .test_xcp_tcp import ERR_OUT_OF_RANGE, SIZE  # noqa: E402
+from .xcp_helpers import (BOARD, characteristics, daq_collector, error_code, free_port, gaps, measurements, sxi_config_file,  # noqa: E402
+                          s32, sxi_master, u32, wait_listening)
 
 pytestmark = pytest.mark.skipif(
     bool(qemu_m4.missing_tools()),
@@ -99,7 +98,7 @@ def test_uploads_and_downloads_in_pil(target, sig) -> None:
     ends) and for half a field, the page unchanged, and an in-range one is in force at the next step, which
     cal_applied_step names."""
     t, s = target
-    ch = _characteristics(BOARD)
+    ch = characteristics(BOARD)
     k1, k2 = ch["pid_k1"], ch["pid_k2"]
     raw = {n: (round(c.lo / c.factor), round(c.hi / c.factor)) for n, c in ch.items()}
     run_at = run_period(load_board(BOARD))

@@ -26,7 +26,7 @@ from annfw.hil.simtarget import SimTarget  # noqa: E402
 from annfw.hil.transport import SerialMessageTransport, SerialTransport  # noqa: E402
 from annfw.models.board import load_board  # noqa: E402
 
-from .xcp_helpers import (BOARD, config_file, error_code, free_port, master, measurements, s32, u32,  # noqa: E402
+from .xcp_helpers import (BOARD, characteristics, config_file, error_code, free_port, master, measurements, s32, u32,  # noqa: E402
                           wait_listening)
 
 ERR_CMD_UNKNOWN, ERR_OUT_OF_RANGE, ERR_ACCESS_DENIED = 0x20, 0x22, 0x24
@@ -173,19 +173,10 @@ def test_checksum_and_access_errors(target, sig) -> None:
             assert error_code(e.value) == ERR_CMD_UNKNOWN, cmd
 
 
-def _characteristics(board: Path) -> dict:
-    from annfw.codegen import a2l
-    from annfw.codegen.cli_codegen import load_board_and_model
-    from annfw.codegen.firmware import plan_firmware, render_firmware
-
-    fw = plan_firmware(load_board_and_model(str(board), warn=False))
-    return {s.name: s for s in a2l.characteristics(fw, render_firmware(fw))}
-
-
 def test_calibration_download_takes_effect_at_the_next_step(target, sig) -> None:
     """Two gains in one DOWNLOAD at A2L addresses: refused outside their range or partial (unchanged),
     else in force from the next control step on, which cal_applied_step names."""
-    ch = _characteristics(BOARD)
+    ch = characteristics(BOARD)
     if not ch:
         pytest.skip("the shipped board has no [calibration] table")
     k1, k2 = ch["pid_k1"], ch["pid_k2"]
@@ -284,7 +275,7 @@ def test_udp_connect_identify_upload_and_a_refused_download(built, sig) -> None:
                 assert x.identifier(0) == "eps_rack" and x.identifier(1) == "eps_rack.a2l"
                 n = sig["control_step_count"]
                 assert len(x.shortUpload(4, n.address, n.ext)) == 4
-                k1 = _characteristics(BOARD)["pid_k1"]   # its A2L address (ext 1) and proven upper limit
+                k1 = characteristics(BOARD)["pid_k1"]   # its A2L address (ext 1) and proven upper limit
                 assert k1.ext == 1
                 before = x.shortUpload(4, k1.address, k1.ext)
                 raw_max = round(k1.hi / k1.factor)

@@ -80,14 +80,23 @@ def error_code(exc: BaseException) -> int:
     return int(getattr(code, "value", code))
 
 
-def measurements(board: Path = BOARD) -> dict[str, Any]:
-    """{name: annfw.codegen.a2l.Signal} of the board's A2L MEASUREMENTs (address, ext, C type)."""
+def _a2l_signals(board: Path, kind: str) -> dict[str, Any]:
     from annfw.codegen import a2l
     from annfw.codegen.cli_codegen import load_board_and_model
     from annfw.codegen.firmware import plan_firmware, render_firmware
 
     fw = plan_firmware(load_board_and_model(str(board), warn=False))
-    return {s.name: s for s in a2l.measurements(fw, render_firmware(fw))}
+    return {s.name: s for s in getattr(a2l, kind)(fw, render_firmware(fw))}
+
+
+def measurements(board: Path = BOARD) -> dict[str, Any]:
+    """{name: annfw.codegen.a2l.Signal} of the board's A2L MEASUREMENTs (address, ext, C type)."""
+    return _a2l_signals(board, "measurements")
+
+
+def characteristics(board: Path = BOARD) -> dict[str, Any]:
+    """{name: annfw.codegen.a2l.Signal} of the board's A2L CHARACTERISTICs (the calibration page)."""
+    return _a2l_signals(board, "characteristics")
 
 
 _PY_TYPE = {"int8_t": "I8", "uint8_t": "U8", "int16_t": "I16", "uint16_t": "U16", "int32_t": "I32",
